@@ -1,0 +1,1 @@
+//! dropj-bus (being built).

@@ -1,0 +1,1 @@
+//! dropj-dataset (being built).

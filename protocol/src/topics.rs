@@ -1,0 +1,135 @@
+//! The topic table: which message type travels on which topic of which service, and whether a
+//! message may be dropped under congestion.
+//!
+//! **Rule:** messages that must not be lost (labels, recordings, commands, episode boundaries)
+//! use [`Reliability::MustNotLose`] — the publisher blocks rather than drop (Zenoh
+//! `CongestionControl::Block`). Real-time streams (frames, telemetry at 50 Hz) use
+//! [`Reliability::MayDrop`]: a late frame is worthless, so it is dropped rather than delay the
+//! next (Zenoh `CongestionControl::Drop`). The rule is written next to each topic below.
+
+use crate::Message;
+use std::marker::PhantomData;
+
+/// Delivery rule of a topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reliability {
+    /// Block the publisher rather than drop (labels, commands, recordings, episode events).
+    MustNotLose,
+    /// Drop under congestion (real-time frames and telemetry).
+    MayDrop,
+}
+
+/// A typed topic: its name (the last key chunk) and its delivery rule.
+#[derive(Debug)]
+pub struct Topic<M> {
+    /// Last chunk of the key expression.
+    pub name: &'static str,
+    /// Delivery rule.
+    pub reliability: Reliability,
+    _msg: PhantomData<fn() -> M>,
+}
+
+impl<M> Clone for Topic<M> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<M> Copy for Topic<M> {}
+
+impl<M: Message> Topic<M> {
+    /// A topic definition (used by the tables below).
+    pub const fn new(name: &'static str, reliability: Reliability) -> Self {
+        Topic { name, reliability, _msg: PhantomData }
+    }
+    /// The untyped description of this topic.
+    pub fn info(&self) -> TopicInfo {
+        TopicInfo { name: self.name, type_name: M::TYPE_NAME, reliability: self.reliability }
+    }
+}
+
+/// An untyped topic description, for validation and tooling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopicInfo {
+    /// Last chunk of the key expression.
+    pub name: &'static str,
+    /// ROS 2 type name of its messages.
+    pub type_name: &'static str,
+    /// Delivery rule.
+    pub reliability: Reliability,
+}
+
+/// Topics of the diagnostic `ping` service.
+pub mod ping {
+    use super::*;
+    use crate::msg::{Ping, ServiceStatus};
+    /// Probes sent by a prober. Must not lose: a lost ping would read as a latency outlier.
+    pub const PING: Topic<Ping> = Topic::new("ping", Reliability::MustNotLose);
+    /// Echoes sent back by a responder. Must not lose, as above.
+    pub const PONG: Topic<Ping> = Topic::new("pong", Reliability::MustNotLose);
+    /// Periodic health report. May drop: the next one follows.
+    pub const HEALTH: Topic<ServiceStatus> = Topic::new("health", Reliability::MayDrop);
+}
+
+/// Topics of the `simulator` service (per instance).
+pub mod sim {
+    use super::*;
+    use crate::msg::{CarAction, CarTelemetry, EpisodeEvent, Image};
+    /// Observation frames (`rgb8`), 50 Hz in real-time mode. May drop: real-time.
+    pub const OBS: Topic<Image> = Topic::new("obs", Reliability::MayDrop);
+    /// Large view for people (e.g. 512×512). May drop: real-time.
+    pub const VIEW: Topic<Image> = Topic::new("view", Reliability::MayDrop);
+    /// Car state after each step. May drop in real time; recorders subscribe with Block.
+    pub const TELEMETRY: Topic<CarTelemetry> = Topic::new("telemetry", Reliability::MayDrop);
+    /// Episode start/end. Must not lose: episodes are cut by these.
+    pub const EPISODE: Topic<EpisodeEvent> = Topic::new("episode", Reliability::MustNotLose);
+    /// Actions to apply (the latest is held). Must not lose: commands.
+    pub const ACTION: Topic<CarAction> = Topic::new("action", Reliability::MustNotLose);
+}
+
+/// What a kind of service publishes and subscribes to, for `dropj validate`.
+#[derive(Debug, Clone)]
+pub struct ServiceDef {
+    /// Service kind, as in group files.
+    pub name: &'static str,
+    /// Default binary that runs it.
+    pub binary: &'static str,
+    /// Topics it publishes.
+    pub outputs: Vec<TopicInfo>,
+    /// Inputs it reads, by local name.
+    pub inputs: Vec<TopicInfo>,
+}
+
+/// Every service kind the launcher knows.
+pub fn services() -> Vec<ServiceDef> {
+    vec![
+        ServiceDef {
+            name: "ping",
+            binary: "dropj-ping",
+            outputs: vec![ping::PING.info(), ping::PONG.info(), ping::HEALTH.info()],
+            inputs: vec![ping::PING.info(), ping::PONG.info()],
+        },
+        ServiceDef {
+            name: "simulator",
+            binary: "dropj-simulator",
+            outputs: vec![sim::OBS.info(), sim::VIEW.info(), sim::TELEMETRY.info(), sim::EPISODE.info()],
+            inputs: vec![sim::ACTION.info()],
+        },
+        ServiceDef {
+            name: "recorder",
+            binary: "dropj-recorder",
+            outputs: vec![],
+            inputs: vec![],
+        },
+        ServiceDef {
+            name: "world-model",
+            binary: "dropj-world-model",
+            outputs: vec![],
+            inputs: vec![],
+        },
+    ]
+}
+
+/// The service definition of a kind, if known.
+pub fn service(name: &str) -> Option<ServiceDef> {
+    services().into_iter().find(|s| s.name == name)
+}

@@ -1,0 +1,1 @@
+//! dropj-launcher (being built).

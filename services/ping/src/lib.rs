@@ -1,0 +1,1 @@
+//! dropj-ping (being built).

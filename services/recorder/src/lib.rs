@@ -1,0 +1,1 @@
+//! dropj-recorder (being built).

@@ -1,0 +1,1 @@
+//! dropj-simulator (being built).

@@ -1,0 +1,1 @@
+//! dropj-world-model (being built).

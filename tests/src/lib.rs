@@ -1,0 +1,1 @@
+//! dropj-tests (being built).
