@@ -57,6 +57,8 @@ pub fn registry() -> Vec<SchemaEntry> {
         entry::<EpisodeEvent>(),
         entry::<Ping>(),
         entry::<ServiceStatus>(),
+        entry::<RecorderCommand>(),
+        entry::<RecorderState>(),
     ]
 }
 

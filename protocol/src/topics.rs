@@ -86,6 +86,18 @@ pub mod sim {
     pub const ACTION: Topic<CarAction> = Topic::new("action", Reliability::MustNotLose);
 }
 
+/// Topics of the `recorder` service (per instance).
+pub mod recorder {
+    use super::*;
+    use crate::msg::{RecorderCommand, RecorderState};
+    /// Queryable taking [`RecorderCommand`]s (start / stop / split / status), answered with a
+    /// [`RecorderState`]. Must not lose: commands.
+    pub const CONTROL: Topic<RecorderCommand> = Topic::new("control", Reliability::MustNotLose);
+    /// The recorder's state, published on every change and once a second. May drop: the next
+    /// one follows.
+    pub const STATE: Topic<RecorderState> = Topic::new("state", Reliability::MayDrop);
+}
+
 /// What a kind of service publishes and subscribes to, for `dropj validate`.
 #[derive(Debug, Clone)]
 pub struct ServiceDef {
@@ -117,8 +129,8 @@ pub fn services() -> Vec<ServiceDef> {
         ServiceDef {
             name: "recorder",
             binary: "dropj-recorder",
-            outputs: vec![],
-            inputs: vec![],
+            outputs: vec![recorder::STATE.info()],
+            inputs: vec![recorder::CONTROL.info()],
         },
         ServiceDef {
             name: "world-model",
