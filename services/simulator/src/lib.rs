@@ -1,1 +1,17 @@
-//! dropj-simulator (being built).
+//! dropj-simulator: Car Racing (CR) and Obstacle Car Racing (OCR) of the DROPJ paper, fast and
+//! deterministic, and the pieces of the simulator service.
+//!
+//! Library modules: [`track`] (the original generator), [`car`] (car dynamics on rapier2d),
+//! [`render`] (reference camera, CPU rasterisers, CR pre-processing), [`config`] (`SimConfig`),
+//! [`env`] (`CarEnv`, the `dropj_env::Env` implementation, metrics, snapshots).
+//! This library never opens a Zenoh session; the binary's bus code does.
+
+pub mod car;
+pub mod config;
+pub mod driver;
+pub mod env;
+pub mod render;
+pub mod track;
+
+pub use config::{Assists, EnvKind, SimConfig};
+pub use env::{CarEnv, EpisodeMetrics, Snapshot, StepInfo};

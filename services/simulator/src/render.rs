@@ -1,0 +1,647 @@
+//! Top-down rendering of the car envs with the reference camera of gym 0.20: the 1000×800
+//! logical window squeezed into the frame (anisotropic), rotation that follows the velocity
+//! vector, zoom-in over the first second, the car at (W/2, H/4); draw order background,
+//! checkerboard, road, kerbs, chuckholes, cars, indicator bar. Plus the Car Racing frame
+//! pre-processing of the paper (crop 96→84 rows, PIL-exact Lanczos resize of the width 96→84,
+//! exact black → white).
+//!
+//! Two canvases draw the same scene: [`ScanlineCanvas`], a tiny exact convex-polygon filler that
+//! samples pixel centres like OpenGL without anti-aliasing (used for observation frames, where
+//! speed matters), and [`SkiaCanvas`] on tiny-skia (anti-aliased, for the large view for people;
+//! a test checks the two agree at 96×96 with anti-aliasing off). No physics, no env logic here.
+
+use crate::track::{PLAYFIELD, Track};
+use serde::{Deserialize, Serialize};
+
+/// Logical window width of the original, px.
+pub const WINDOW_W: f32 = 1000.0;
+/// Logical window height of the original, px.
+pub const WINDOW_H: f32 = 800.0;
+/// Zoom at full zoom-in (`ZOOM · SCALE` = 2.7 · 6).
+pub const FULL_ZOOM: f32 = 16.2;
+/// Zoom at t = 0 (`0.1 · SCALE`).
+pub const START_ZOOM: f32 = 0.6;
+
+/// An RGB frame, rows top to bottom, 3 bytes per pixel.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Frame {
+    /// Width, px.
+    pub width: u32,
+    /// Height, px.
+    pub height: u32,
+    /// `width · height · 3` bytes, rgb8.
+    pub data: Vec<u8>,
+}
+
+impl Frame {
+    /// A black frame.
+    pub fn new(width: u32, height: u32) -> Frame {
+        Frame {
+            width,
+            height,
+            data: vec![0; (width * height * 3) as usize],
+        }
+    }
+    /// The pixel at (x, y).
+    pub fn pixel(&self, x: u32, y: u32) -> [u8; 3] {
+        let i = ((y * self.width + x) * 3) as usize;
+        [self.data[i], self.data[i + 1], self.data[i + 2]]
+    }
+    /// Encodes as PNG.
+    pub fn to_png(&self) -> Result<Vec<u8>, png::EncodingError> {
+        let mut out = Vec::new();
+        {
+            let mut enc = png::Encoder::new(&mut out, self.width, self.height);
+            enc.set_color(png::ColorType::Rgb);
+            enc.set_depth(png::BitDepth::Eight);
+            let mut w = enc.write_header()?;
+            w.write_image_data(&self.data)?;
+        }
+        Ok(out)
+    }
+}
+
+/// A colour 0..1 → rgb8 as OpenGL converts it (round to nearest).
+pub fn rgb8(c: [f32; 3]) -> [u8; 3] {
+    c.map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
+}
+
+/// Something that fills convex polygons given in pixel coordinates (y down).
+pub trait Canvas {
+    /// Width and height, px.
+    fn size(&self) -> (u32, u32);
+    /// Fills everything with `rgb`.
+    fn clear(&mut self, rgb: [u8; 3]);
+    /// Fills a convex polygon (pixel coordinates, y down).
+    fn fill_convex(&mut self, pts: &[[f32; 2]], rgb: [u8; 3]);
+}
+
+/// Exact scan-line filling of convex polygons at pixel centres (no anti-aliasing).
+#[derive(Debug, Clone)]
+pub struct ScanlineCanvas {
+    /// The frame drawn into.
+    pub frame: Frame,
+}
+
+impl ScanlineCanvas {
+    /// A black canvas.
+    pub fn new(width: u32, height: u32) -> Self {
+        ScanlineCanvas {
+            frame: Frame::new(width, height),
+        }
+    }
+}
+
+impl Canvas for ScanlineCanvas {
+    fn size(&self) -> (u32, u32) {
+        (self.frame.width, self.frame.height)
+    }
+    fn clear(&mut self, rgb: [u8; 3]) {
+        for px in self.frame.data.chunks_exact_mut(3) {
+            px.copy_from_slice(&rgb);
+        }
+    }
+    fn fill_convex(&mut self, pts: &[[f32; 2]], rgb: [u8; 3]) {
+        let (w, h) = (self.frame.width as i32, self.frame.height as i32);
+        let n = pts.len();
+        if n < 3 {
+            return;
+        }
+        let (mut ymin, mut ymax) = (f32::MAX, f32::MIN);
+        let (mut xmin, mut xmax) = (f32::MAX, f32::MIN);
+        for p in pts {
+            ymin = ymin.min(p[1]);
+            ymax = ymax.max(p[1]);
+            xmin = xmin.min(p[0]);
+            xmax = xmax.max(p[0]);
+        }
+        if !(ymin.is_finite() && ymax.is_finite()) || xmax < 0.0 || xmin > w as f32 {
+            return;
+        }
+        // Rows whose centre y + 0.5 lies in [ymin, ymax).
+        let r0 = ((ymin - 0.5).ceil() as i32).max(0);
+        let r1 = ((ymax - 0.5).ceil() as i32).min(h);
+        let width = self.frame.width as usize;
+        for row in r0..r1 {
+            let yc = row as f32 + 0.5;
+            let (mut xl, mut xr) = (f32::MAX, f32::MIN);
+            for i in 0..n {
+                let a = pts[i];
+                let b = pts[(i + 1) % n];
+                let (lo, hi) = if a[1] <= b[1] { (a, b) } else { (b, a) };
+                if yc < lo[1] || yc >= hi[1] {
+                    continue;
+                }
+                let x = lo[0] + (yc - lo[1]) * (hi[0] - lo[0]) / (hi[1] - lo[1]);
+                xl = xl.min(x);
+                xr = xr.max(x);
+            }
+            if xl > xr {
+                continue;
+            }
+            let c0 = ((xl - 0.5).ceil() as i32).max(0);
+            let c1 = ((xr - 0.5).ceil() as i32).min(w);
+            if c0 >= c1 {
+                continue;
+            }
+            let base = row as usize * width;
+            for px in self.frame.data[(base + c0 as usize) * 3..(base + c1 as usize) * 3]
+                .chunks_exact_mut(3)
+            {
+                px.copy_from_slice(&rgb);
+            }
+        }
+    }
+}
+
+/// tiny-skia canvas (anti-aliasing optional), for large views.
+pub struct SkiaCanvas {
+    /// The pixmap drawn into (premultiplied RGBA).
+    pub pixmap: tiny_skia::Pixmap,
+    /// Anti-aliasing on/off.
+    pub anti_alias: bool,
+}
+
+impl SkiaCanvas {
+    /// A canvas of the given size; `None` for a zero size.
+    pub fn new(width: u32, height: u32, anti_alias: bool) -> Option<Self> {
+        Some(SkiaCanvas {
+            pixmap: tiny_skia::Pixmap::new(width, height)?,
+            anti_alias,
+        })
+    }
+    /// The pixels as an rgb8 frame (the canvas is opaque).
+    pub fn to_frame(&self) -> Frame {
+        let mut f = Frame::new(self.pixmap.width(), self.pixmap.height());
+        for (dst, src) in f
+            .data
+            .chunks_exact_mut(3)
+            .zip(self.pixmap.data().chunks_exact(4))
+        {
+            dst.copy_from_slice(&src[..3]);
+        }
+        f
+    }
+}
+
+impl Canvas for SkiaCanvas {
+    fn size(&self) -> (u32, u32) {
+        (self.pixmap.width(), self.pixmap.height())
+    }
+    fn clear(&mut self, rgb: [u8; 3]) {
+        self.pixmap
+            .fill(tiny_skia::Color::from_rgba8(rgb[0], rgb[1], rgb[2], 255));
+    }
+    fn fill_convex(&mut self, pts: &[[f32; 2]], rgb: [u8; 3]) {
+        let mut pb = tiny_skia::PathBuilder::new();
+        let Some(first) = pts.first() else { return };
+        pb.move_to(first[0], first[1]);
+        for p in &pts[1..] {
+            pb.line_to(p[0], p[1]);
+        }
+        pb.close();
+        let Some(path) = pb.finish() else { return };
+        let mut paint = tiny_skia::Paint::default();
+        paint.set_color_rgba8(rgb[0], rgb[1], rgb[2], 255);
+        paint.anti_alias = self.anti_alias;
+        self.pixmap.fill_path(
+            &path,
+            &paint,
+            tiny_skia::FillRule::Winding,
+            tiny_skia::Transform::identity(),
+            None,
+        );
+    }
+}
+
+/// The reference camera.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    /// World point at (W/2, H/4) of the window: the car hull position.
+    pub center: [f32; 2],
+    /// View rotation, rad: `-hull.angle`, or `atan2(vx, vy)` when |v| > 0.5.
+    pub angle_rad: f32,
+    /// Window pixels per world unit.
+    pub zoom: f32,
+}
+
+impl Camera {
+    /// The camera of the original for a hull state at simulated time `t_secs` since reset.
+    pub fn follow(x: f32, y: f32, hull_angle_rad: f32, vx: f32, vy: f32, t_secs: f32) -> Camera {
+        let zoom = START_ZOOM * (1.0 - t_secs).max(0.0) + FULL_ZOOM * t_secs.min(1.0);
+        let angle_rad = if (vx * vx + vy * vy).sqrt() > 0.5 {
+            vx.atan2(vy)
+        } else {
+            -hull_angle_rad
+        };
+        Camera {
+            center: [x, y],
+            angle_rad,
+            zoom,
+        }
+    }
+}
+
+/// World → pixel mapping for a frame size.
+#[derive(Debug, Clone, Copy)]
+struct Projection {
+    m: [f32; 6],
+}
+
+impl Projection {
+    fn new(cam: &Camera, w: u32, h: u32) -> Self {
+        let (s, c) = cam.angle_rad.sin_cos();
+        let fx = cam.zoom * w as f32 / WINDOW_W;
+        let fy = cam.zoom * h as f32 / WINDOW_H;
+        let (cx, cy) = (cam.center[0], cam.center[1]);
+        let (w, h) = (w as f32, h as f32);
+        // x_px = w/2 + fx (c (x−cx) − s (y−cy)); y_px = h − (h/4 + fy (s (x−cx) + c (y−cy)))
+        Projection {
+            m: [
+                fx * c,
+                -fx * s,
+                w / 2.0 - fx * (c * cx - s * cy),
+                -fy * s,
+                -fy * c,
+                h - h / 4.0 + fy * (s * cx + c * cy),
+            ],
+        }
+    }
+    #[inline]
+    fn apply(&self, p: [f32; 2]) -> [f32; 2] {
+        let m = &self.m;
+        [
+            m[0] * p[0] + m[1] * p[1] + m[2],
+            m[3] * p[0] + m[4] * p[1] + m[5],
+        ]
+    }
+}
+
+/// A car to draw.
+#[derive(Debug, Clone, Copy)]
+pub struct CarDraw {
+    /// Hull pose (x, y, angle_rad).
+    pub hull: [f32; 3],
+    /// Wheel poses (x, y, angle_rad).
+    pub wheels: [[f32; 3]; 4],
+    /// Wheel spin phases, rad (the animated stripe).
+    pub phases_rad: [f64; 4],
+    /// Hull colour, 0..1.
+    pub rgb: [f32; 3],
+}
+
+/// The dashboard values of the Car Racing indicator bar.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Indicators {
+    /// |hull velocity|, units/s.
+    pub speed: f32,
+    /// Wheel spins, rad/s.
+    pub omega: [f32; 4],
+    /// Front-left joint angle, rad.
+    pub joint_angle_rad: f32,
+    /// Hull angular velocity, rad/s.
+    pub angvel_radps: f32,
+}
+
+/// Everything a frame shows.
+#[derive(Debug, Clone)]
+pub struct Scene<'a> {
+    /// Track (road tiles and kerbs).
+    pub track: &'a Track,
+    /// Tile colours may change (the original recolours tiles on contact; kept constant here).
+    pub cars: &'a [CarDraw],
+    /// Chuckhole centres (world units).
+    pub chuckholes: &'a [[f32; 2]],
+    /// Chuckhole radius, world units.
+    pub chuckhole_radius: f32,
+    /// Camera.
+    pub camera: Camera,
+    /// Indicator bar (Car Racing only).
+    pub indicators: Option<Indicators>,
+}
+
+const BG: [f32; 3] = [0.4, 0.8, 0.4];
+const CHECKER: [f32; 3] = [0.4, 0.9, 0.4];
+const WHEEL_RGB: [f32; 3] = [0.0, 0.0, 0.0];
+const WHEEL_WHITE: [f32; 3] = [0.3, 0.3, 0.3];
+const CHUCK_RGB: [f32; 3] = [1.0, 0.6, 0.0];
+
+/// Draws `scene` into `canvas`.
+pub fn draw_scene<C: Canvas>(canvas: &mut C, scene: &Scene<'_>) {
+    let (w, h) = canvas.size();
+    let proj = Projection::new(&scene.camera, w, h);
+    canvas.clear([0, 0, 0]);
+    let mut buf: Vec<[f32; 2]> = Vec::with_capacity(16);
+    let (wf, hf) = (w as f32, h as f32);
+    // Projects a world polygon, culls it when it is off the frame, fills it.
+    let mut fill = |canvas: &mut C, pts: &[[f32; 2]], rgb: [u8; 3]| {
+        buf.clear();
+        let (mut x0, mut x1, mut y0, mut y1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
+        for p in pts {
+            let q = proj.apply(*p);
+            x0 = x0.min(q[0]);
+            x1 = x1.max(q[0]);
+            y0 = y0.min(q[1]);
+            y1 = y1.max(q[1]);
+            buf.push(q);
+        }
+        if x1 < 0.0 || y1 < 0.0 || x0 > wf || y0 > hf {
+            return;
+        }
+        canvas.fill_convex(&buf, rgb);
+    };
+    let sink = &mut *canvas;
+    let pf = PLAYFIELD as f32;
+    fill(
+        sink,
+        &[[-pf, pf], [pf, pf], [pf, -pf], [-pf, -pf]],
+        rgb8(BG),
+    );
+    let k = pf / 20.0;
+    let checker = rgb8(CHECKER);
+    for xi in (-20..20).step_by(2) {
+        for yi in (-20..20).step_by(2) {
+            let (x, y) = (k * xi as f32, k * yi as f32);
+            fill(
+                sink,
+                &[[x + k, y], [x, y], [x, y + k], [x + k, y + k]],
+                checker,
+            );
+        }
+    }
+    for t in scene.track.tiles.iter().chain(&scene.track.kerbs) {
+        fill(sink, &t.pts, rgb8(t.rgb));
+    }
+    if !scene.chuckholes.is_empty() {
+        let r = scene.chuckhole_radius;
+        let ring: Vec<[f32; 2]> = (0..15)
+            .map(|i| (i as f32) * std::f32::consts::TAU / 15.0)
+            .map(|a| [a.cos(), a.sin()])
+            .collect();
+        for c in scene.chuckholes {
+            let outer: Vec<[f32; 2]> = ring
+                .iter()
+                .map(|d| [c[0] + r * d[0], c[1] + r * d[1]])
+                .collect();
+            fill(sink, &outer, [0, 0, 0]);
+            let inner: Vec<[f32; 2]> = ring
+                .iter()
+                .map(|d| [c[0] + (r - 0.3) * d[0], c[1] + (r - 0.3) * d[1]])
+                .collect();
+            fill(sink, &inner, rgb8(CHUCK_RGB));
+        }
+    }
+    let (ww, wr) = (crate::car::WHEEL_W as f32, crate::car::WHEEL_R as f32);
+    for car in scene.cars {
+        for (i, wp) in car.wheels.iter().enumerate() {
+            let pose = |p: [f32; 2]| {
+                let (s, c) = wp[2].sin_cos();
+                [wp[0] + c * p[0] - s * p[1], wp[1] + s * p[0] + c * p[1]]
+            };
+            let quad = [[-ww, wr], [ww, wr], [ww, -wr], [-ww, -wr]].map(pose);
+            fill(sink, &quad, rgb8(WHEEL_RGB));
+            let a1 = car.phases_rad[i];
+            let a2 = a1 + 1.2;
+            let (s1, s2) = (a1.sin(), a2.sin());
+            let (mut c1, mut c2) = (a1.cos(), a2.cos());
+            if s1 > 0.0 && s2 > 0.0 {
+                continue;
+            }
+            if s1 > 0.0 {
+                c1 = c1.signum();
+            }
+            if s2 > 0.0 {
+                c2 = c2.signum();
+            }
+            let (c1, c2) = (c1 as f32, c2 as f32);
+            let stripe = [[-ww, wr * c1], [ww, wr * c1], [ww, wr * c2], [-ww, wr * c2]].map(pose);
+            fill(sink, &stripe, rgb8(WHEEL_WHITE));
+        }
+        let (s, c) = car.hull[2].sin_cos();
+        let sz = crate::car::SIZE as f32;
+        for poly in crate::car::HULL_POLY {
+            let pts: Vec<[f32; 2]> = poly
+                .iter()
+                .map(|p| {
+                    let (px, py) = (p[0] as f32 * sz, p[1] as f32 * sz);
+                    [car.hull[0] + c * px - s * py, car.hull[1] + s * px + c * py]
+                })
+                .collect();
+            fill(sink, &pts, rgb8(car.rgb));
+        }
+    }
+    if let Some(ind) = scene.indicators {
+        draw_indicators(canvas, &ind);
+    }
+}
+
+/// The indicator bar of the original in window coordinates (bottom 5/40 of the height).
+fn draw_indicators(canvas: &mut impl Canvas, ind: &Indicators) {
+    let (w, h) = canvas.size();
+    let (sx, sy) = (w as f32 / WINDOW_W, h as f32 / WINDOW_H);
+    let hf = h as f32;
+    let mut rect = |x0: f32, x1: f32, y0: f32, y1: f32, rgb: [f32; 3]| {
+        let (xa, xb) = (x0.min(x1) * sx, x0.max(x1) * sx);
+        let (ya, yb) = (hf - y0.max(y1) * sy, hf - y0.min(y1) * sy);
+        canvas.fill_convex(&[[xa, ya], [xb, ya], [xb, yb], [xa, yb]], rgb8(rgb));
+    };
+    let s = WINDOW_W / 40.0;
+    let hh = WINDOW_H / 40.0;
+    rect(0.0, WINDOW_W, 0.0, 5.0 * hh, [0.0, 0.0, 0.0]);
+    let mut vertical = |place: f32, val: f32, rgb: [f32; 3]| {
+        rect(place * s, (place + 1.0) * s, hh, hh + hh * val, rgb)
+    };
+    vertical(5.0, 0.02 * ind.speed, [1.0, 1.0, 1.0]);
+    vertical(7.0, 0.01 * ind.omega[0], [0.0, 0.0, 1.0]);
+    vertical(8.0, 0.01 * ind.omega[1], [0.0, 0.0, 1.0]);
+    vertical(9.0, 0.01 * ind.omega[2], [0.2, 0.0, 1.0]);
+    vertical(10.0, 0.01 * ind.omega[3], [0.2, 0.0, 1.0]);
+    let mut horiz = |place: f32, val: f32, rgb: [f32; 3]| {
+        rect(place * s, (place + val) * s, 2.0 * hh, 4.0 * hh, rgb)
+    };
+    horiz(20.0, -10.0 * ind.joint_angle_rad, [0.0, 1.0, 0.0]);
+    horiz(30.0, -0.8 * ind.angvel_radps, [1.0, 0.0, 0.0]);
+}
+
+/// PIL's fixed-point precision for 8-bit resampling.
+const PRECISION_BITS: u32 = 32 - 8 - 2;
+
+/// Horizontal Lanczos coefficients exactly as PIL's `precompute_coeffs` +
+/// `normalize_coeffs_8bpc` (support 3, scaled by the down-sampling factor).
+#[derive(Debug, Clone)]
+pub struct LanczosH {
+    in_w: usize,
+    out_w: usize,
+    ksize: usize,
+    bounds: Vec<(usize, usize)>,
+    kk: Vec<i32>,
+}
+
+impl LanczosH {
+    /// Coefficients for resizing a width `in_w` to `out_w`.
+    pub fn new(in_w: usize, out_w: usize) -> Self {
+        fn sinc(x: f64) -> f64 {
+            if x == 0.0 {
+                1.0
+            } else {
+                let x = x * std::f64::consts::PI;
+                x.sin() / x
+            }
+        }
+        fn lanczos(x: f64) -> f64 {
+            if (-3.0..3.0).contains(&x) {
+                sinc(x) * sinc(x / 3.0)
+            } else {
+                0.0
+            }
+        }
+        let scale = in_w as f64 / out_w as f64;
+        let filterscale = scale.max(1.0);
+        let support = 3.0 * filterscale;
+        let ksize = support.ceil() as usize * 2 + 1;
+        let mut bounds = Vec::with_capacity(out_w);
+        let mut kk = vec![0i32; out_w * ksize];
+        for xx in 0..out_w {
+            let center = (xx as f64 + 0.5) * scale;
+            let ss = 1.0 / filterscale;
+            let xmin = ((center - support + 0.5) as i64).max(0) as usize;
+            let xmax = ((center + support + 0.5) as i64).min(in_w as i64) as usize - xmin;
+            let mut k = vec![0.0f64; ksize];
+            let mut ww = 0.0;
+            for (x, kx) in k.iter_mut().enumerate().take(xmax) {
+                let w = lanczos((x as f64 + xmin as f64 - center + 0.5) * ss);
+                *kx = w;
+                ww += w;
+            }
+            for (x, kv) in k.iter().enumerate().take(xmax) {
+                let v = if ww != 0.0 { kv / ww } else { *kv };
+                let f = v * (1u32 << PRECISION_BITS) as f64;
+                kk[xx * ksize + x] = if v < 0.0 {
+                    (-0.5 + f) as i32
+                } else {
+                    (0.5 + f) as i32
+                };
+            }
+            bounds.push((xmin, xmax));
+        }
+        LanczosH {
+            in_w,
+            out_w,
+            ksize,
+            bounds,
+            kk,
+        }
+    }
+
+    /// Resizes the first `rows` rows of an rgb8 image of width `in_w` into `out` (width `out_w`).
+    pub fn apply(&self, src: &[u8], rows: usize, out: &mut [u8]) {
+        for y in 0..rows {
+            let row = &src[y * self.in_w * 3..(y + 1) * self.in_w * 3];
+            for xx in 0..self.out_w {
+                let (xmin, xmax) = self.bounds[xx];
+                let k = &self.kk[xx * self.ksize..xx * self.ksize + xmax];
+                let mut ss = [1i32 << (PRECISION_BITS - 1); 3];
+                for (x, &kv) in k.iter().enumerate() {
+                    let p = &row[(xmin + x) * 3..(xmin + x) * 3 + 3];
+                    for c in 0..3 {
+                        ss[c] += p[c] as i32 * kv;
+                    }
+                }
+                let o = (y * self.out_w + xx) * 3;
+                for c in 0..3 {
+                    out[o + c] = clip8(ss[c]);
+                }
+            }
+        }
+    }
+}
+
+fn clip8(v: i32) -> u8 {
+    if v >= (1 << PRECISION_BITS << 8) {
+        255
+    } else if v <= 0 {
+        0
+    } else {
+        (v >> PRECISION_BITS) as u8
+    }
+}
+
+/// The paper's Car Racing pre-processing (`utils.process_frame`): rows 0..84 of a 96×96 frame,
+/// width resized 96 → 84 with PIL's Lanczos, exact black → white. Returns an 84×84 frame.
+pub fn process_cr_frame(frame96: &Frame, lanczos: &LanczosH) -> Frame {
+    let mut out = Frame::new(84, 84);
+    lanczos.apply(&frame96.data, 84, &mut out.data);
+    for px in out.data.chunks_exact_mut(3) {
+        if px == [0, 0, 0] {
+            px.copy_from_slice(&[255, 255, 255]);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scanline_fills_pixel_centres_of_a_square() {
+        let mut c = ScanlineCanvas::new(8, 8);
+        c.fill_convex(&[[1.0, 1.0], [4.0, 1.0], [4.0, 3.0], [1.0, 3.0]], [9, 9, 9]);
+        let n = c.frame.data.chunks_exact(3).filter(|p| p[0] == 9).count();
+        assert_eq!(n, 3 * 2);
+        assert_eq!(c.frame.pixel(1, 1), [9, 9, 9]);
+        assert_eq!(c.frame.pixel(4, 1), [0, 0, 0]);
+    }
+
+    /// Expected bytes from Pillow 13 (`Image.resize((84, 2), Image.LANCZOS)` of the same rows).
+    const PIL_84: &[u8] = &[
+        100, 3, 0, 100, 45, 1, 100, 88, 6, 100, 130, 12, 100, 169, 21, 100, 227, 33, 100, 28, 48,
+        100, 34, 65, 100, 86, 85, 100, 128, 107, 100, 164, 132, 100, 234, 160, 100, 56, 192, 100,
+        25, 219, 100, 85, 7, 100, 125, 38, 100, 161, 81, 100, 236, 124, 100, 88, 167, 100, 17, 231,
+        100, 85, 42, 100, 123, 59, 100, 159, 119, 100, 233, 208, 100, 122, 116, 100, 10, 27, 100,
+        84, 127, 100, 120, 184, 100, 158, 9, 100, 226, 71, 100, 155, 182, 100, 7, 108, 100, 82, 37,
+        100, 118, 156, 100, 158, 231, 100, 218, 70, 100, 187, 182, 100, 9, 167, 100, 79, 68, 100,
+        115, 230, 99, 157, 108, 102, 209, 135, 198, 215, 9, 201, 16, 138, 200, 74, 141, 200, 114,
+        60, 200, 155, 240, 200, 200, 136, 200, 236, 179, 200, 31, 94, 200, 67, 136, 200, 112, 81,
+        200, 154, 84, 200, 193, 90, 200, 251, 43, 200, 52, 98, 200, 58, 31, 200, 110, 92, 200, 152,
+        55, 200, 188, 76, 200, 255, 100, 200, 80, 71, 200, 49, 144, 200, 109, 97, 200, 149, 175,
+        200, 185, 150, 200, 255, 229, 200, 112, 49, 200, 41, 161, 200, 109, 111, 200, 147, 23, 200,
+        183, 132, 200, 255, 124, 200, 146, 221, 200, 34, 59, 200, 108, 190, 200, 142, 158, 200,
+        202, 84, 200, 171, 236, 200, 0, 141, 200, 63, 26, 200, 99, 135, 200, 142, 167, 200, 184,
+        65, 0, 226, 10, 8, 0, 10, 17, 10, 10, 25, 0, 10, 32, 186, 10, 40, 79, 10, 48, 0, 10, 57, 0,
+        10, 65, 79, 10, 73, 186, 10, 81, 0, 10, 88, 10, 10, 96, 0, 10, 104, 223, 10, 113, 13, 10,
+        121, 3, 10, 129, 0, 10, 137, 154, 10, 144, 117, 10, 152, 0, 10, 160, 0, 10, 169, 43, 10,
+        177, 210, 10, 185, 0, 10, 193, 12, 10, 200, 0, 10, 208, 210, 10, 216, 43, 10, 225, 0, 10,
+        233, 0, 10, 234, 117, 10, 255, 154, 10, 93, 0, 10, 0, 3, 10, 21, 13, 10, 25, 223, 10, 33,
+        0, 10, 41, 10, 10, 49, 0, 10, 56, 186, 10, 64, 79, 10, 72, 0, 10, 81, 0, 10, 89, 79, 10,
+        97, 186, 10, 105, 0, 10, 112, 10, 10, 120, 0, 10, 128, 223, 10, 137, 13, 10, 145, 3, 10,
+        153, 0, 10, 161, 154, 10, 168, 117, 10, 176, 0, 10, 184, 0, 10, 193, 43, 10, 201, 210, 10,
+        209, 0, 10, 217, 12, 10, 224, 0, 10, 232, 210, 10, 238, 43, 10, 255, 0, 10, 198, 0, 10, 0,
+        117, 10, 22, 154, 10, 24, 0, 10, 32, 3, 10, 40, 13, 10, 49, 223, 10, 57, 0, 10, 65, 10, 10,
+        73, 0, 10, 80, 186, 10, 88, 79, 10, 96, 0, 10, 105, 0, 10, 113, 79, 10, 121, 186, 10, 129,
+        0, 10, 136, 10, 10, 145, 0, 10, 153, 226, 10,
+    ];
+
+    #[test]
+    fn lanczos_matches_pillow_exactly() {
+        let l = LanczosH::new(96, 84);
+        let mut src = vec![0u8; 2 * 96 * 3];
+        for i in 0..96usize {
+            let v = if i < 48 { 100 } else { 200 };
+            src[i * 3..i * 3 + 3].copy_from_slice(&[
+                v,
+                ((i * 37) % 256) as u8,
+                ((i * i) % 256) as u8,
+            ]);
+            let o = (96 + i) * 3;
+            src[o..o + 3].copy_from_slice(&[
+                ((i * 7) % 256) as u8,
+                if i % 5 == 0 { 255 } else { 0 },
+                10,
+            ]);
+        }
+        let mut out = vec![0u8; 2 * 84 * 3];
+        l.apply(&src, 2, &mut out);
+        assert_eq!(out.as_slice(), PIL_84);
+    }
+}
