@@ -1,1 +1,34 @@
-//! dropj-world-model (being built).
+//! dropj world model (issue 5): the VAE and MDN-RNN on burn (flex CPU backend by default,
+//! wgpu behind the `wgpu` feature), their losses, checkpoints, training, evaluation, sheets
+//! and plots, and the dream environment that drives the model like the simulator.
+//!
+//! Everything here is testable without the bus; the bus-facing service is in `service.rs`
+//! and the binary `dropj-world-model` only parses arguments and calls into this library.
+
+pub mod checkpoint;
+pub mod config;
+pub mod data;
+pub mod dataset_io;
+pub mod dream;
+pub mod eval;
+pub mod mdn;
+pub mod model;
+pub mod sheets;
+pub mod train;
+pub mod vae;
+
+pub use config::{ArchConfig, TrainConfig};
+pub use model::{StepMode, WorldModel, WorldModelState};
+
+use burn::prelude::Device;
+
+/// The compute device: the flex CPU backend, or a wgpu GPU when built with `--features wgpu`
+/// and `gpu` is true.
+pub fn device(gpu: bool) -> Device {
+    #[cfg(feature = "wgpu")]
+    if gpu {
+        return Device::wgpu(Default::default());
+    }
+    let _ = gpu;
+    Device::flex()
+}

@@ -1,0 +1,227 @@
+//! `cargo bench -p dropj-world-model --bench wm`: VAE and MDN-RNN training steps and one 15×15
+//! batched dream rollout on burn's flex CPU backend, side by side with PyTorch for the same
+//! architectures and thread count when torch is importable (the script in
+//! `../shared/bench/torch_baseline_bench.py` runs in the same bench run), printed as a
+//! markdown table with ratios. Without torch the PyTorch column shows the figures measured in
+//! `shared/bench/README.md`, labelled as such. Knobs: `WM_BENCH_REPS` (default 10),
+//! `DROPJ_TORCH_PYTHON` (interpreter with torch), `WM_BENCH_SKIP_TORCH=1`.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+use burn::grad_clipping::GradientClippingConfig;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use dropj_world_model::config::ArchConfig;
+use dropj_world_model::mdn::{LstmState, mdn_loss};
+use dropj_world_model::model::WorldModel;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time_ms(reps: usize, warmup: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..warmup {
+        f();
+    }
+    median(
+        (0..reps)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64() * 1e3
+            })
+            .collect(),
+    )
+}
+
+fn vae_step_ms(arch: &ArchConfig, reps: usize) -> f64 {
+    let ad = Device::flex().autodiff();
+    let mut m = WorldModel::new(arch, &ad).expect("model");
+    let mut opt = AdamConfig::new().init();
+    let s = arch.vae.input_size_px;
+    let x = Tensor::<4>::random([32, 3, s, s], Distribution::Default, &ad);
+    time_ms(reps, 2, || {
+        let out = m.vae.forward(x.clone());
+        let loss = m.vae.loss(&out, x.clone()).total;
+        let g = GradientsParams::from_grads(loss.backward(), &m.vae);
+        m.vae = opt.step(1e-4, m.vae.clone(), g);
+        let _ = m.vae.fc_mu.weight.val().into_data(); // sync
+    })
+}
+
+fn mdn_step_ms(arch: &ArchConfig, reps: usize) -> f64 {
+    let ad = Device::flex().autodiff();
+    let mut m = WorldModel::new(arch, &ad).expect("model");
+    let mut opt = AdamConfig::new()
+        .with_grad_clipping(Some(GradientClippingConfig::Value(1.0)))
+        .init();
+    let d = arch.mdn.z_dim;
+    let z = Tensor::<3>::random([32, 32, d], Distribution::Normal(0.0, 1.0), &ad);
+    let a = Tensor::<3>::random([32, 32, 3], Distribution::Default, &ad);
+    let y = Tensor::<3>::random([32, 32, d], Distribution::Normal(0.0, 1.0), &ad);
+    let mask = Tensor::<2>::ones([32, 32], &ad);
+    time_ms(reps, 2, || {
+        let (p, _) = m.mdn.forward_seq(
+            z.clone(),
+            a.clone(),
+            LstmState::zeros(32, arch.mdn.hidden, &ad),
+        );
+        let loss = mdn_loss(&p, y.clone(), mask.clone());
+        let g = GradientsParams::from_grads(loss.backward(), &m.mdn);
+        m.mdn = opt.step(1e-3, m.mdn.clone(), g);
+        let _ = m.mdn.head.weight.val().into_data();
+    })
+}
+
+fn rollout_ms(arch: &ArchConfig, reps: usize) -> f64 {
+    let dev = Device::flex();
+    let m = WorldModel::new(arch, &dev).expect("model");
+    let states = vec![m.initial_state(vec![0.1; arch.mdn.z_dim]); 15];
+    let actions: Vec<Vec<[f32; 3]>> = (0..15)
+        .map(|t| {
+            (0..15)
+                .map(|s| {
+                    [
+                        ((s as f32) / 7.0 - 1.0),
+                        0.2,
+                        if t > 10 { 0.2 } else { 0.0 },
+                    ]
+                })
+                .collect()
+        })
+        .collect();
+    time_ms(reps, 3, || {
+        let b = m.batch_from_states(&states, &dev).expect("batch");
+        let z = m.rollout_mean(b, &actions, 0.1).expect("rollout");
+        assert_eq!(z.len(), 15);
+    })
+}
+
+/// (key, figure on 2 threads from shared/bench/README.md)
+const README: &[(&str, f64)] = &[
+    ("vae84_train_b32", 119.8),
+    ("vae64_train_b32", 102.9),
+    ("mdn_train_b32_T32_fused", 21.4),
+    ("mpc_replan_batched", 7.2),
+];
+
+fn torch_figures(threads: usize) -> Option<serde_json::Value> {
+    if std::env::var("WM_BENCH_SKIP_TORCH").is_ok() {
+        return None;
+    }
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let script = root.join("../shared/bench/torch_baseline_bench.py");
+    let script = if script.exists() {
+        script
+    } else {
+        root.join("shared/bench/torch_baseline_bench.py")
+    };
+    let mut candidates: Vec<String> = std::env::var("DROPJ_TORCH_PYTHON").into_iter().collect();
+    candidates.push(root.join(".venv-torch/bin/python").display().to_string());
+    candidates.push("python3".into());
+    let python = candidates.into_iter().find(|p| {
+        Command::new(p)
+            .args(["-c", "import torch"])
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false)
+    })?;
+    let json = std::env::temp_dir().join(format!("wm-torch-{}.json", std::process::id()));
+    let status = Command::new(&python)
+        .arg(&script)
+        .args([
+            "--threads",
+            &threads.to_string(),
+            "--skip-long",
+            "--skip-anomaly",
+            "--reps",
+            "10",
+            "--max-wait",
+            "120",
+            "--json",
+        ])
+        .arg(&json)
+        .status()
+        .ok()?;
+    if !status.success() {
+        return None;
+    }
+    serde_json::from_str(&std::fs::read_to_string(&json).ok()?).ok()
+}
+
+fn main() {
+    let reps: usize = std::env::var("WM_BENCH_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10);
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(2);
+    let cr = ArchConfig::cr();
+    let v64 = ArchConfig::vae64();
+    let quick = ArchConfig::quick();
+    eprintln!("timing burn flex ({threads} threads, {reps} reps)…");
+    let rows: Vec<(&str, &str, f64)> = vec![
+        (
+            "VAE 84×84 CR (24-48-96-192-384) train step, batch 32",
+            "vae84_train_b32",
+            vae_step_ms(&cr, reps),
+        ),
+        (
+            "VAE 64×64 (32-64-128-256) train step, batch 32",
+            "vae64_train_b32",
+            vae_step_ms(&v64, reps),
+        ),
+        (
+            "VAE 84×84 quick (8-16-32-64-128) train step, batch 32",
+            "",
+            vae_step_ms(&quick, reps),
+        ),
+        (
+            "MDN-RNN CR (LSTM 256, 5 mix) train step, 32 × 32 steps",
+            "mdn_train_b32_T32_fused",
+            mdn_step_ms(&cr, reps),
+        ),
+        (
+            "MDN-RNN quick (LSTM 128) train step, 32 × 32 steps",
+            "",
+            mdn_step_ms(&quick, reps),
+        ),
+        (
+            "dream rollout, 15 sequences × 15 steps batched, τ = 0.1 mean (CR)",
+            "mpc_replan_batched",
+            rollout_ms(&cr, reps),
+        ),
+    ];
+    eprintln!("timing PyTorch…");
+    let torch = torch_figures(threads);
+    let source = if torch.is_some() {
+        "PyTorch, this run"
+    } else {
+        "PyTorch: not run (torch missing); README figures"
+    };
+    println!("| figure | burn flex ms | {source} ms | burn / PyTorch |");
+    println!("|---|---|---|---|");
+    for (name, key, ms) in rows {
+        let t = if key.is_empty() {
+            None
+        } else if let Some(j) = &torch {
+            j["results"][key]["median_ms"].as_f64()
+        } else {
+            README.iter().find(|(k, _)| *k == key).map(|(_, v)| *v)
+        };
+        let note = if key == "mpc_replan_batched" {
+            " (PyTorch figure includes reward scoring)"
+        } else {
+            ""
+        };
+        match t {
+            Some(t) => println!("| {name}{note} | {ms:.1} | {t:.1} | {:.2} |", ms / t),
+            None => println!("| {name} | {ms:.1} | — | — |"),
+        }
+    }
+}

@@ -1,0 +1,319 @@
+//! Versioned checkpoints: a directory with `world-model.safetensors` (weights, keys `vae.*`
+//! and `mdn.*`), `world-model.json` (format name and version, architecture, content hash,
+//! metrics, training progress) and, for resuming, the two Adam states in burnpack files.
+//!
+//! The content hash is the SHA-256 of the safetensors file; loading recomputes it and refuses
+//! a file that does not match its manifest. Loading into a requested architecture that differs
+//! from the checkpoint's is refused with a message naming the first differing field. Training
+//! itself lives in `train.rs`.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use burn::prelude::*;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::config::{ArchConfig, TrainConfig};
+use crate::model::WorldModel;
+
+/// Format name written into every manifest.
+pub const FORMAT: &str = "dropj-world-model";
+/// Current manifest version; older versions are refused (there are none yet).
+pub const FORMAT_VERSION: u32 = 1;
+/// Weights file name inside a checkpoint directory.
+pub const WEIGHTS_FILE: &str = "world-model.safetensors";
+/// Manifest file name inside a checkpoint directory.
+pub const MANIFEST_FILE: &str = "world-model.json";
+/// Adam state of the VAE (burnpack), for resuming.
+pub const VAE_OPTIM_FILE: &str = "optim-vae.bpk";
+/// Adam state of the MDN-RNN (burnpack), for resuming.
+pub const MDN_OPTIM_FILE: &str = "optim-mdn.bpk";
+
+/// Checkpoint errors.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// File system error.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The manifest is not valid JSON of the expected shape.
+    #[error("{path}: bad manifest: {why}")]
+    Manifest {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        why: String,
+    },
+    /// Another format or version.
+    #[error("{0}")]
+    Version(String),
+    /// The weights do not match the manifest's hash.
+    #[error("{path}: content hash {actual} does not match the manifest's {expected}")]
+    Hash {
+        /// The weights file.
+        path: PathBuf,
+        /// Hash in the manifest.
+        expected: String,
+        /// Hash of the file.
+        actual: String,
+    },
+    /// The checkpoint's architecture is not the requested one.
+    #[error("checkpoint {path} has another architecture ({preset}): {field}")]
+    Architecture {
+        /// The checkpoint directory.
+        path: PathBuf,
+        /// The checkpoint's preset name.
+        preset: String,
+        /// The first differing field.
+        field: String,
+    },
+    /// Reading or writing tensors failed.
+    #[error("{path}: {why}")]
+    Tensors {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        why: String,
+    },
+    /// The architecture in the manifest cannot be built.
+    #[error("invalid architecture in checkpoint: {0}")]
+    Model(String),
+}
+
+/// Training progress, so `train --resume` continues where it stopped.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrainProgress {
+    /// VAE optimiser steps done.
+    pub vae_steps: usize,
+    /// Whether the VAE stage finished (early stop or budget).
+    pub vae_done: bool,
+    /// Current VAE learning rate.
+    pub vae_lr: f64,
+    /// MDN-RNN optimiser steps done.
+    pub mdn_steps: usize,
+    /// Whether the MDN-RNN stage finished.
+    pub mdn_done: bool,
+    /// Current MDN-RNN learning rate.
+    pub mdn_lr: f64,
+    /// VAE validation curve: (step, mean squared error per pixel).
+    pub vae_val_curve: Vec<(usize, f64)>,
+    /// MDN-RNN validation curve: (step, next-latent mean squared error).
+    pub mdn_val_curve: Vec<(usize, f64)>,
+    /// Seconds spent training so far.
+    pub train_secs: f64,
+}
+
+/// The manifest (`world-model.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// [`FORMAT_VERSION`] at write time.
+    pub format_version: u32,
+    /// The architecture.
+    pub arch: ArchConfig,
+    /// The training hyper-parameters used.
+    pub train: TrainConfig,
+    /// SHA-256 of the weights file, lower-case hex.
+    pub content_hash: String,
+    /// Named metrics (e.g. `vae_val_mse`, `mdn_val_latent_mse`).
+    pub metrics: std::collections::BTreeMap<String, f64>,
+    /// Training progress.
+    pub progress: TrainProgress,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
+    move |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// SHA-256 of a file, hex.
+pub fn file_hash(path: &Path) -> Result<String, CheckpointError> {
+    let bytes = fs::read(path).map_err(io(path))?;
+    Ok(hex(&Sha256::digest(&bytes)))
+}
+
+fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+/// Writes weights and manifest into `dir` (created if needed); returns the content hash.
+/// The manifest's `content_hash` is overwritten with the hash of the written weights.
+pub fn save(
+    dir: &Path,
+    model: &WorldModel,
+    manifest: &Manifest,
+) -> Result<String, CheckpointError> {
+    fs::create_dir_all(dir).map_err(io(dir))?;
+    let weights = dir.join(WEIGHTS_FILE);
+    let tmp = dir.join(format!("{WEIGHTS_FILE}.tmp"));
+    let mut store = SafetensorsStore::from_file(&tmp)
+        .metadata("format", FORMAT)
+        .metadata("format_version", FORMAT_VERSION.to_string())
+        .metadata("preset", manifest.arch.name.clone());
+    model
+        .save_into(&mut store)
+        .map_err(|e| CheckpointError::Tensors {
+            path: tmp.clone(),
+            why: e.to_string(),
+        })?;
+    fs::rename(&tmp, &weights).map_err(io(&weights))?;
+    let hash = file_hash(&weights)?;
+    let mut m = manifest.clone();
+    m.content_hash = hash.clone();
+    m.format = FORMAT.into();
+    m.format_version = FORMAT_VERSION;
+    let text = serde_json::to_string_pretty(&m).map_err(|e| CheckpointError::Manifest {
+        path: dir.join(MANIFEST_FILE),
+        why: e.to_string(),
+    })?;
+    let mpath = dir.join(MANIFEST_FILE);
+    fs::write(&mpath, text).map_err(io(&mpath))?;
+    Ok(hash)
+}
+
+/// Reads and checks the manifest of the checkpoint in `dir`.
+pub fn read_manifest(dir: &Path) -> Result<Manifest, CheckpointError> {
+    let mpath = dir.join(MANIFEST_FILE);
+    let text = fs::read_to_string(&mpath).map_err(io(&mpath))?;
+    let value: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| CheckpointError::Manifest {
+            path: mpath.clone(),
+            why: e.to_string(),
+        })?;
+    let format = value.get("format").and_then(|v| v.as_str()).unwrap_or("");
+    let version = value.get("format_version").and_then(|v| v.as_u64());
+    if format != FORMAT {
+        return Err(CheckpointError::Version(format!(
+            "{}: format {format:?} is not {FORMAT:?}",
+            mpath.display()
+        )));
+    }
+    if version != Some(u64::from(FORMAT_VERSION)) {
+        return Err(CheckpointError::Version(format!(
+            "{}: format version {version:?} is not supported (this build reads {FORMAT_VERSION})",
+            mpath.display()
+        )));
+    }
+    serde_json::from_value(value).map_err(|e| CheckpointError::Manifest {
+        path: mpath,
+        why: e.to_string(),
+    })
+}
+
+/// Loads the checkpoint in `dir`; with `expect` set, refuses another architecture.
+pub fn load(
+    dir: &Path,
+    expect: Option<&ArchConfig>,
+    device: &Device,
+) -> Result<(WorldModel, Manifest), CheckpointError> {
+    let manifest = read_manifest(dir)?;
+    if let Some(want) = expect
+        && let Some(field) = manifest.arch.mismatch(want)
+    {
+        return Err(CheckpointError::Architecture {
+            path: dir.to_path_buf(),
+            preset: manifest.arch.name.clone(),
+            field,
+        });
+    }
+    let weights = dir.join(WEIGHTS_FILE);
+    let actual = file_hash(&weights)?;
+    if actual != manifest.content_hash {
+        return Err(CheckpointError::Hash {
+            path: weights,
+            expected: manifest.content_hash.clone(),
+            actual,
+        });
+    }
+    let mut model = WorldModel::new(&manifest.arch, device)
+        .map_err(|e| CheckpointError::Model(e.to_string()))?;
+    let mut store = SafetensorsStore::from_file(&weights);
+    let result = model
+        .load_from(&mut store)
+        .map_err(|e| CheckpointError::Tensors {
+            path: weights.clone(),
+            why: e.to_string(),
+        })?;
+    if !result.errors.is_empty() || !result.missing.is_empty() {
+        return Err(CheckpointError::Tensors {
+            path: weights,
+            why: format!(
+                "{} errors, {} missing tensors (first: {:?} {:?})",
+                result.errors.len(),
+                result.missing.len(),
+                result.errors.first(),
+                result.missing.first()
+            ),
+        });
+    }
+    Ok((model, manifest))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> ArchConfig {
+        let mut a = ArchConfig::quick();
+        a.mdn.hidden = 16;
+        a
+    }
+
+    fn manifest(arch: &ArchConfig) -> Manifest {
+        Manifest {
+            format: FORMAT.into(),
+            format_version: FORMAT_VERSION,
+            arch: arch.clone(),
+            train: TrainConfig::default(),
+            content_hash: String::new(),
+            metrics: Default::default(),
+            progress: TrainProgress::default(),
+        }
+    }
+
+    #[test]
+    fn save_load_round_trip_keeps_weights_and_refuses_changes() {
+        let device = Device::flex();
+        let dir = std::env::temp_dir().join(format!("wm-ckpt-{}", std::process::id()));
+        let arch = tiny();
+        let model = WorldModel::new(&arch, &device).expect("model");
+        let hash = save(&dir, &model, &manifest(&arch)).expect("save");
+        assert_eq!(hash.len(), 64);
+        let (loaded, m) = load(&dir, Some(&arch), &device).expect("load");
+        assert_eq!(m.content_hash, hash);
+        let w0 = model.mdn.head.weight.val().into_data();
+        let w1 = loaded.mdn.head.weight.val().into_data();
+        assert_eq!(w0, w1);
+
+        // another architecture is refused, naming the field
+        let mut other = arch.clone();
+        other.mdn.mixtures = 7;
+        let err = load(&dir, Some(&other), &device).expect_err("must refuse");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("mdn.mixtures: checkpoint 5, requested 7"),
+            "{msg}"
+        );
+
+        // tampered weights are refused
+        let wpath = dir.join(WEIGHTS_FILE);
+        let mut bytes = fs::read(&wpath).expect("read");
+        let last = bytes.len() - 1;
+        bytes[last] ^= 0xff;
+        fs::write(&wpath, bytes).expect("write");
+        assert!(matches!(
+            load(&dir, None, &device),
+            Err(CheckpointError::Hash { .. })
+        ));
+        let _ = fs::remove_dir_all(&dir);
+    }
+}

@@ -1,0 +1,414 @@
+//! Architecture and training configurations of the world model, as plain serde data.
+//!
+//! The presets are the paper's Car Racing network (`cr`, 84×84, channels 24-48-96-192-384,
+//! d = 32, LSTM 256, 5 mixtures), the paper's Obstacle Car Racing network (`ocr`, 128×128,
+//! 64-…-1024, d = 64, LSTM 1024, 7 mixtures), a small `quick` default that trains on two CPU
+//! cores in minutes, and the World-Models 64×64 VAE (`vae64`) used only by the benchmark.
+//! Building modules from a config lives in `vae.rs` / `mdn.rs`; this file holds no tensors.
+
+use serde::{Deserialize, Serialize};
+
+/// One convolution (encoder) or transposed convolution (decoder) layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ConvSpec {
+    /// Output channels.
+    pub out_channels: usize,
+    /// Square kernel size in pixels.
+    pub kernel: usize,
+    /// Stride in pixels.
+    pub stride: usize,
+    /// Zero padding in pixels on each side.
+    pub padding: usize,
+}
+
+const fn conv(out_channels: usize, kernel: usize, stride: usize, padding: usize) -> ConvSpec {
+    ConvSpec {
+        out_channels,
+        kernel,
+        stride,
+        padding,
+    }
+}
+
+/// The VAE: encoder convs (ReLU), two linear heads (μ, log σ²), a linear decoder input
+/// reshaped to `decoder_input_chw`, decoder transposed convs (ReLU, last one sigmoid).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VaeConfig {
+    /// Input frames are `input_size_px` × `input_size_px` RGB.
+    pub input_size_px: usize,
+    /// Latent dimension d.
+    pub z_dim: usize,
+    /// Encoder layers, 3 input channels.
+    pub encoder: Vec<ConvSpec>,
+    /// Shape the decoder's linear output is reshaped to: channels, height, width.
+    pub decoder_input_chw: [usize; 3],
+    /// Decoder layers; the last must output 3 channels of `input_size_px`².
+    pub decoder: Vec<ConvSpec>,
+    /// Free-bits floor per latent dimension: the KL term is `max(KL_i, kl_tolerance · d)`.
+    pub kl_tolerance: f32,
+}
+
+/// The MDN-RNN: one LSTM over `[z, a]` and a factorised Gaussian-mixture head over the next z.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MdnConfig {
+    /// Latent dimension (must equal the VAE's).
+    pub z_dim: usize,
+    /// Action dimension (steer, gas, brake).
+    pub action_dim: usize,
+    /// LSTM units m.
+    pub hidden: usize,
+    /// Gaussians per latent dimension.
+    pub mixtures: usize,
+}
+
+/// Both parts of the world model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArchConfig {
+    /// Preset name this came from (informational; mismatch checks use the fields).
+    pub name: String,
+    /// The VAE.
+    pub vae: VaeConfig,
+    /// The MDN-RNN.
+    pub mdn: MdnConfig,
+}
+
+/// Output spatial size of a convolution.
+pub fn conv_out(size: usize, c: &ConvSpec) -> Option<usize> {
+    (size + 2 * c.padding)
+        .checked_sub(c.kernel)
+        .map(|v| v / c.stride + 1)
+}
+
+/// Output spatial size of a transposed convolution.
+pub fn deconv_out(size: usize, c: &ConvSpec) -> Option<usize> {
+    ((size - 1) * c.stride + c.kernel).checked_sub(2 * c.padding)
+}
+
+impl VaeConfig {
+    /// Channels × height × width after the encoder convs, or an error naming the broken layer.
+    pub fn encoder_output_chw(&self) -> Result<[usize; 3], String> {
+        let mut s = self.input_size_px;
+        let mut ch = 3;
+        for (i, c) in self.encoder.iter().enumerate() {
+            s = conv_out(s, c)
+                .filter(|&v| v > 0)
+                .ok_or_else(|| format!("encoder layer {i} has no output for input {s} px"))?;
+            ch = c.out_channels;
+        }
+        Ok([ch, s, s])
+    }
+
+    /// Checks that the decoder maps `decoder_input_chw` to 3 × input² and the encoder is valid.
+    pub fn validate(&self) -> Result<(), String> {
+        self.encoder_output_chw()?;
+        if self.decoder_input_chw[1] != self.decoder_input_chw[2] {
+            return Err("decoder input must be square".into());
+        }
+        let mut s = self.decoder_input_chw[1];
+        let mut ch = self.decoder_input_chw[0];
+        for (i, c) in self.decoder.iter().enumerate() {
+            s = deconv_out(s, c)
+                .filter(|&v| v > 0)
+                .ok_or_else(|| format!("decoder layer {i} has no output"))?;
+            ch = c.out_channels;
+        }
+        if ch != 3 || s != self.input_size_px {
+            return Err(format!(
+                "decoder outputs {ch}×{s}×{s}, expected 3×{0}×{0}",
+                self.input_size_px
+            ));
+        }
+        Ok(())
+    }
+
+    /// Flattened encoder output length (input of the μ / log σ² heads).
+    pub fn flat_len(&self) -> Result<usize, String> {
+        let [c, h, w] = self.encoder_output_chw()?;
+        Ok(c * h * w)
+    }
+}
+
+impl ArchConfig {
+    /// A preset by name: `quick`, `cr`, `ocr`, `vae64`.
+    pub fn preset(name: &str) -> Option<ArchConfig> {
+        match name {
+            "quick" => Some(Self::quick()),
+            "cr" => Some(Self::cr()),
+            "ocr" => Some(Self::ocr()),
+            "vae64" => Some(Self::vae64()),
+            _ => None,
+        }
+    }
+
+    /// Names accepted by [`ArchConfig::preset`].
+    pub const PRESETS: [&'static str; 4] = ["quick", "cr", "ocr", "vae64"];
+
+    fn cr_like(name: &str, ch1: usize, hidden: usize) -> ArchConfig {
+        ArchConfig {
+            name: name.into(),
+            vae: VaeConfig {
+                input_size_px: 84,
+                z_dim: 32,
+                encoder: vec![
+                    conv(ch1, 4, 2, 0),
+                    conv(2 * ch1, 4, 2, 0),
+                    conv(4 * ch1, 4, 2, 0),
+                    conv(8 * ch1, 4, 1, 0),
+                    conv(16 * ch1, 4, 1, 0),
+                ],
+                decoder_input_chw: [16 * ch1, 2, 2],
+                decoder: vec![
+                    conv(8 * ch1, 4, 1, 0),
+                    conv(4 * ch1, 4, 1, 0),
+                    conv(2 * ch1, 5, 2, 0),
+                    conv(ch1, 5, 2, 0),
+                    conv(3, 4, 2, 0),
+                ],
+                kl_tolerance: 0.5,
+            },
+            mdn: MdnConfig {
+                z_dim: 32,
+                action_dim: 3,
+                hidden,
+                mixtures: 5,
+            },
+        }
+    }
+
+    /// The paper's Car Racing world model (VAE 3.34 M parameters, LSTM 256, 5 mixtures).
+    pub fn cr() -> ArchConfig {
+        Self::cr_like("cr", 24, 256)
+    }
+
+    /// The CPU default: the CR topology at a third of the channels (8-16-32-64-128), LSTM 128.
+    pub fn quick() -> ArchConfig {
+        Self::cr_like("quick", 8, 128)
+    }
+
+    /// The paper's Obstacle Car Racing world model (128×128, d = 64, LSTM 1024, 7 mixtures).
+    pub fn ocr() -> ArchConfig {
+        ArchConfig {
+            name: "ocr".into(),
+            vae: VaeConfig {
+                input_size_px: 128,
+                z_dim: 64,
+                encoder: vec![
+                    conv(64, 4, 2, 1),
+                    conv(128, 4, 2, 1),
+                    conv(256, 4, 2, 1),
+                    conv(512, 4, 2, 1),
+                    conv(1024, 4, 2, 1),
+                ],
+                decoder_input_chw: [1024, 4, 4],
+                decoder: vec![
+                    conv(512, 4, 2, 1),
+                    conv(256, 4, 2, 1),
+                    conv(128, 4, 2, 1),
+                    conv(64, 4, 2, 1),
+                    conv(3, 4, 2, 1),
+                ],
+                kl_tolerance: 2.0,
+            },
+            mdn: MdnConfig {
+                z_dim: 64,
+                action_dim: 3,
+                hidden: 1024,
+                mixtures: 7,
+            },
+        }
+    }
+
+    /// World-Models 64×64 VAE (32-64-128-256, stride 2), for the side-by-side benchmark.
+    pub fn vae64() -> ArchConfig {
+        ArchConfig {
+            name: "vae64".into(),
+            vae: VaeConfig {
+                input_size_px: 64,
+                z_dim: 32,
+                encoder: vec![
+                    conv(32, 4, 2, 0),
+                    conv(64, 4, 2, 0),
+                    conv(128, 4, 2, 0),
+                    conv(256, 4, 2, 0),
+                ],
+                decoder_input_chw: [1024, 1, 1],
+                decoder: vec![
+                    conv(128, 5, 2, 0),
+                    conv(64, 5, 2, 0),
+                    conv(32, 6, 2, 0),
+                    conv(3, 6, 2, 0),
+                ],
+                kl_tolerance: 0.5,
+            },
+            mdn: MdnConfig {
+                z_dim: 32,
+                action_dim: 3,
+                hidden: 256,
+                mixtures: 5,
+            },
+        }
+    }
+
+    /// Checks internal consistency (VAE shapes, matching latent sizes).
+    pub fn validate(&self) -> Result<(), String> {
+        self.vae.validate()?;
+        if self.vae.z_dim != self.mdn.z_dim {
+            return Err(format!(
+                "VAE z_dim {} differs from MDN-RNN z_dim {}",
+                self.vae.z_dim, self.mdn.z_dim
+            ));
+        }
+        if self.mdn.mixtures == 0 || self.mdn.hidden == 0 {
+            return Err("MDN-RNN needs at least one mixture and one unit".into());
+        }
+        Ok(())
+    }
+
+    /// Every field where `self` (a checkpoint) and `other` (requested) differ, as
+    /// `"field: checkpoint X, requested Y"` joined by `"; "`; `None` when the architectures
+    /// are the same (the preset name alone does not count).
+    pub fn mismatch(&self, other: &ArchConfig) -> Option<String> {
+        let a = serde_json::to_value(self).ok()?;
+        let b = serde_json::to_value(other).ok()?;
+        let mut out = Vec::new();
+        differences("", &a, &b, &mut out);
+        (!out.is_empty()).then(|| out.join("; "))
+    }
+}
+
+fn differences(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Object(ma), Value::Object(mb)) => {
+            for (k, va) in ma {
+                if k == "name" && path.is_empty() {
+                    continue;
+                }
+                let p = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                match mb.get(k) {
+                    Some(vb) => differences(&p, va, vb, out),
+                    None => out.push(format!("{p}: checkpoint {va}, requested (missing)")),
+                }
+            }
+        }
+        (Value::Array(xa), Value::Array(xb)) if xa.len() == xb.len() => {
+            for (i, (va, vb)) in xa.iter().zip(xb).enumerate() {
+                differences(&format!("{path}[{i}]"), va, vb, out);
+            }
+        }
+        _ if a == b => {}
+        _ => out.push(format!("{path}: checkpoint {a}, requested {b}")),
+    }
+}
+
+/// Training hyper-parameters (defaults are the CPU-friendly `quick` schedule).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainConfig {
+    /// VAE mini-batch size (paper: 32).
+    pub vae_batch: usize,
+    /// VAE initial learning rate (paper: 1e-4, lowered on plateaus to 1e-5).
+    pub vae_lr: f64,
+    /// VAE lowest learning rate; a plateau at this rate stops training.
+    pub vae_lr_min: f64,
+    /// VAE optimiser steps between validations.
+    pub vae_eval_every: usize,
+    /// Upper bound on VAE steps.
+    pub vae_max_steps: usize,
+    /// Wall-clock budget for the VAE stage in seconds.
+    pub vae_max_secs: f64,
+    /// MDN-RNN mini-batch size in sequences (paper: 32).
+    pub mdn_batch: usize,
+    /// MDN-RNN training sequence length in transitions (the original: whole episodes, 999).
+    pub mdn_seq_len: usize,
+    /// MDN-RNN initial learning rate (paper: 1e-3, lowered on plateaus to 1e-4).
+    pub mdn_lr: f64,
+    /// MDN-RNN lowest learning rate.
+    pub mdn_lr_min: f64,
+    /// MDN-RNN steps between validations.
+    pub mdn_eval_every: usize,
+    /// Upper bound on MDN-RNN steps.
+    pub mdn_max_steps: usize,
+    /// Wall-clock budget for the MDN-RNN stage in seconds.
+    pub mdn_max_secs: f64,
+    /// Gradient value clip of the MDN-RNN (paper: 1.0).
+    pub mdn_clip_value: f32,
+    /// Validations without improvement before the learning rate is divided by 10.
+    pub patience: usize,
+    /// Fraction of episodes held out for validation.
+    pub val_fraction: f64,
+    /// Maximum number of validation frames for the VAE validation MSE.
+    pub vae_val_frames: usize,
+    /// Seed of shuffling, splits and sampling.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            vae_batch: 32,
+            vae_lr: 1e-3,
+            vae_lr_min: 1e-5,
+            vae_eval_every: 200,
+            vae_max_steps: 20_000,
+            vae_max_secs: 330.0,
+            mdn_batch: 32,
+            mdn_seq_len: 32,
+            mdn_lr: 1e-3,
+            mdn_lr_min: 1e-4,
+            mdn_eval_every: 200,
+            mdn_max_steps: 20_000,
+            mdn_max_secs: 150.0,
+            mdn_clip_value: 1.0,
+            patience: 3,
+            val_fraction: 0.1,
+            vae_val_frames: 512,
+            seed: 0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_consistent_and_match_the_paper_shapes() {
+        for name in ArchConfig::PRESETS {
+            let a = ArchConfig::preset(name).expect("preset");
+            a.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+        assert_eq!(ArchConfig::cr().vae.encoder_output_chw(), Ok([384, 2, 2]));
+        assert_eq!(ArchConfig::ocr().vae.encoder_output_chw(), Ok([1024, 4, 4]));
+        assert_eq!(
+            ArchConfig::vae64().vae.encoder_output_chw(),
+            Ok([256, 2, 2])
+        );
+        assert_eq!(ArchConfig::cr().vae.flat_len(), Ok(1536));
+    }
+
+    #[test]
+    fn mismatch_names_the_first_differing_field() {
+        let a = ArchConfig::cr();
+        assert_eq!(a.mismatch(&ArchConfig::cr()), None);
+        let m = a.mismatch(&ArchConfig::quick()).expect("differs");
+        assert!(
+            m.contains("vae.encoder[0].out_channels: checkpoint 24, requested 8"),
+            "{m}"
+        );
+        assert!(
+            m.contains("mdn.hidden: checkpoint 256, requested 128"),
+            "{m}"
+        );
+        let mut b = ArchConfig::cr();
+        b.mdn.hidden = 512;
+        assert_eq!(
+            a.mismatch(&b).as_deref(),
+            Some("mdn.hidden: checkpoint 256, requested 512")
+        );
+    }
+}

@@ -1,0 +1,319 @@
+//! Held-out evaluation: the MDN-RNN's next-latent error against the copy-last-latent baseline,
+//! and 15-step open-loop decoded frames against holding the first frame.
+//!
+//! Both run the LSTM as deployment does (§3.3 of the reference): teacher-forced on the real
+//! μ and the executed actions, with (c, h) reset to zero every 50 steps, predicting with the
+//! deterministic τ = 0.1 mixture mean. Printing is the binary's job; training calls these too.
+
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::data::{PreparedEpisode, frames_to_tensor};
+use crate::mdn::{LstmState, mixture_mean};
+use crate::model::{ModelError, WorldModel, read_vec, read_vec_n};
+
+/// Planning temperature of the deterministic mixture mean.
+pub const PLAN_TEMPERATURE: f32 = 0.1;
+
+/// One episode in latent space.
+#[derive(Debug, Clone)]
+pub struct LatentEpisode {
+    /// Latent size d.
+    pub z_dim: usize,
+    /// Posterior means, `[frames, d]` row-major.
+    pub mu: Vec<f32>,
+    /// Posterior log-variances, `[frames, d]` row-major.
+    pub log_var: Vec<f32>,
+    /// Actions, `frames − 1` of them.
+    pub actions: Vec<[f32; 3]>,
+}
+
+impl LatentEpisode {
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.mu.len() / self.z_dim.max(1)
+    }
+
+    /// True when there are no frames.
+    pub fn is_empty(&self) -> bool {
+        self.mu.is_empty()
+    }
+}
+
+/// Encodes every frame of every episode to (μ, log σ²) with an inference copy of the model.
+pub fn encode_episodes(
+    model: &WorldModel,
+    eps: &[PreparedEpisode],
+    size: usize,
+    device: &Device,
+) -> Result<Vec<LatentEpisode>, ModelError> {
+    eps.iter()
+        .map(|e| {
+            let mut mu = Vec::new();
+            let mut lv = Vec::new();
+            for chunk in e.frames.chunks(128) {
+                let refs: Vec<&[u8]> = chunk.iter().map(|f| f.as_slice()).collect();
+                let (m, l) = model.vae.encode(frames_to_tensor(&refs, size, device));
+                mu.extend(read_vec(m)?);
+                lv.extend(read_vec(l)?);
+            }
+            Ok(LatentEpisode {
+                z_dim: model.z_dim(),
+                mu,
+                log_var: lv,
+                actions: e.actions.clone(),
+            })
+        })
+        .collect()
+}
+
+/// Next-latent errors (mean squared error per latent dimension).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LatentError {
+    /// Error of the MDN-RNN's τ = 0.1 prediction of μ_{t+1}.
+    pub model_mse: f64,
+    /// Error of predicting μ_{t+1} = μ_t.
+    pub copy_last_mse: f64,
+    /// Transitions scored.
+    pub transitions: usize,
+}
+
+impl LatentError {
+    /// How much lower the model's error is than the baseline's, in percent.
+    pub fn improvement_pct(&self) -> f64 {
+        100.0 * (1.0 - self.model_mse / self.copy_last_mse.max(1e-12))
+    }
+}
+
+/// Teacher-forced next-latent error over all transitions of `eps`, state reset every `reset`
+/// steps. Episodes are processed as one batch of `reset`-step chunks.
+pub fn latent_error(
+    model: &WorldModel,
+    eps: &[LatentEpisode],
+    reset: usize,
+    device: &Device,
+) -> Result<LatentError, ModelError> {
+    let d = model.z_dim();
+    // chunks (episode, start, length)
+    let mut chunks = Vec::new();
+    for (i, e) in eps.iter().enumerate() {
+        let n = e.actions.len();
+        let mut s = 0;
+        while s < n {
+            chunks.push((i, s, reset.min(n - s)));
+            s += reset;
+        }
+    }
+    let (mut sm, mut sc, mut count) = (0f64, 0f64, 0usize);
+    for group in chunks.chunks(256) {
+        let b = group.len();
+        let mut z = vec![0f32; b * reset * d];
+        let mut a = vec![0f32; b * reset * 3];
+        for (r, &(i, s, l)) in group.iter().enumerate() {
+            let e = &eps[i];
+            for t in 0..l {
+                let base = (r * reset + t) * d;
+                z[base..base + d].copy_from_slice(&e.mu[(s + t) * d..(s + t + 1) * d]);
+                a[(r * reset + t) * 3..(r * reset + t) * 3 + 3].copy_from_slice(&e.actions[s + t]);
+            }
+        }
+        let zt = Tensor::from_data(TensorData::new(z, [b, reset, d]), device);
+        let at = Tensor::from_data(TensorData::new(a, [b, reset, 3]), device);
+        let (p, _) = model
+            .mdn
+            .forward_seq(zt, at, LstmState::zeros(b, model.hidden(), device));
+        let pred = read_vec_n(mixture_mean::<4, 3>(&p, PLAN_TEMPERATURE))?;
+        for (r, &(i, s, l)) in group.iter().enumerate() {
+            let e = &eps[i];
+            for t in 0..l {
+                for j in 0..d {
+                    let target = e.mu[(s + t + 1) * d + j] as f64;
+                    let prev = e.mu[(s + t) * d + j] as f64;
+                    let y = pred[(r * reset + t) * d + j] as f64;
+                    sm += (y - target).powi(2);
+                    sc += (prev - target).powi(2);
+                }
+                count += 1;
+            }
+        }
+    }
+    let n = (count * d).max(1) as f64;
+    Ok(LatentError {
+        model_mse: sm / n,
+        copy_last_mse: sc / n,
+        transitions: count,
+    })
+}
+
+/// Open-loop frame errors (mean squared error per pixel value in [0, 1]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OpenLoopError {
+    /// Error of the decoded dream frames against the real frames.
+    pub dream_mse: f64,
+    /// Error of holding the first real frame.
+    pub hold_first_mse: f64,
+    /// Rollouts scored.
+    pub rollouts: usize,
+    /// Steps per rollout.
+    pub horizon: usize,
+}
+
+/// Where open-loop rollouts start: after `warmup` teacher-forced steps from every LSTM reset
+/// (steps 50k + warmup), while `horizon` more frames exist; at most `max` in total.
+pub fn rollout_starts(
+    eps: &[LatentEpisode],
+    warmup: usize,
+    horizon: usize,
+    max: usize,
+) -> Vec<(usize, usize)> {
+    let mut v = Vec::new();
+    for (i, e) in eps.iter().enumerate() {
+        let mut s = warmup;
+        while s + horizon < e.len() {
+            v.push((i, s));
+            s += 50;
+        }
+    }
+    if v.len() > max {
+        let stride = v.len().div_ceil(max);
+        v = v.into_iter().step_by(stride).collect();
+    }
+    v
+}
+
+/// Decoded dream frames, rgb8, indexed `[rollout][step]`.
+pub type DreamFrames = Vec<Vec<Vec<u8>>>;
+
+/// Open-loop dream rollouts: returns predicted frames per rollout and step as rgb8, plus the
+/// error figures. `starts` come from [`rollout_starts`].
+pub fn open_loop(
+    model: &WorldModel,
+    eps: &[PreparedEpisode],
+    lat: &[LatentEpisode],
+    starts: &[(usize, usize)],
+    warmup: usize,
+    horizon: usize,
+    device: &Device,
+) -> Result<(OpenLoopError, DreamFrames), ModelError> {
+    let d = model.z_dim();
+    let size = model.vae.size_px;
+    let b = starts.len();
+    if b == 0 {
+        return Ok((
+            OpenLoopError {
+                dream_mse: 0.0,
+                hold_first_mse: 0.0,
+                rollouts: 0,
+                horizon,
+            },
+            Vec::new(),
+        ));
+    }
+    // warm-up: teacher-forced from s − warmup (a reset point) to s
+    let mut state = LstmState::zeros(b, model.hidden(), device);
+    if warmup > 0 {
+        let mut z = vec![0f32; b * warmup * d];
+        let mut a = vec![0f32; b * warmup * 3];
+        for (r, &(i, s)) in starts.iter().enumerate() {
+            for t in 0..warmup {
+                let k = s - warmup + t;
+                z[(r * warmup + t) * d..(r * warmup + t + 1) * d]
+                    .copy_from_slice(&lat[i].mu[k * d..(k + 1) * d]);
+                a[(r * warmup + t) * 3..(r * warmup + t) * 3 + 3]
+                    .copy_from_slice(&lat[i].actions[k]);
+            }
+        }
+        let (_, st) = model.mdn.forward_seq(
+            Tensor::from_data(TensorData::new(z, [b, warmup, d]), device),
+            Tensor::from_data(TensorData::new(a, [b, warmup, 3]), device),
+            state,
+        );
+        state = st;
+    }
+    let mut z0 = Vec::with_capacity(b * d);
+    for &(i, s) in starts {
+        z0.extend_from_slice(&lat[i].mu[s * d..(s + 1) * d]);
+    }
+    let mut z = Tensor::<2>::from_data(TensorData::new(z0, [b, d]), device);
+    let mut latents = Vec::with_capacity(horizon);
+    for j in 0..horizon {
+        let a: Vec<f32> = starts
+            .iter()
+            .flat_map(|&(i, s)| lat[i].actions[s + j])
+            .collect();
+        let at = Tensor::from_data(TensorData::new(a, [b, 3]), device);
+        let (p, st) = model.mdn.step(z, at, state);
+        state = st;
+        z = mixture_mean::<3, 2>(&p, PLAN_TEMPERATURE);
+        latents.push(z.clone());
+    }
+    // decode [horizon · b] latents in one go
+    let all: Tensor<2> = Tensor::cat(latents, 0);
+    let frames = crate::data::tensor_to_frames(model.decode(all))?;
+    let (mut sd, mut sh) = (0f64, 0f64);
+    let mut per_rollout: Vec<Vec<Vec<u8>>> = vec![Vec::with_capacity(horizon); b];
+    for j in 0..horizon {
+        for (r, &(i, s)) in starts.iter().enumerate() {
+            let pred = &frames[j * b + r];
+            let real = &eps[i].frames[s + j + 1];
+            let first = &eps[i].frames[s];
+            for ((&p, &q), &f) in pred.iter().zip(real).zip(first) {
+                let (p, q, f) = (p as f64 / 255.0, q as f64 / 255.0, f as f64 / 255.0);
+                sd += (p - q).powi(2);
+                sh += (f - q).powi(2);
+            }
+            per_rollout[r].push(pred.clone());
+        }
+    }
+    let n = (b * horizon * size * size * 3) as f64;
+    Ok((
+        OpenLoopError {
+            dream_mse: sd / n,
+            hold_first_mse: sh / n,
+            rollouts: b,
+            horizon,
+        },
+        per_rollout,
+    ))
+}
+
+/// Both held-out figures.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// Next-latent error vs copy-last.
+    pub latent: LatentError,
+    /// 15-step open-loop frame error vs hold-first.
+    pub open_loop: OpenLoopError,
+    /// VAE μ-reconstruction MSE per pixel value.
+    pub vae_recon_mse: f64,
+}
+
+/// Runs the whole evaluation on held-out episodes.
+pub fn evaluate(
+    model: &WorldModel,
+    eps: &[PreparedEpisode],
+    size: usize,
+    device: &Device,
+) -> Result<EvalReport, ModelError> {
+    let lat = encode_episodes(model, eps, size, device)?;
+    let latent = latent_error(model, &lat, 50, device)?;
+    let starts = rollout_starts(&lat, 10, 15, 64);
+    let (open_loop, _) = open_loop(model, eps, &lat, &starts, 10, 15, device)?;
+    let mut se = 0f64;
+    let mut n = 0usize;
+    for e in eps {
+        for chunk in e.frames.iter().step_by(5).collect::<Vec<_>>().chunks(64) {
+            let refs: Vec<&[u8]> = chunk.iter().map(|f| f.as_slice()).collect();
+            let x = frames_to_tensor(&refs, size, device);
+            let (mu, _) = model.vae.encode(x.clone());
+            let r = model.vae.decode(mu);
+            se += f64::from((r - x).square().sum().into_scalar::<f32>());
+            n += refs.len() * 3 * size * size;
+        }
+    }
+    Ok(EvalReport {
+        latent,
+        open_loop,
+        vae_recon_mse: se / n.max(1) as f64,
+    })
+}

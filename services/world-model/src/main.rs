@@ -1,0 +1,243 @@
+//! `dropj-world-model` (launched as `dropj wm …`): train, evaluate and draw sheets of the
+//! world model from the command line. Argument parsing and printing only; the work is done
+//! by the library. The bus service is not in this binary yet.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::{Args, Parser, Subcommand};
+use dropj_world_model::checkpoint;
+use dropj_world_model::config::{ArchConfig, TrainConfig};
+use dropj_world_model::data::{EpisodeData, synthetic_episodes};
+use dropj_world_model::eval::evaluate;
+use dropj_world_model::train::{TrainOptions, split_data, train};
+
+/// The dropj world model (VAE + MDN-RNN): train, evaluate, draw sheets.
+#[derive(Parser, Debug)]
+#[command(name = "dropj-world-model", version)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Train a world model from recordings (or synthetic data) into a checkpoint directory.
+    Train(TrainArgs),
+    /// Print the held-out figures: next-latent error vs copy-last, 15-step open-loop frames vs
+    /// holding the first frame.
+    Eval(EvalArgs),
+    /// Write the reconstruction and dream sheets of a checkpoint on held-out episodes.
+    Sheets(EvalArgs),
+    /// Print a checkpoint's manifest (architecture, hash, metrics).
+    Info {
+        /// Checkpoint directory.
+        checkpoint: PathBuf,
+    },
+}
+
+#[derive(Args, Debug, Clone)]
+struct DataArgs {
+    /// MCAP recordings: files or directories of *.mcap (needs the dataset crate; see README).
+    #[arg(long = "data", num_args = 1..)]
+    data: Vec<PathBuf>,
+    /// Instead of recordings, generate this many synthetic action-driven episodes.
+    #[arg(long)]
+    synthetic: Option<usize>,
+    /// Steps per synthetic episode.
+    #[arg(long, default_value_t = 300)]
+    synthetic_steps: usize,
+    /// Seed of the synthetic data.
+    #[arg(long, default_value_t = 0)]
+    synthetic_seed: u64,
+}
+
+#[derive(Args, Debug)]
+struct TrainArgs {
+    #[command(flatten)]
+    data: DataArgs,
+    /// Architecture preset: quick (CPU default), cr (paper CR), ocr (paper OCR), vae64.
+    #[arg(long, default_value = "quick")]
+    config: String,
+    /// TOML file overriding training hyper-parameters (keys of TrainConfig).
+    #[arg(long)]
+    train_config: Option<PathBuf>,
+    /// Checkpoint directory (weights, manifest, curves, sheets).
+    #[arg(long, default_value = "runs/wm-quick")]
+    out: PathBuf,
+    /// Continue from the checkpoint in --out (refused if its architecture differs).
+    #[arg(long)]
+    resume: bool,
+    /// Total wall-clock budget in minutes, split 70/30 between the VAE and the MDN-RNN.
+    #[arg(long)]
+    minutes: Option<f64>,
+    /// Hide progress bars.
+    #[arg(long)]
+    quiet: bool,
+    /// Use the wgpu GPU backend (build with --features wgpu).
+    #[arg(long)]
+    gpu: bool,
+}
+
+#[derive(Args, Debug)]
+struct EvalArgs {
+    /// Checkpoint directory.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[command(flatten)]
+    data: DataArgs,
+    /// Use only the held-out split of the data (same fraction and seed as training).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    held_out: bool,
+    /// Where sheets go (default: the checkpoint directory).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Use the wgpu GPU backend (build with --features wgpu).
+    #[arg(long)]
+    gpu: bool,
+}
+
+fn load_data(args: &DataArgs, size: usize) -> anyhow::Result<Vec<EpisodeData>> {
+    if let Some(n) = args.synthetic {
+        return Ok(synthetic_episodes(
+            n,
+            args.synthetic_steps,
+            size,
+            args.synthetic_seed,
+        ));
+    }
+    if args.data.is_empty() {
+        bail!("give --data <recordings…> or --synthetic <episodes>");
+    }
+    dropj_world_model::dataset_io::load_recordings(&args.data)
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Train(a) => run_train(a),
+        Cmd::Eval(a) => run_eval(a, false),
+        Cmd::Sheets(a) => run_eval(a, true),
+        Cmd::Info { checkpoint } => {
+            let m = checkpoint::read_manifest(&checkpoint)?;
+            println!("{}", serde_json::to_string_pretty(&m)?);
+            Ok(())
+        }
+    }
+}
+
+fn run_train(a: TrainArgs) -> anyhow::Result<()> {
+    let arch = ArchConfig::preset(&a.config).with_context(|| {
+        format!(
+            "unknown --config {:?}; presets: {}",
+            a.config,
+            ArchConfig::PRESETS.join(", ")
+        )
+    })?;
+    let mut cfg = match &a.train_config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
+            toml::from_str::<TrainConfig>(&text).with_context(|| p.display().to_string())?
+        }
+        None => TrainConfig::default(),
+    };
+    if let Some(m) = a.minutes {
+        cfg.vae_max_secs = m * 60.0 * 0.7;
+        cfg.mdn_max_secs = m * 60.0 * 0.3;
+    }
+    let t0 = std::time::Instant::now();
+    let episodes = load_data(&a.data, arch.vae.input_size_px)?;
+    let frames: usize = episodes.iter().map(|e| e.frames.len()).sum();
+    println!(
+        "data: {} episodes, {frames} frames, loaded in {:.1}s",
+        episodes.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    let device = dropj_world_model::device(a.gpu);
+    let opts = TrainOptions {
+        arch,
+        train: cfg,
+        out_dir: a.out.clone(),
+        resume: a.resume,
+        progress: !a.quiet,
+    };
+    let out = train(&episodes, &opts, &device)?;
+    let m = &out.manifest;
+    println!(
+        "checkpoint: {} (sha256 {})",
+        a.out.display(),
+        m.content_hash
+    );
+    println!(
+        "trained {} VAE steps and {} MDN-RNN steps in {:.1}s (this run; {:.1}s in all)",
+        m.progress.vae_steps, m.progress.mdn_steps, out.secs, m.progress.train_secs
+    );
+    for (k, v) in &m.metrics {
+        println!("  {k}: {v:.6}");
+    }
+    println!("curves and sheets written next to the checkpoint");
+    Ok(())
+}
+
+fn run_eval(a: EvalArgs, sheets: bool) -> anyhow::Result<()> {
+    let device = dropj_world_model::device(a.gpu);
+    let (model, manifest) = checkpoint::load(&a.checkpoint, None, &device)?;
+    let size = manifest.arch.vae.input_size_px;
+    let episodes = load_data(&a.data, size)?;
+    let split = split_data(
+        &episodes,
+        size,
+        manifest.train.val_fraction,
+        manifest.train.seed,
+    )?;
+    let eps = if a.held_out {
+        split.val
+    } else {
+        let mut all = split.train;
+        all.extend(split.val);
+        all
+    };
+    if sheets {
+        let out = a.out.unwrap_or_else(|| a.checkpoint.clone());
+        std::fs::create_dir_all(&out)?;
+        let lat = dropj_world_model::eval::encode_episodes(&model, &eps, size, &device)?;
+        dropj_world_model::sheets::write_sheets(&out, &model, &eps, &lat, size, &device)
+            .map_err(anyhow::Error::msg)?;
+        println!(
+            "wrote {} and {}",
+            out.join("sheet-reconstruction.png").display(),
+            out.join("sheet-dream.png").display()
+        );
+        return Ok(());
+    }
+    let r = evaluate(&model, &eps, size, &device)?;
+    println!("held-out episodes: {}", eps.len());
+    println!(
+        "next-latent MSE: MDN-RNN {:.5} vs copy-last {:.5} ({:.1} % lower; target ≥ 30 %) over {} transitions",
+        r.latent.model_mse,
+        r.latent.copy_last_mse,
+        r.latent.improvement_pct(),
+        r.latent.transitions
+    );
+    println!(
+        "{}-step open-loop frame MSE: dream {:.5} vs hold-first-frame {:.5} ({}) over {} rollouts",
+        r.open_loop.horizon,
+        r.open_loop.dream_mse,
+        r.open_loop.hold_first_mse,
+        if r.open_loop.dream_mse < r.open_loop.hold_first_mse {
+            "dream closer"
+        } else {
+            "dream NOT closer"
+        },
+        r.open_loop.rollouts
+    );
+    println!("VAE reconstruction MSE: {:.5}", r.vae_recon_mse);
+    Ok(())
+}
