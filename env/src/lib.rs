@@ -146,7 +146,9 @@ where
         for a in &actions {
             let step = env.step(a)?;
             if step.terminated() && step.truncated() {
-                return Err(EnvError::Setup("a step is both terminated and truncated".into()));
+                return Err(EnvError::Setup(
+                    "a step is both terminated and truncated".into(),
+                ));
             }
             rewards.push(step.reward);
             let done = step.done();
@@ -169,7 +171,11 @@ where
         (Err(e), _) | (_, Err(e)) => problems.push(format!("rollout failed: {e}")),
     }
     if env.reset(Some(seed)).is_ok() {
-        let nan = CarAction { steer: f32::NAN, gas: 0.0, brake: 0.0 };
+        let nan = CarAction {
+            steer: f32::NAN,
+            gas: 0.0,
+            brake: 0.0,
+        };
         if env.step(&nan).is_ok() {
             problems.push("a NaN action was accepted; it must be rejected".to_string());
         }
@@ -183,13 +189,33 @@ mod tests {
 
     #[test]
     fn nan_and_out_of_range_actions_are_rejected() {
-        let ok = CarAction { steer: -1.0, gas: 1.0, brake: 0.8 };
+        let ok = CarAction {
+            steer: -1.0,
+            gas: 1.0,
+            brake: 0.8,
+        };
         assert!(validate_action(&ok).is_ok());
         for bad in [
-            CarAction { steer: f32::NAN, gas: 0.0, brake: 0.0 },
-            CarAction { steer: 1.5, gas: 0.0, brake: 0.0 },
-            CarAction { steer: 0.0, gas: -0.1, brake: 0.0 },
-            CarAction { steer: 0.0, gas: 0.0, brake: f32::INFINITY },
+            CarAction {
+                steer: f32::NAN,
+                gas: 0.0,
+                brake: 0.0,
+            },
+            CarAction {
+                steer: 1.5,
+                gas: 0.0,
+                brake: 0.0,
+            },
+            CarAction {
+                steer: 0.0,
+                gas: -0.1,
+                brake: 0.0,
+            },
+            CarAction {
+                steer: 0.0,
+                gas: 0.0,
+                brake: f32::INFINITY,
+            },
         ] {
             assert!(validate_action(&bad).is_err(), "{bad:?} accepted");
         }
@@ -197,9 +223,19 @@ mod tests {
 
     #[test]
     fn time_limit_is_truncation_not_termination() {
-        let s = Step { obs: (), reward: 0.0, end: Some(EndReason::TimeLimit), info: () };
+        let s = Step {
+            obs: (),
+            reward: 0.0,
+            end: Some(EndReason::TimeLimit),
+            info: (),
+        };
         assert!(s.truncated() && !s.terminated());
-        let s = Step { obs: (), reward: -1.0, end: Some(EndReason::OutOfPlayfield), info: () };
+        let s = Step {
+            obs: (),
+            reward: -1.0,
+            end: Some(EndReason::OutOfPlayfield),
+            info: (),
+        };
         assert!(s.terminated() && !s.truncated());
     }
 }

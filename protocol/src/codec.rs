@@ -30,7 +30,9 @@ pub enum DecodeError {
         len: usize,
     },
     /// The encapsulation header is not CDR little endian.
-    #[error("{type_name}: encapsulation header {header:02x?} is not CDR little endian (00 01 00 00)")]
+    #[error(
+        "{type_name}: encapsulation header {header:02x?} is not CDR little endian (00 01 00 00)"
+    )]
     BadHeader {
         /// The expected type.
         type_name: &'static str,
@@ -74,7 +76,10 @@ pub fn encode<M: Message>(msg: &M) -> Result<Vec<u8>, EncodeError> {
 pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
     let type_name = M::TYPE_NAME;
     if bytes.len() < 4 {
-        return Err(DecodeError::TooShort { type_name, len: bytes.len() });
+        return Err(DecodeError::TooShort {
+            type_name,
+            len: bytes.len(),
+        });
     }
     let header = [bytes[0], bytes[1], bytes[2], bytes[3]];
     // The last two bytes are "options"; XCDR1 writers put the padding count there. Accept any.
@@ -87,14 +92,25 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
     let res = std::panic::catch_unwind(|| cdr_encoding::from_bytes::<M, LittleEndian>(body));
     let (msg, used) = match res {
         Ok(Ok(v)) => v,
-        Ok(Err(e)) => return Err(DecodeError::Body { type_name, reason: e.to_string() }),
+        Ok(Err(e)) => {
+            return Err(DecodeError::Body {
+                type_name,
+                reason: e.to_string(),
+            });
+        }
         Err(_) => {
-            return Err(DecodeError::Body { type_name, reason: "deserializer panicked".into() });
+            return Err(DecodeError::Body {
+                type_name,
+                reason: "deserializer panicked".into(),
+            });
         }
     };
     let rest = &body[used.min(body.len())..];
     if rest.len() > 3 || rest.iter().any(|&b| b != 0) {
-        return Err(DecodeError::TrailingBytes { type_name, extra: rest.len() });
+        return Err(DecodeError::TrailingBytes {
+            type_name,
+            extra: rest.len(),
+        });
     }
     Ok(msg)
 }
@@ -106,7 +122,11 @@ mod tests {
 
     #[test]
     fn round_trip_car_action() {
-        let a = CarAction { steer: -1.0, gas: 1.0, brake: 0.8 };
+        let a = CarAction {
+            steer: -1.0,
+            gas: 1.0,
+            brake: 0.8,
+        };
         let bytes = encode(&a).expect("encode");
         assert_eq!(&bytes[..4], &CDR_LE_HEADER);
         assert_eq!(decode::<CarAction>(&bytes), Ok(a));
@@ -114,14 +134,41 @@ mod tests {
 
     #[test]
     fn short_bad_header_and_trailing_bytes_are_typed_errors() {
-        assert!(matches!(decode::<CarAction>(&[0, 1]), Err(DecodeError::TooShort { .. })));
-        let mut bytes = encode(&CarAction { steer: 0.0, gas: 0.0, brake: 0.0 }).expect("encode");
+        assert!(matches!(
+            decode::<CarAction>(&[0, 1]),
+            Err(DecodeError::TooShort { .. })
+        ));
+        let mut bytes = encode(&CarAction {
+            steer: 0.0,
+            gas: 0.0,
+            brake: 0.0,
+        })
+        .expect("encode");
         bytes[1] = 0x00; // CDR big endian
-        assert!(matches!(decode::<CarAction>(&bytes), Err(DecodeError::BadHeader { .. })));
-        let mut bytes = encode(&CarAction { steer: 0.0, gas: 0.0, brake: 0.0 }).expect("encode");
+        assert!(matches!(
+            decode::<CarAction>(&bytes),
+            Err(DecodeError::BadHeader { .. })
+        ));
+        let mut bytes = encode(&CarAction {
+            steer: 0.0,
+            gas: 0.0,
+            brake: 0.0,
+        })
+        .expect("encode");
         bytes.extend_from_slice(&[1, 2, 3, 4, 5]);
-        assert!(matches!(decode::<CarAction>(&bytes), Err(DecodeError::TrailingBytes { .. })));
-        let bytes = encode(&CarAction { steer: 0.0, gas: 0.0, brake: 0.0 }).expect("encode");
-        assert!(matches!(decode::<CarAction>(&bytes[..9]), Err(DecodeError::Body { .. })));
+        assert!(matches!(
+            decode::<CarAction>(&bytes),
+            Err(DecodeError::TrailingBytes { .. })
+        ));
+        let bytes = encode(&CarAction {
+            steer: 0.0,
+            gas: 0.0,
+            brake: 0.0,
+        })
+        .expect("encode");
+        assert!(matches!(
+            decode::<CarAction>(&bytes[..9]),
+            Err(DecodeError::Body { .. })
+        ));
     }
 }

@@ -25,7 +25,9 @@ pub struct Envelope {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum EnvelopeError {
     /// No attachment, or one that is not a dropj envelope.
-    #[error("sample has no dropj envelope (attachment of {len} bytes); is the sender a dropj process?")]
+    #[error(
+        "sample has no dropj envelope (attachment of {len} bytes); is the sender a dropj process?"
+    )]
     Missing {
         /// Attachment length (0 when absent).
         len: usize,
@@ -46,16 +48,17 @@ fn version_advice(ours: u16, theirs: u16) -> String {
             "sender speaks dropj protocol v{theirs}, this process v{ours}: upgrade this process (the receiver)"
         )
     } else {
-        format!(
-            "sender speaks dropj protocol v{theirs}, this process v{ours}: upgrade the sender"
-        )
+        format!("sender speaks dropj protocol v{theirs}, this process v{ours}: upgrade the sender")
     }
 }
 
 impl Envelope {
     /// An envelope of this build's version.
     pub fn new(seq: u64) -> Self {
-        Envelope { version: PROTOCOL_VERSION, seq }
+        Envelope {
+            version: PROTOCOL_VERSION,
+            seq,
+        }
     }
 
     /// The 12 attachment bytes.
@@ -75,14 +78,20 @@ impl Envelope {
         let version = u16::from_le_bytes([bytes[2], bytes[3]]);
         let mut seq = [0u8; 8];
         seq.copy_from_slice(&bytes[4..]);
-        Ok(Envelope { version, seq: u64::from_le_bytes(seq) })
+        Ok(Envelope {
+            version,
+            seq: u64::from_le_bytes(seq),
+        })
     }
 
     /// Parses an attachment and demands this build's protocol version.
     pub fn parse_checked(bytes: &[u8]) -> Result<Self, EnvelopeError> {
         let env = Self::parse(bytes)?;
         if env.version != PROTOCOL_VERSION {
-            return Err(EnvelopeError::VersionMismatch { ours: PROTOCOL_VERSION, theirs: env.version });
+            return Err(EnvelopeError::VersionMismatch {
+                ours: PROTOCOL_VERSION,
+                theirs: env.version,
+            });
         }
         Ok(env)
     }
@@ -96,12 +105,19 @@ mod tests {
     fn round_trip_and_mismatch_names_the_side_to_upgrade() {
         let e = Envelope::new(42);
         assert_eq!(Envelope::parse_checked(&e.to_bytes()), Ok(e));
-        let newer = Envelope { version: PROTOCOL_VERSION + 1, seq: 0 }.to_bytes();
+        let newer = Envelope {
+            version: PROTOCOL_VERSION + 1,
+            seq: 0,
+        }
+        .to_bytes();
         let err = Envelope::parse_checked(&newer).expect_err("newer version accepted");
         assert!(err.to_string().contains("upgrade this process"), "{err}");
         let older = Envelope { version: 0, seq: 0 }.to_bytes();
         let err = Envelope::parse_checked(&older).expect_err("older version accepted");
         assert!(err.to_string().contains("upgrade the sender"), "{err}");
-        assert!(matches!(Envelope::parse(b"xx"), Err(EnvelopeError::Missing { len: 2 })));
+        assert!(matches!(
+            Envelope::parse(b"xx"),
+            Err(EnvelopeError::Missing { len: 2 })
+        ));
     }
 }

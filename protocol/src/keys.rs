@@ -9,7 +9,9 @@ pub const ROOT: &str = "dropj";
 
 /// Why a name is not usable in a key expression.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{what} `{name}` is not a valid name: use lower-case letters, digits, `_` and `-` (1–64 chars)")]
+#[error(
+    "{what} `{name}` is not a valid name: use lower-case letters, digits, `_` and `-` (1–64 chars)"
+)]
 pub struct NameError {
     /// Which part (group, service, instance, topic).
     pub what: &'static str,
@@ -24,7 +26,14 @@ pub fn check_name(what: &'static str, name: &str) -> Result<(), NameError> {
         && name
             .bytes()
             .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-');
-    if ok { Ok(()) } else { Err(NameError { what, name: name.to_string() }) }
+    if ok {
+        Ok(())
+    } else {
+        Err(NameError {
+            what,
+            name: name.to_string(),
+        })
+    }
 }
 
 /// Where a process lives on the bus: its group, service kind and instance name.

@@ -35,31 +35,54 @@ pub struct SchemaEntry {
     pub definition: &'static str,
     /// Full schema text (with dependencies).
     pub schema_text: String,
+    /// Decodes CDR bytes of this type and formats the message for people (`dropj echo`).
+    pub describe: fn(&[u8]) -> Result<String, crate::DecodeError>,
 }
 
-fn entry<M: Message>() -> SchemaEntry {
+fn describe<M: Message + std::fmt::Debug>(bytes: &[u8]) -> Result<String, crate::DecodeError> {
+    crate::decode::<M>(bytes).map(|m| format!("{m:#?}"))
+}
+
+fn entry<M: Message + std::fmt::Debug>() -> SchemaEntry {
     SchemaEntry {
         type_name: M::TYPE_NAME,
         definition: M::DEFINITION,
         schema_text: M::schema_text(),
+        describe: describe::<M>,
     }
 }
 
-/// Every message type of the protocol.
+/// Calls `$callback!(T1, T2, …)` with every message type of the protocol: the one list of all
+/// types. **Add each new message type here** (the registry, MCAP schemas, `dropj echo` and the
+/// drift test all read this list).
+#[macro_export]
+macro_rules! all_messages {
+    ($callback:ident) => {
+        $callback!(
+            $crate::msg::std_msgs::Time,
+            $crate::msg::std_msgs::Header,
+            $crate::msg::std_msgs::Image,
+            $crate::msg::sim::CarAction,
+            $crate::msg::sim::CarTelemetry,
+            $crate::msg::sim::EpisodeEvent,
+            $crate::msg::sim::SimReset,
+            $crate::msg::sim::SimResetReply,
+            $crate::msg::sim::SimStep,
+            $crate::msg::sim::SimStepReply,
+            $crate::msg::diag::Ping,
+            $crate::msg::diag::ServiceStatus,
+            $crate::msg::recorder::RecorderCommand,
+            $crate::msg::recorder::RecorderState
+        )
+    };
+}
+
+/// Every message type of the protocol (see [`all_messages!`]).
 pub fn registry() -> Vec<SchemaEntry> {
-    use crate::msg::*;
-    vec![
-        entry::<Time>(),
-        entry::<Header>(),
-        entry::<Image>(),
-        entry::<CarAction>(),
-        entry::<CarTelemetry>(),
-        entry::<EpisodeEvent>(),
-        entry::<Ping>(),
-        entry::<ServiceStatus>(),
-        entry::<RecorderCommand>(),
-        entry::<RecorderState>(),
-    ]
+    macro_rules! entries {
+        ($($t:ty),* $(,)?) => { vec![$(entry::<$t>()),*] };
+    }
+    crate::all_messages!(entries)
 }
 
 /// Looks a type up by its ROS 2 name (`pkg/msg/Type`, or `pkg/Type`).
@@ -88,12 +111,18 @@ pub fn parse_msg_fields(text: &str) -> Result<Vec<MsgField>, String> {
         }
         let mut parts = line.split_whitespace();
         let (Some(ty), Some(name)) = (parts.next(), parts.next()) else {
-            return Err(format!("line {}: expected `TYPE NAME`, got `{raw}`", idx + 1));
+            return Err(format!(
+                "line {}: expected `TYPE NAME`, got `{raw}`",
+                idx + 1
+            ));
         };
         if name.contains('=') || parts.next().is_some_and(|p| p.starts_with('=')) {
             continue; // a constant
         }
-        fields.push(MsgField { ty: ty.to_string(), name: name.to_string() });
+        fields.push(MsgField {
+            ty: ty.to_string(),
+            name: name.to_string(),
+        });
     }
     Ok(fields)
 }

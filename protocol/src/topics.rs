@@ -39,11 +39,19 @@ impl<M> Copy for Topic<M> {}
 impl<M: Message> Topic<M> {
     /// A topic definition (used by the tables below).
     pub const fn new(name: &'static str, reliability: Reliability) -> Self {
-        Topic { name, reliability, _msg: PhantomData }
+        Topic {
+            name,
+            reliability,
+            _msg: PhantomData,
+        }
     }
     /// The untyped description of this topic.
     pub fn info(&self) -> TopicInfo {
-        TopicInfo { name: self.name, type_name: M::TYPE_NAME, reliability: self.reliability }
+        TopicInfo {
+            name: self.name,
+            type_name: M::TYPE_NAME,
+            reliability: self.reliability,
+        }
     }
 }
 
@@ -84,6 +92,11 @@ pub mod sim {
     pub const EPISODE: Topic<EpisodeEvent> = Topic::new("episode", Reliability::MustNotLose);
     /// Actions to apply (the latest is held). Must not lose: commands.
     pub const ACTION: Topic<CarAction> = Topic::new("action", Reliability::MustNotLose);
+    /// Lockstep queryable (`SimReset` → `SimResetReply`), last key chunk. Queries are replied
+    /// to exactly once; a lost reply is a timeout at the caller.
+    pub const RESET: &str = "reset";
+    /// Lockstep queryable (`SimStep` → `SimStepReply`), last key chunk.
+    pub const STEP: &str = "step";
 }
 
 /// Topics of the `recorder` service (per instance).
@@ -123,7 +136,12 @@ pub fn services() -> Vec<ServiceDef> {
         ServiceDef {
             name: "simulator",
             binary: "dropj-simulator",
-            outputs: vec![sim::OBS.info(), sim::VIEW.info(), sim::TELEMETRY.info(), sim::EPISODE.info()],
+            outputs: vec![
+                sim::OBS.info(),
+                sim::VIEW.info(),
+                sim::TELEMETRY.info(),
+                sim::EPISODE.info(),
+            ],
             inputs: vec![sim::ACTION.info()],
         },
         ServiceDef {

@@ -1,1 +1,37 @@
-//! dropj-tests (being built).
+//! Cross-process tests of dropj live in `tests/*.rs` of this crate: they start the real binaries
+//! (built into the same target directory) on loopback with explicit endpoints, never rely on
+//! multicast, and end every process they start. This library only holds their shared helpers.
+
+use std::path::PathBuf;
+
+/// Path of a workspace binary built next to the test executable (`target/<profile>/<name>`).
+/// Panics with a hint when it is missing: run `cargo build --workspace --bins` first (the
+/// Makefile's `test` target does).
+pub fn bin(name: &str) -> PathBuf {
+    let mut dir = std::env::current_exe().expect("current exe");
+    dir.pop();
+    if dir.ends_with("deps") {
+        dir.pop();
+    }
+    let path = dir.join(name);
+    assert!(
+        path.is_file(),
+        "{} not built: run `cargo build --workspace --bins` (make test does)",
+        path.display()
+    );
+    path
+}
+
+/// A free loopback TCP port (bound and released; good enough for tests that run their own groups).
+pub fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    l.local_addr().expect("addr").port()
+}
+
+/// Root of the workspace.
+pub fn workspace_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("root")
+        .to_path_buf()
+}

@@ -4,7 +4,7 @@ use super::std_msgs::Header;
 use serde::{Deserialize, Serialize};
 
 /// `dropj_msgs/msg/Ping`: a round-trip probe; the responder echoes it back.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Ping {
     /// Sequence number chosen by the prober.
     pub seq: u64,
@@ -15,7 +15,21 @@ pub struct Ping {
     pub payload: Vec<u8>,
 }
 
-crate::impl_message!(Ping, "dropj_msgs/msg/Ping", include_str!("../../ros/dropj_msgs/msg/Ping.msg"));
+impl std::fmt::Debug for Ping {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Ping")
+            .field("seq", &self.seq)
+            .field("sent_ns", &self.sent_ns)
+            .field("payload", &format_args!("<{} bytes>", self.payload.len()))
+            .finish()
+    }
+}
+
+crate::impl_message!(
+    Ping,
+    "dropj_msgs/msg/Ping",
+    include_str!("../../ros/dropj_msgs/msg/Ping.msg")
+);
 
 /// `dropj_msgs/msg/ServiceStatus`: health of one service process.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -26,6 +40,8 @@ pub struct ServiceStatus {
     pub service: String,
     /// Instance name within the group, e.g. `sim0`.
     pub instance: String,
+    /// Operating-system process id.
+    pub pid: u32,
     /// dropj protocol version of this process.
     pub protocol_version: u16,
     /// Seconds since the process started.

@@ -31,7 +31,10 @@ pub struct RecorderCommand {
 impl RecorderCommand {
     /// A command without label.
     pub fn new(kind: RecorderCommandKind) -> Self {
-        RecorderCommand { command: kind as u8, label: String::new() }
+        RecorderCommand {
+            command: kind as u8,
+            label: String::new(),
+        }
     }
 
     /// The command, or `None` for an unknown value.

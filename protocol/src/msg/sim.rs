@@ -114,3 +114,94 @@ crate::impl_message!(
     include_str!("../../ros/dropj_msgs/msg/EpisodeEvent.msg"),
     deps = [Header]
 );
+
+/// `dropj_msgs/msg/SimReset`: lockstep request to start an episode in one env of a simulator.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SimReset {
+    /// Environment instance index within the simulator process.
+    pub env_index: u32,
+    /// Reseed with `seed` when true; otherwise continue the env's seed stream.
+    pub has_seed: bool,
+    /// Seed of the episode (used when `has_seed`).
+    pub seed: u64,
+}
+
+crate::impl_message!(
+    SimReset,
+    "dropj_msgs/msg/SimReset",
+    include_str!("../../ros/dropj_msgs/msg/SimReset.msg")
+);
+
+/// `dropj_msgs/msg/SimResetReply`: the reset observation (step 0).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SimResetReply {
+    /// Environment instance index.
+    pub env_index: u32,
+    /// Seed the episode was reset with.
+    pub seed: u64,
+    /// Environment id with its version.
+    pub env_id: String,
+    /// Observation frame (rgb8).
+    pub obs: super::std_msgs::Image,
+    /// Car state after the reset.
+    pub telemetry: CarTelemetry,
+}
+
+crate::impl_message!(
+    SimResetReply,
+    "dropj_msgs/msg/SimResetReply",
+    include_str!("../../ros/dropj_msgs/msg/SimResetReply.msg"),
+    deps = [super::std_msgs::Image, CarTelemetry]
+);
+
+/// `dropj_msgs/msg/SimStep`: lockstep request to apply one action and advance one step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct SimStep {
+    /// Environment instance index.
+    pub env_index: u32,
+    /// The action to apply.
+    pub action: CarAction,
+}
+
+crate::impl_message!(
+    SimStep,
+    "dropj_msgs/msg/SimStep",
+    include_str!("../../ros/dropj_msgs/msg/SimStep.msg"),
+    deps = [CarAction]
+);
+
+/// `dropj_msgs/msg/SimStepReply`: the outcome of one lockstep step.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SimStepReply {
+    /// Environment instance index.
+    pub env_index: u32,
+    /// Step reward: −1, 0 or +10.
+    pub reward: f32,
+    /// The task ended (out of the playfield, lap complete).
+    pub terminated: bool,
+    /// The time limit cut the episode.
+    pub truncated: bool,
+    /// Empty while the episode goes on, else `out_of_playfield`, `lap_complete`, `time_limit`.
+    pub end_reason: String,
+    /// A new tile was reached on road.
+    pub succ: bool,
+    /// Off-road or out of the playfield.
+    pub crash: bool,
+    /// First touch of a chuckhole.
+    pub chuck: bool,
+    /// First hit of a scripted car.
+    pub car: bool,
+    /// Observation after the step (rgb8).
+    pub obs: super::std_msgs::Image,
+    /// Car state after the step.
+    pub telemetry: CarTelemetry,
+    /// Episode metrics so far (kind END when the episode ended on this step).
+    pub episode: EpisodeEvent,
+}
+
+crate::impl_message!(
+    SimStepReply,
+    "dropj_msgs/msg/SimStepReply",
+    include_str!("../../ros/dropj_msgs/msg/SimStepReply.msg"),
+    deps = [super::std_msgs::Image, CarTelemetry, EpisodeEvent]
+);

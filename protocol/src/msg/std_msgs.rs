@@ -5,7 +5,9 @@ use serde::{Deserialize, Serialize};
 
 /// `builtin_interfaces/msg/Time`: a point in time (Unix epoch, or simulated time in a lockstep
 /// simulator).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
 pub struct Time {
     /// Whole seconds.
     pub sec: i32,
@@ -16,11 +18,18 @@ pub struct Time {
 impl Time {
     /// From nanoseconds since the epoch.
     pub fn from_nanos(ns: u64) -> Self {
-        Time { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 }
+        Time {
+            sec: (ns / 1_000_000_000) as i32,
+            nanosec: (ns % 1_000_000_000) as u32,
+        }
     }
     /// Nanoseconds since the epoch (0 for negative times).
     pub fn as_nanos(self) -> u64 {
-        if self.sec < 0 { 0 } else { self.sec as u64 * 1_000_000_000 + self.nanosec as u64 }
+        if self.sec < 0 {
+            0
+        } else {
+            self.sec as u64 * 1_000_000_000 + self.nanosec as u64
+        }
     }
     /// Now, by the system clock.
     pub fn now() -> Self {
@@ -55,7 +64,7 @@ crate::impl_message!(
 
 /// `sensor_msgs/msg/Image`: an uncompressed image. dropj frames are `rgb8`, row-major,
 /// `step = 3 * width`.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Image {
     /// Acquisition time and camera frame.
     pub header: Header,
@@ -72,6 +81,20 @@ pub struct Image {
     /// Pixel bytes, `height × step`.
     #[serde(with = "serde_bytes")]
     pub data: Vec<u8>,
+}
+
+impl std::fmt::Debug for Image {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Image")
+            .field("header", &self.header)
+            .field("height", &self.height)
+            .field("width", &self.width)
+            .field("encoding", &self.encoding)
+            .field("is_bigendian", &self.is_bigendian)
+            .field("step", &self.step)
+            .field("data", &format_args!("<{} bytes>", self.data.len()))
+            .finish()
+    }
 }
 
 impl Image {

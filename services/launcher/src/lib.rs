@@ -1,1 +1,11 @@
-//! dropj-launcher (being built).
+//! The `dropj` command-line tool: the launcher of process groups (`dropj up`, `dropj validate`),
+//! bus inspection (`dropj ps`, `dropj topics`, `dropj echo`) and the front door to service tools
+//! (`dropj bag …`, `dropj collect …`, `dropj wm …`, dispatched to the service binaries the way
+//! `cargo` runs `cargo-<name>`).
+//!
+//! [`group`] parses and validates group files without starting anything; [`supervisor`] runs
+//! them; [`inspect`] holds the bus tools.
+
+pub mod group;
+pub mod inspect;
+pub mod supervisor;

@@ -2,6 +2,8 @@
 std_msgs/Header header
 string service
 string instance
+# operating-system process id
+uint32 pid
 # dropj protocol version spoken by this process
 uint16 protocol_version
 # seconds since the process started

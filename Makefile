@@ -1,0 +1,42 @@
+# The commands people actually run. `make help` lists them.
+SHELL := /bin/bash
+CARGO ?= cargo
+PY ?= python3
+
+.PHONY: help build demo test fmt fmt-check clippy test-only bench py-deps golden clean
+
+help: ## list targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s $$'\t'
+
+build: ## build every binary (release)
+	$(CARGO) build --release --workspace --bins
+
+demo: build ## set up and run the main job on embedded defaults (no router, nothing to install)
+	bash scripts/demo.sh
+
+test: fmt-check clippy test-only ## fmt check, clippy -D warnings, and every test
+
+fmt-check:
+	$(CARGO) fmt --all -- --check
+
+fmt:
+	$(CARGO) fmt --all
+
+clippy:
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
+
+test-only:
+	$(CARGO) build --workspace --bins
+	$(CARGO) test --workspace
+
+bench: ## benchmarks, printed as tables side by side with their references
+	bash scripts/bench.sh
+
+py-deps: ## Python packages the interop tests use (rosbags, mcap, eclipse-zenoh)
+	$(PY) -m pip install --quiet -r scripts/requirements-test.txt
+
+golden: ## regenerate golden CDR bytes with rosbags
+	$(PY) protocol/tests/golden/make_golden.py
+
+clean:
+	$(CARGO) clean

@@ -1,0 +1,226 @@
+//! `cargo bench -p dropj-bus --bench bus`: round-trip latency (p50/p99) and one-way throughput
+//! through the bus module (typed, CDR-encoded, enveloped), side by side with raw Zenoh carrying
+//! the same bytes in the same run, for a 16-byte message and an 84×84×3 frame. Two sessions in
+//! one process, connected over loopback TCP (as two processes of a group are).
+
+use dropj_bus::{Bus, BusArgs};
+use dropj_protocol::msg::Ping;
+use dropj_protocol::topics::Reliability;
+use std::time::{Duration, Instant};
+use zenoh::qos::CongestionControl;
+
+const RTT_N: usize = 2000;
+const TPUT_N: usize = 20_000;
+const TPUT_N_FRAME: usize = 3000;
+
+fn pct(mut v: Vec<Duration>, q: f64) -> Duration {
+    v.sort_unstable();
+    let r = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    v[r - 1]
+}
+
+struct Row {
+    p50: Duration,
+    p99: Duration,
+    msgs_per_s: f64,
+}
+
+async fn bus_pair(port: u16) -> (Bus, Bus) {
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let mut a = BusArgs::loopback("bench", "echo", "tcp/127.0.0.1:1");
+    a.listen = vec![ep.clone()];
+    a.connect = vec![];
+    let echo = Bus::open("ping", &a).await.expect("echo bus");
+    let prober = Bus::open("ping", &BusArgs::loopback("bench", "probe", &ep))
+        .await
+        .expect("probe bus");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    (echo, prober)
+}
+
+async fn typed(payload: usize, port: u16, tput_n: usize) -> Row {
+    let (echo, prober) = bus_pair(port).await;
+    let sub = echo
+        .subscribe::<Ping>("bench/typed/ping")
+        .await
+        .expect("sub");
+    let back = echo
+        .publisher_at::<Ping>("bench/typed/pong", Reliability::MustNotLose)
+        .await
+        .expect("pub");
+    let echo_task = tokio::spawn(async move {
+        while let Some(r) = sub.recv().await {
+            if r.msg.seq == u64::MAX {
+                break;
+            }
+            if back.put(&r.msg).await.is_err() {
+                break;
+            }
+        }
+    });
+    let out = prober
+        .publisher_at::<Ping>("bench/typed/ping", Reliability::MustNotLose)
+        .await
+        .expect("pub");
+    let pongs = prober
+        .subscribe::<Ping>("bench/typed/pong")
+        .await
+        .expect("sub");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let mut rtts = Vec::with_capacity(RTT_N);
+    for i in 0..(RTT_N + 100) {
+        let msg = Ping {
+            seq: i as u64,
+            sent_ns: 0,
+            payload: vec![7u8; payload],
+        };
+        let t = Instant::now();
+        out.put(&msg).await.expect("put");
+        pongs.recv().await.expect("pong");
+        if i >= 100 {
+            rtts.push(t.elapsed());
+        }
+    }
+    // Throughput: the echo side answers each; count pongs.
+    let t = Instant::now();
+    let sender = async {
+        for i in 0..tput_n {
+            let msg = Ping {
+                seq: i as u64,
+                sent_ns: 0,
+                payload: vec![7u8; payload],
+            };
+            out.put(&msg).await.expect("put");
+        }
+    };
+    let receiver = async {
+        for _ in 0..tput_n {
+            pongs.recv().await.expect("pong");
+        }
+    };
+    tokio::join!(sender, receiver);
+    let rate = tput_n as f64 / t.elapsed().as_secs_f64();
+    out.put(&Ping {
+        seq: u64::MAX,
+        sent_ns: 0,
+        payload: vec![],
+    })
+    .await
+    .expect("stop");
+    let _ = echo_task.await;
+    let _ = prober.close().await;
+    let _ = echo.close().await;
+    Row {
+        p50: pct(rtts.clone(), 0.5),
+        p99: pct(rtts, 0.99),
+        msgs_per_s: rate,
+    }
+}
+
+async fn raw(payload: usize, port: u16, tput_n: usize) -> Row {
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let cfg_a = dropj_bus::config::peer_config(&[ep.clone()], &[]).expect("cfg");
+    let cfg_b = dropj_bus::config::peer_config(&["tcp/127.0.0.1:0".into()], &[ep]).expect("cfg");
+    let a = zenoh::open(cfg_a).await.expect("a");
+    let b = zenoh::open(cfg_b).await.expect("b");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    // Same bytes as the typed case: an encoded Ping, sent as opaque payload.
+    let bytes = dropj_protocol::encode(&Ping {
+        seq: 1,
+        sent_ns: 0,
+        payload: vec![7u8; payload],
+    })
+    .expect("enc");
+    let sub = a.declare_subscriber("bench/raw/ping").await.expect("sub");
+    let back = a
+        .declare_publisher("bench/raw/pong")
+        .congestion_control(CongestionControl::Block)
+        .await
+        .expect("pub");
+    let echo_task = tokio::spawn(async move {
+        while let Ok(s) = sub.recv_async().await {
+            if s.payload().is_empty() {
+                break;
+            }
+            if back.put(s.payload().clone()).await.is_err() {
+                break;
+            }
+        }
+    });
+    let out = b
+        .declare_publisher("bench/raw/ping")
+        .congestion_control(CongestionControl::Block)
+        .await
+        .expect("pub");
+    let pongs = b.declare_subscriber("bench/raw/pong").await.expect("sub");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let mut rtts = Vec::with_capacity(RTT_N);
+    for i in 0..(RTT_N + 100) {
+        let t = Instant::now();
+        out.put(bytes.clone()).await.expect("put");
+        pongs.recv_async().await.expect("pong");
+        if i >= 100 {
+            rtts.push(t.elapsed());
+        }
+    }
+    let t = Instant::now();
+    let sender = async {
+        for _ in 0..tput_n {
+            out.put(bytes.clone()).await.expect("put");
+        }
+    };
+    let receiver = async {
+        for _ in 0..tput_n {
+            pongs.recv_async().await.expect("pong");
+        }
+    };
+    tokio::join!(sender, receiver);
+    let rate = tput_n as f64 / t.elapsed().as_secs_f64();
+    out.put(Vec::<u8>::new()).await.expect("stop");
+    let _ = echo_task.await;
+    let _ = b.close().await;
+    let _ = a.close().await;
+    Row {
+        p50: pct(rtts.clone(), 0.5),
+        p99: pct(rtts, 0.99),
+        msgs_per_s: rate,
+    }
+}
+
+fn us(d: Duration) -> String {
+    format!("{:.1}", d.as_secs_f64() * 1e6)
+}
+
+fn main() {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("rt");
+    rt.block_on(async {
+        println!("## Bus: round trip and echo throughput, dropj-bus vs raw Zenoh (same run)\n");
+        println!(
+            "{} · {} cores · `cargo bench -p dropj-bus --bench bus` · {RTT_N} round trips, then {TPUT_N} (16 B) / {TPUT_N_FRAME} (frame) echoed messages\n",
+            std::process::Command::new("date").arg("-u").arg("+%Y-%m-%d").output().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string()).unwrap_or_default(),
+            std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+        );
+        println!("| message | path | RTT p50 µs | RTT p99 µs | echoed msg/s | p50 ratio bus/raw | msg/s ratio bus/raw |");
+        println!("|---|---|---|---|---|---|---|");
+        let mut port = 17_600u16 + (std::process::id() % 1000) as u16;
+        for (name, payload, n) in [("16 B", 16usize, TPUT_N), ("84×84×3 frame", 84 * 84 * 3, TPUT_N_FRAME)] {
+            port += 2;
+            let r = raw(payload, port, n).await;
+            port += 2;
+            let t = typed(payload, port, n).await;
+            println!("| {name} | raw zenoh | {} | {} | {:.0} | | |", us(r.p50), us(r.p99), r.msgs_per_s);
+            println!(
+                "| {name} | dropj-bus | {} | {} | {:.0} | {:.2} | {:.2} |",
+                us(t.p50),
+                us(t.p99),
+                t.msgs_per_s,
+                t.p50.as_secs_f64() / r.p50.as_secs_f64(),
+                t.msgs_per_s / r.msgs_per_s
+            );
+        }
+    });
+}

@@ -1,0 +1,521 @@
+//! Group files (`deploy/<group>.toml`): what processes a group runs, and `validate`, which
+//! checks a file completely before anything starts and reports every problem with its line.
+//!
+//! ```toml
+//! [group]
+//! name = "demo"                       # dropj/<name>/... on the bus
+//! endpoint = "tcp/127.0.0.1:7447"     # where the launcher listens; processes connect here
+//!
+//! [[process]]
+//! instance = "pong"                   # unique in the group
+//! service = "ping"                    # a service kind of dropj-protocol's topic table
+//! args = ["serve"]
+//!
+//! [[process]]
+//! instance = "probe"
+//! service = "ping"
+//! args = ["probe", "--rate-hz", "20"]
+//! depends_on = ["pong"]               # started once `pong` shows liveliness
+//! inputs = { pong = "pong/pong" }     # local input `pong` ← topic `pong` of instance `pong`
+//! ```
+//!
+//! This module does no I/O except [`resolve_binary`]'s file checks; it cannot start anything.
+
+use dropj_protocol::keys::check_name;
+use dropj_protocol::topics::{ServiceDef, services};
+use serde::Deserialize;
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::{Path, PathBuf};
+use toml::Spanned;
+
+/// A parsed group file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroupFile {
+    /// Group-wide settings.
+    pub group: GroupSection,
+    /// The processes, in file order.
+    #[serde(default, rename = "process")]
+    pub processes: Vec<ProcessSpec>,
+}
+
+/// `[group]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroupSection {
+    /// Group name: the second chunk of every key of this group.
+    pub name: Spanned<String>,
+    /// Zenoh endpoint the launcher listens on and every process connects to.
+    #[serde(default = "default_endpoint")]
+    pub endpoint: String,
+    /// Seconds a process may take to stop after SIGTERM before it is killed.
+    #[serde(default = "default_stop_timeout")]
+    pub stop_timeout_secs: f64,
+    /// Seconds a process may take to show liveliness after it starts.
+    #[serde(default = "default_ready_timeout")]
+    pub ready_timeout_secs: f64,
+    /// Restarts of one process (in a row, without 30 s of healthy running) before giving up.
+    #[serde(default = "default_max_restarts")]
+    pub max_restarts: u32,
+}
+
+fn default_endpoint() -> String {
+    dropj_bus::DEFAULT_GROUP_ENDPOINT.to_string()
+}
+fn default_stop_timeout() -> f64 {
+    5.0
+}
+fn default_ready_timeout() -> f64 {
+    30.0
+}
+fn default_max_restarts() -> u32 {
+    5
+}
+
+/// When a process that exited is started again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// After a crash (non-zero exit or a signal); a clean exit 0 ends it. The default.
+    #[default]
+    OnFailure,
+    /// After any exit.
+    Always,
+    /// Never: the process runs once (e.g. a data collection job).
+    Never,
+}
+
+/// `[[process]]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessSpec {
+    /// Instance name, unique in the group.
+    pub instance: Spanned<String>,
+    /// Service kind (see `dropj-protocol`'s `topics::services()`).
+    pub service: Spanned<String>,
+    /// Executable; defaults to the service's binary, looked up next to `dropj`, then on PATH.
+    #[serde(default)]
+    pub binary: Option<Spanned<String>>,
+    /// Arguments.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Extra environment variables.
+    #[serde(default)]
+    pub env: BTreeMap<String, String>,
+    /// Instances that must be alive before this one starts.
+    #[serde(default)]
+    pub depends_on: Vec<Spanned<String>>,
+    /// Local input name → `<instance>/<topic>` it reads.
+    #[serde(default)]
+    pub inputs: BTreeMap<String, Spanned<String>>,
+    /// Restart policy.
+    #[serde(default)]
+    pub restart: RestartPolicy,
+    /// Whether the process declares liveliness on the bus (false for non-dropj programs: they
+    /// count as ready once started).
+    #[serde(default = "yes")]
+    pub on_bus: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// One problem in a group file, with its 1-based line.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Problem {
+    /// 1-based line number (0 when unknown).
+    pub line: usize,
+    /// What is wrong and what to do.
+    pub message: String,
+}
+
+impl std::fmt::Display for Problem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.line > 0 {
+            write!(f, "line {}: {}", self.line, self.message)
+        } else {
+            f.write_str(&self.message)
+        }
+    }
+}
+
+/// A validated group: what the supervisor runs.
+#[derive(Debug, Clone)]
+pub struct Group {
+    /// Group name.
+    pub name: String,
+    /// Settings.
+    pub settings: GroupSection,
+    /// Processes in start order (dependencies first).
+    pub processes: Vec<Process>,
+}
+
+/// A validated process.
+#[derive(Debug, Clone)]
+pub struct Process {
+    /// Instance name.
+    pub instance: String,
+    /// Service kind.
+    pub service: String,
+    /// Resolved executable.
+    pub binary: PathBuf,
+    /// Arguments.
+    pub args: Vec<String>,
+    /// Environment (extra variables and `DROPJ_INPUT_<NAME>` keys).
+    pub env: BTreeMap<String, String>,
+    /// Instances it waits for.
+    pub depends_on: Vec<String>,
+    /// Restart policy.
+    pub restart: RestartPolicy,
+    /// Declares liveliness.
+    pub on_bus: bool,
+}
+
+fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())]
+        .bytes()
+        .filter(|&b| b == b'\n')
+        .count()
+        + 1
+}
+
+/// Where to look for service binaries: next to the running `dropj`, then PATH.
+pub fn resolve_binary(name: &str, beside: Option<&Path>) -> Option<PathBuf> {
+    let p = Path::new(name);
+    if p.components().count() > 1 {
+        return p.is_file().then(|| p.to_path_buf());
+    }
+    if let Some(dir) = beside {
+        let c = dir.join(name);
+        if c.is_file() {
+            return Some(c);
+        }
+    }
+    std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|d| d.join(name))
+            .find(|c| c.is_file())
+    })
+}
+
+/// Parses and validates a group file's text. Returns the group, or every problem found.
+pub fn validate(text: &str, beside: Option<&Path>) -> Result<Group, Vec<Problem>> {
+    let file: GroupFile = match toml::from_str(text) {
+        Ok(f) => f,
+        Err(e) => {
+            let line = e.span().map(|s| line_of(text, s.start)).unwrap_or(0);
+            return Err(vec![Problem {
+                line,
+                message: e.message().to_string(),
+            }]);
+        }
+    };
+    let mut problems = Vec::new();
+    let at = |s: std::ops::Range<usize>| line_of(text, s.start);
+    let name = file.group.name.get_ref().clone();
+    if let Err(e) = check_name("group", &name) {
+        problems.push(Problem {
+            line: at(file.group.name.span()),
+            message: e.to_string(),
+        });
+    }
+    if !file.group.endpoint.starts_with("tcp/") {
+        problems.push(Problem {
+            line: 0,
+            message: format!(
+                "[group] endpoint `{}` must be a tcp/<host>:<port> endpoint",
+                file.group.endpoint
+            ),
+        });
+    }
+    if file.processes.is_empty() {
+        problems.push(Problem {
+            line: 0,
+            message: "the group has no [[process]]".into(),
+        });
+    }
+    let defs: HashMap<&'static str, ServiceDef> =
+        services().into_iter().map(|s| (s.name, s)).collect();
+    let mut seen: HashMap<String, usize> = HashMap::new();
+    for p in &file.processes {
+        let inst = p.instance.get_ref();
+        let line = at(p.instance.span());
+        if let Err(e) = check_name("instance", inst) {
+            problems.push(Problem {
+                line,
+                message: e.to_string(),
+            });
+        }
+        if let Some(first) = seen.insert(inst.clone(), line) {
+            problems.push(Problem {
+                line,
+                message: format!("duplicate instance `{inst}` (first at line {first}); instance names must be unique"),
+            });
+        }
+    }
+    let by_name: HashMap<&str, &ProcessSpec> = file
+        .processes
+        .iter()
+        .map(|p| (p.instance.get_ref().as_str(), p))
+        .collect();
+    let mut processes = Vec::new();
+    for p in &file.processes {
+        let inst = p.instance.get_ref().clone();
+        let svc = p.service.get_ref();
+        let def = defs.get(svc.as_str());
+        if def.is_none() {
+            let known: Vec<&str> = defs
+                .keys()
+                .copied()
+                .collect::<std::collections::BTreeSet<_>>()
+                .into_iter()
+                .collect();
+            problems.push(Problem {
+                line: at(p.service.span()),
+                message: format!(
+                    "unknown service `{svc}`; known services: {}",
+                    known.join(", ")
+                ),
+            });
+        }
+        let bin_name = p
+            .binary
+            .as_ref()
+            .map(|b| b.get_ref().clone())
+            .or(def.map(|d| d.binary.to_string()));
+        let mut binary = PathBuf::new();
+        if let Some(bin) = &bin_name {
+            match resolve_binary(bin, beside) {
+                Some(b) => binary = b,
+                None => problems.push(Problem {
+                    line: p.binary.as_ref().map(|b| at(b.span())).unwrap_or(at(p.service.span())),
+                    message: format!(
+                        "binary `{bin}` not found next to dropj{} or on PATH; build it with `cargo build --release --workspace` (or `make build`)",
+                        beside.map(|d| format!(" ({})", d.display())).unwrap_or_default()
+                    ),
+                }),
+            }
+        }
+        for d in &p.depends_on {
+            if !by_name.contains_key(d.get_ref().as_str()) {
+                problems.push(Problem {
+                    line: at(d.span()),
+                    message: format!("`{inst}` depends on unknown instance `{}`", d.get_ref()),
+                });
+            } else if d.get_ref() == &inst {
+                problems.push(Problem {
+                    line: at(d.span()),
+                    message: format!("`{inst}` depends on itself"),
+                });
+            }
+        }
+        let mut env = p.env.clone();
+        for (local, src) in &p.inputs {
+            let line = at(src.span());
+            let Some(def) = def else { continue };
+            let Some(input) = def.inputs.iter().find(|t| t.name == local) else {
+                let names: Vec<&str> = def.inputs.iter().map(|t| t.name).collect();
+                problems.push(Problem {
+                    line,
+                    message: format!(
+                        "service `{svc}` has no input `{local}`; its inputs: {}",
+                        if names.is_empty() {
+                            "none".to_string()
+                        } else {
+                            names.join(", ")
+                        }
+                    ),
+                });
+                continue;
+            };
+            let Some((src_inst, src_topic)) = src.get_ref().split_once('/') else {
+                problems.push(Problem {
+                    line,
+                    message: format!(
+                        "input `{local}` must be `<instance>/<topic>`, got `{}`",
+                        src.get_ref()
+                    ),
+                });
+                continue;
+            };
+            let Some(src_proc) = by_name.get(src_inst) else {
+                problems.push(Problem {
+                    line,
+                    message: format!("input `{local}` reads from unknown instance `{src_inst}`"),
+                });
+                continue;
+            };
+            let src_svc = src_proc.service.get_ref();
+            let Some(src_def) = defs.get(src_svc.as_str()) else {
+                continue;
+            };
+            match src_def.outputs.iter().find(|t| t.name == src_topic) {
+                None => {
+                    let names: Vec<&str> = src_def.outputs.iter().map(|t| t.name).collect();
+                    problems.push(Problem {
+                        line,
+                        message: format!("`{src_inst}` ({src_svc}) publishes no topic `{src_topic}`; it publishes: {}", names.join(", ")),
+                    });
+                }
+                Some(out) if out.type_name != input.type_name => problems.push(Problem {
+                    line,
+                    message: format!(
+                        "type mismatch: `{src_inst}/{src_topic}` carries {}, input `{local}` of `{inst}` expects {}",
+                        out.type_name, input.type_name
+                    ),
+                }),
+                Some(_) => {
+                    let key = format!("dropj/{name}/{src_svc}/{src_inst}/{src_topic}");
+                    env.insert(format!("DROPJ_INPUT_{}", local.to_uppercase().replace('-', "_")), key);
+                }
+            }
+        }
+        processes.push(Process {
+            instance: inst,
+            service: svc.clone(),
+            binary,
+            args: p.args.clone(),
+            env,
+            depends_on: p.depends_on.iter().map(|d| d.get_ref().clone()).collect(),
+            restart: p.restart,
+            on_bus: p.on_bus,
+        });
+    }
+    // Start order: a topological sort; a cycle is a problem.
+    let mut order = Vec::new();
+    let mut done: HashSet<String> = HashSet::new();
+    let mut pending = processes.clone();
+    while !pending.is_empty() {
+        let before = pending.len();
+        let mut rest = Vec::new();
+        for p in pending {
+            if p.depends_on
+                .iter()
+                .all(|d| done.contains(d) || !by_name.contains_key(d.as_str()))
+            {
+                done.insert(p.instance.clone());
+                order.push(p);
+            } else {
+                rest.push(p);
+            }
+        }
+        if rest.len() == before {
+            let names: Vec<&str> = rest.iter().map(|p| p.instance.as_str()).collect();
+            problems.push(Problem {
+                line: 0,
+                message: format!("dependency cycle among: {}", names.join(", ")),
+            });
+            break;
+        }
+        pending = rest;
+    }
+    if problems.is_empty() {
+        Ok(Group {
+            name,
+            settings: file.group,
+            processes: order,
+        })
+    } else {
+        problems.sort_by_key(|p| p.line);
+        Err(problems)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check(text: &str, expected: &[&str]) {
+        let tmp = std::env::temp_dir();
+        match validate(text, Some(&tmp)) {
+            Ok(_) => assert!(
+                expected.is_empty(),
+                "expected problems {expected:?}, got none"
+            ),
+            Err(problems) => {
+                let got: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
+                assert_eq!(got.len(), expected.len(), "got {got:#?}");
+                for (g, e) in got.iter().zip(expected) {
+                    assert!(g.contains(e), "expected `{e}` in `{g}`");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_problem_is_reported_with_its_line() {
+        let text = r#"
+[group]
+name = "demo"
+
+[[process]]
+instance = "a"
+service = "pingg"
+binary = "/bin/sh"
+
+[[process]]
+instance = "a"
+service = "ping"
+binary = "/bin/sh"
+depends_on = ["zz"]
+inputs = { ping = "nobody/ping", pong = "a/health" }
+"#;
+        check(
+            text,
+            &[
+                "line 7: unknown service `pingg`",
+                "line 11: duplicate instance `a` (first at line 6)",
+                "line 14: `a` depends on unknown instance `zz`",
+                "line 15: input `ping` reads from unknown instance `nobody`",
+                "line 15: type mismatch: `a/health` carries dropj_msgs/msg/ServiceStatus",
+            ],
+        );
+    }
+
+    #[test]
+    fn syntax_errors_and_missing_binaries_are_reported() {
+        check(
+            "[group]\nname = \"x\"\n[[process]]\ninstance = 3\n",
+            &["line 4: invalid type"],
+        );
+        check(
+            "[group]\nname = \"x\"\n[[process]]\ninstance = \"a\"\nservice = \"ping\"\nbinary = \"no-such-binary-xyz\"\n",
+            &["line 6: binary `no-such-binary-xyz` not found"],
+        );
+    }
+
+    #[test]
+    fn valid_group_is_ordered_by_dependencies_and_wires_inputs() {
+        let text = r#"
+[group]
+name = "demo"
+[[process]]
+instance = "probe"
+service = "ping"
+binary = "/bin/sh"
+depends_on = ["pong"]
+inputs = { pong = "pong/pong" }
+[[process]]
+instance = "pong"
+service = "ping"
+binary = "/bin/sh"
+"#;
+        let g = validate(text, None).expect("valid");
+        let order: Vec<&str> = g.processes.iter().map(|p| p.instance.as_str()).collect();
+        assert_eq!(order, ["pong", "probe"]);
+        assert_eq!(
+            g.processes[1]
+                .env
+                .get("DROPJ_INPUT_PONG")
+                .map(String::as_str),
+            Some("dropj/demo/ping/pong/pong")
+        );
+    }
+
+    #[test]
+    fn dependency_cycles_are_reported() {
+        let text = "[group]\nname = \"d\"\n[[process]]\ninstance = \"a\"\nservice = \"ping\"\nbinary = \"/bin/sh\"\ndepends_on = [\"b\"]\n[[process]]\ninstance = \"b\"\nservice = \"ping\"\nbinary = \"/bin/sh\"\ndepends_on = [\"a\"]\n";
+        check(text, &["dependency cycle among: a, b"]);
+    }
+}
