@@ -119,7 +119,7 @@ async fn typed(payload: usize, port: u16, tput_n: usize) -> Row {
 
 async fn raw(payload: usize, port: u16, tput_n: usize) -> Row {
     let ep = format!("tcp/127.0.0.1:{port}");
-    let cfg_a = dropj_bus::config::peer_config(&[ep.clone()], &[]).expect("cfg");
+    let cfg_a = dropj_bus::config::peer_config(std::slice::from_ref(&ep), &[]).expect("cfg");
     let cfg_b = dropj_bus::config::peer_config(&["tcp/127.0.0.1:0".into()], &[ep]).expect("cfg");
     let a = zenoh::open(cfg_a).await.expect("a");
     let b = zenoh::open(cfg_b).await.expect("b");

@@ -93,10 +93,11 @@ inputs = {{ pong = "pong/pong" }}
         .spawn()
         .expect("start dropj up");
 
-    let session =
-        zenoh::open(peer_config(&["tcp/127.0.0.1:0".into()], &[endpoint.clone()]).expect("cfg"))
-            .await
-            .expect("open test session");
+    let session = zenoh::open(
+        peer_config(&["tcp/127.0.0.1:0".into()], std::slice::from_ref(&endpoint)).expect("cfg"),
+    )
+    .await
+    .expect("open test session");
 
     // Both alive, and messages flow both ways: the responder receives pings, the prober pongs.
     let st = wait_for(

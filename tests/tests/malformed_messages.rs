@@ -14,7 +14,7 @@ async fn random_bytes_are_counted_and_dropped_and_service_keeps_serving() {
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     // The test session is the hub that the service connects to.
-    let session = zenoh::open(peer_config(&[endpoint.clone()], &[]).expect("cfg"))
+    let session = zenoh::open(peer_config(std::slice::from_ref(&endpoint), &[]).expect("cfg"))
         .await
         .expect("open");
     let mut child = Command::new(bin("dropj-ping"))

@@ -69,8 +69,9 @@ pub fn check_endpoint_free(endpoint: &str) -> Result<()> {
 /// Runs the group until a signal asks it to stop, or a process gives up. Returns the exit code.
 pub async fn up(group: Group) -> Result<i32> {
     check_endpoint_free(&group.settings.endpoint)?;
-    let config = dropj_bus::config::peer_config(&[group.settings.endpoint.clone()], &[])
-        .context("launcher bus configuration")?;
+    let config =
+        dropj_bus::config::peer_config(std::slice::from_ref(&group.settings.endpoint), &[])
+            .context("launcher bus configuration")?;
     let session = zenoh::open(config)
         .await
         .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", group.settings.endpoint))?;
