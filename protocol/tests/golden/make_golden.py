@@ -1,22 +1,65 @@
 #!/usr/bin/env python3
-"""Writes golden CDR bytes for dropj's protocol types with an independent serializer.
+"""Writes golden CDR bytes for every dropj protocol type with an independent serializer.
 
-The bytes come from `rosbags` (pure-Python ROS 1/2 serialization, not derived from our code),
-using the `.msg` texts of `protocol/ros/dropj_msgs/msg/` and rosbags' own definitions of the
-standard types. `protocol/tests/golden.rs` builds the same values in Rust and compares bytes.
+For each type, `values.json` holds one value (field names as in the `.msg` texts). This script
+builds the value with Python `rosbags` (pure-Python ROS 2 serialization, not derived from our
+code) from the `.msg` texts of `protocol/ros/dropj_msgs/msg/` and rosbags' own definitions of
+the standard types, serializes it, and writes `<Type>.hex`. `protocol/tests/golden.rs`
+deserializes the same JSON into the Rust type, encodes it and compares the bytes.
 
-    pip install rosbags
-    python3 protocol/tests/golden/make_golden.py   # rewrites protocol/tests/golden/*.hex
+    pip install rosbags numpy
+    python3 protocol/tests/golden/make_golden.py     # (make golden)
 
-The values below must match `golden_values()` in golden.rs field for field.
+A new message type needs an entry in VALUES below; the Rust test fails until it has one.
 """
+import json
 from pathlib import Path
 
 import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Nodetype
 
 HERE = Path(__file__).resolve().parent
 MSG_DIR = HERE.parent.parent / "ros" / "dropj_msgs" / "msg"
+
+header = {"stamp": {"sec": 12, "nanosec": 340000000}, "frame_id": "env0"}
+image = {"header": header, "height": 2, "width": 3, "encoding": "rgb8", "is_bigendian": 0,
+         "step": 9, "data": list(range(18))}
+action = {"steer": -1.0, "gas": 1.0, "brake": 0.8}
+telemetry = {"header": header, "env_index": 2, "step": 17, "x": 220.5, "y": -52.25,
+             "heading_rad": -0.085, "speed_mps": 31.5,
+             "action": {"steer": 0.5, "gas": 1.0, "brake": 0.0}, "reward": 10.0,
+             "off_road": True, "tiles_visited": 5, "tiles_total": 291}
+episode = {"header": header, "kind": 1, "env_index": 0, "env_id": "CarRacing-dropj-v1",
+           "seed": 7, "steps": 1000, "end_reason": "time_limit", "episode_return": 812.0,
+           "grass_rate": 0.125, "chuckhole_rate": 0.0, "car_rate": 0.0, "tiles_visited": 250}
+
+VALUES = {
+    "builtin_interfaces/msg/Time": {"sec": -3, "nanosec": 999},
+    "std_msgs/msg/Header": header,
+    "sensor_msgs/msg/Image": image,
+    "dropj_msgs/msg/CarAction": action,
+    "dropj_msgs/msg/CarTelemetry": telemetry,
+    "dropj_msgs/msg/EpisodeEvent": episode,
+    "dropj_msgs/msg/SimReset": {"env_index": 1, "has_seed": True, "seed": 42},
+    "dropj_msgs/msg/SimResetReply": {"env_index": 1, "seed": 42, "env_id": "CarRacing-dropj-v1",
+                                     "obs": image, "telemetry": telemetry},
+    "dropj_msgs/msg/SimStep": {"env_index": 3, "action": action},
+    "dropj_msgs/msg/SimStepReply": {"env_index": 3, "reward": -1.0, "terminated": False,
+                                    "truncated": True, "end_reason": "time_limit", "succ": False,
+                                    "crash": True, "chuck": False, "car": True, "obs": image,
+                                    "telemetry": telemetry, "episode": episode},
+    "dropj_msgs/msg/Ping": {"seq": 9, "sent_ns": 123456789012, "payload": [1, 2, 3]},
+    "dropj_msgs/msg/ServiceStatus": {"header": header, "service": "simulator", "instance": "sim0",
+                                     "pid": 4242, "protocol_version": 1, "uptime_secs": 3.5,
+                                     "received": 100, "malformed": 2, "version_mismatch": 1},
+    "dropj_msgs/msg/RecorderCommand": {"command": 3, "label": "split-here"},
+    "dropj_msgs/msg/RecorderState": {"header": header, "recording": True,
+                                     "file": "runs/rec/cr_0001.mcap", "files_finished": 1,
+                                     "file_messages": 1234, "total_messages": 5678,
+                                     "file_bytes": 9876543, "drops": 2, "skipped": 1,
+                                     "message": "ok"},
+}
 
 store = get_typestore(Stores.ROS2_HUMBLE)
 types = {}
@@ -24,49 +67,35 @@ for path in sorted(MSG_DIR.glob("*.msg")):
     types.update(get_types_from_msg(path.read_text(), f"dropj_msgs/msg/{path.stem}"))
 store.register(types)
 
-T = lambda name: store.types[name]
-Time = T("builtin_interfaces/msg/Time")
-Header = T("std_msgs/msg/Header")
-Image = T("sensor_msgs/msg/Image")
-CarAction = T("dropj_msgs/msg/CarAction")
-CarTelemetry = T("dropj_msgs/msg/CarTelemetry")
-EpisodeEvent = T("dropj_msgs/msg/EpisodeEvent")
-Ping = T("dropj_msgs/msg/Ping")
-ServiceStatus = T("dropj_msgs/msg/ServiceStatus")
+NP = {"uint8": np.uint8, "int8": np.int8, "uint16": np.uint16, "int16": np.int16,
+      "uint32": np.uint32, "int32": np.int32, "uint64": np.uint64, "int64": np.int64,
+      "float32": np.float32, "float64": np.float64}
 
-header = Header(stamp=Time(sec=12, nanosec=340000000), frame_id="env0")
-values = {
-    "Time": (Time(sec=-3, nanosec=999), "builtin_interfaces/msg/Time"),
-    "Header": (header, "std_msgs/msg/Header"),
-    "Image": (
-        Image(header=header, height=2, width=3, encoding="rgb8", is_bigendian=0, step=9,
-              data=np.arange(18, dtype=np.uint8)),
-        "sensor_msgs/msg/Image",
-    ),
-    "CarAction": (CarAction(steer=-1.0, gas=1.0, brake=0.8), "dropj_msgs/msg/CarAction"),
-    "CarTelemetry": (
-        CarTelemetry(header=header, env_index=2, step=17, x=220.5, y=-52.25, heading_rad=-0.085,
-                     speed_mps=31.5, action=CarAction(steer=0.5, gas=1.0, brake=0.0), reward=10.0,
-                     off_road=True, tiles_visited=5, tiles_total=291),
-        "dropj_msgs/msg/CarTelemetry",
-    ),
-    "EpisodeEvent": (
-        EpisodeEvent(header=header, kind=1, env_index=0, env_id="CarRacing-dropj-v1", seed=7,
-                     steps=1000, end_reason="time_limit", episode_return=812.0, grass_rate=0.125,
-                     chuckhole_rate=0.0, car_rate=0.0, tiles_visited=250),
-        "dropj_msgs/msg/EpisodeEvent",
-    ),
-    "Ping": (Ping(seq=9, sent_ns=123456789012, payload=np.array([1, 2, 3], dtype=np.uint8)),
-             "dropj_msgs/msg/Ping"),
-    "ServiceStatus": (
-        ServiceStatus(header=header, service="simulator", instance="sim0", pid=4242,
-                      protocol_version=1, uptime_secs=3.5, received=100, malformed=2,
-                      version_mismatch=1),
-        "dropj_msgs/msg/ServiceStatus",
-    ),
-}
 
-for name, (value, typename) in values.items():
-    data = store.serialize_cdr(value, typename)
-    (HERE / f"{name}.hex").write_text(bytes(data).hex() + "\n")
-    print(f"{name}: {len(data)} bytes")
+def build(typename, value):
+    """A rosbags message of `typename` from a JSON-like dict."""
+    _, fields = store.fielddefs[typename]
+    kwargs = {}
+    for name, (node, desc) in fields:
+        v = value[name]
+        if node == Nodetype.NAME:
+            kwargs[name] = build(desc, v)
+        elif node in (Nodetype.SEQUENCE, Nodetype.ARRAY):
+            (inner_node, inner_desc), _ = desc
+            if inner_node == Nodetype.BASE and inner_desc[0] in NP:
+                kwargs[name] = np.array(v, dtype=NP[inner_desc[0]])
+            elif inner_node == Nodetype.NAME:
+                kwargs[name] = [build(inner_desc, x) for x in v]
+            else:
+                kwargs[name] = list(v)
+        else:
+            kwargs[name] = v
+    return store.types[typename](**kwargs)
+
+
+(HERE / "values.json").write_text(json.dumps(VALUES, indent=1) + "\n")
+for typename, value in VALUES.items():
+    data = store.serialize_cdr(build(typename, value), typename)
+    short = typename.rsplit("/", 1)[-1]
+    (HERE / f"{short}.hex").write_text(bytes(data).hex() + "\n")
+    print(f"{typename}: {len(data)} bytes")
