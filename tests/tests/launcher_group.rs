@@ -212,3 +212,34 @@ fn validate_reports_problems_with_lines_and_a_taken_port_is_one_clear_line() {
     drop(listener);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_process_that_keeps_crashing_is_given_up_loudly() {
+    let dir = std::env::temp_dir().join(format!("dropj-giveup-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let file = dir.join("crash.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "[group]\nname = \"crash\"\nendpoint = \"tcp/127.0.0.1:{}\"\nmax_restarts = 2\n[[process]]\ninstance = \"bad\"\nservice = \"ping\"\nbinary = \"/bin/false\"\non_bus = false\n",
+            free_port()
+        ),
+    )
+    .expect("write");
+    let out = Command::new(bin("dropj"))
+        .arg("up")
+        .arg(&file)
+        .output()
+        .expect("run up");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("restart 1/2") && err.contains("restart 2/2"),
+        "{err}"
+    );
+    assert!(
+        err.contains("ERROR `bad` crashed 3 times in a row (exit code 1); giving up"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
