@@ -228,6 +228,7 @@ impl BagWriter {
         schema_text: &str,
     ) -> Result<&mut ChannelState, DatasetError> {
         if !self.channels.contains_key(topic) {
+            // First message on this topic: declare its schema and channel.
             let schema_id = match self.schemas.get(type_name) {
                 Some(&id) => id,
                 None => {
@@ -268,13 +269,17 @@ impl BagWriter {
             topic: topic.to_string(),
             reason: e.to_string(),
         })?;
-        let seq = {
-            let ch = self.channel_for(topic, M::TYPE_NAME, &M::schema_text())?;
-            let s = ch.next_seq;
-            ch.next_seq = ch.next_seq.wrapping_add(1);
-            s
+        let (channel_id, seq) = match self.channels.get_mut(topic) {
+            Some(ch) => (ch.id, ch.next_seq),
+            None => {
+                let ch = self.channel_for(topic, M::TYPE_NAME, &M::schema_text())?;
+                (ch.id, ch.next_seq)
+            }
         };
-        self.write_raw(topic, log_time_ns, log_time_ns, seq, &bytes)
+        if let Some(ch) = self.channels.get_mut(topic) {
+            ch.next_seq = seq.wrapping_add(1);
+        }
+        self.write_raw(channel_id, topic, log_time_ns, log_time_ns, seq, &bytes)
     }
 
     /// Writes already encoded CDR bytes (with their encapsulation header), as received from the
@@ -291,29 +296,31 @@ impl BagWriter {
         sequence: u32,
         cdr_bytes: &[u8],
     ) -> Result<(), DatasetError> {
-        {
+        let channel_id = {
             let ch = self.channel_for(topic, type_name, schema_text)?;
             ch.next_seq = sequence.wrapping_add(1);
-        }
-        self.write_raw(topic, log_time_ns, publish_time_ns, sequence, cdr_bytes)
+            ch.id
+        };
+        self.write_raw(
+            channel_id,
+            topic,
+            log_time_ns,
+            publish_time_ns,
+            sequence,
+            cdr_bytes,
+        )
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn write_raw(
         &mut self,
+        channel_id: u16,
         topic: &str,
         log_time_ns: u64,
         publish_time_ns: u64,
         sequence: u32,
         data: &[u8],
     ) -> Result<(), DatasetError> {
-        let channel_id =
-            self.channels
-                .get(topic)
-                .map(|c| c.id)
-                .ok_or_else(|| DatasetError::Invalid {
-                    path: self.path.clone(),
-                    reason: format!("no channel {topic}"),
-                })?;
         let header = mcap::records::MessageHeader {
             channel_id,
             sequence,
@@ -332,7 +339,12 @@ impl BagWriter {
             s.end_ns = s.end_ns.max(log_time_ns);
         }
         s.message_count += 1;
-        *s.topic_counts.entry(topic.to_string()).or_insert(0) += 1;
+        match s.topic_counts.get_mut(topic) {
+            Some(c) => *c += 1,
+            None => {
+                s.topic_counts.insert(topic.to_string(), 1);
+            }
+        }
         Ok(())
     }
 

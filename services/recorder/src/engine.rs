@@ -71,7 +71,7 @@ pub enum SkipReason {
 pub struct FileReport {
     /// What the file holds.
     pub summary: BagSummary,
-    /// Sequence gaps per topic while this file was open.
+    /// Sequence gaps per topic while this file was open (topics without loss are absent).
     pub drops: BTreeMap<String, u64>,
 }
 
@@ -124,6 +124,17 @@ struct KeyType {
     schema_text: Arc<str>,
 }
 
+/// What the engine knows about a key, worked out on its first sample.
+#[derive(Debug, Clone)]
+struct KeyInfo {
+    /// MCAP topic: the key with a leading `/`.
+    topic: Arc<str>,
+    /// One of the recorder's own keys.
+    own: bool,
+    /// Its type, if known.
+    ty: Option<KeyType>,
+}
+
 struct OpenFile {
     writer: BagWriter,
     opened: Instant,
@@ -139,7 +150,7 @@ pub struct Recorder {
     file: Option<OpenFile>,
     next_index: u32,
     seqs: SeqTracker,
-    types: HashMap<String, Option<KeyType>>,
+    keys: HashMap<String, KeyInfo>,
     skipped: BTreeMap<SkipReason, u64>,
     finished: Vec<FileReport>,
     total_messages: u64,
@@ -177,7 +188,7 @@ impl Recorder {
             file: None,
             next_index: 0,
             seqs: SeqTracker::default(),
-            types: HashMap::new(),
+            keys: HashMap::new(),
             skipped: BTreeMap::new(),
             finished: Vec::new(),
             total_messages: 0,
@@ -257,10 +268,22 @@ impl Recorder {
         Ok(was)
     }
 
-    fn resolve(&mut self, key: &str) -> Option<KeyType> {
-        if let Some(t) = self.types.get(key) {
-            return t.clone();
+    fn key_info(&mut self, key: &str) -> KeyInfo {
+        if let Some(k) = self.keys.get(key) {
+            return k.clone();
         }
+        let own = self.cfg.never_record.iter().any(|p| key_matches(p, key));
+        let ty = if own { None } else { self.resolve(key) };
+        let info = KeyInfo {
+            topic: format!("/{key}").into(),
+            own,
+            ty,
+        };
+        self.keys.insert(key.to_string(), info.clone());
+        info
+    }
+
+    fn resolve(&mut self, key: &str) -> Option<KeyType> {
         let name = self
             .cfg
             .type_overrides
@@ -281,7 +304,6 @@ impl Recorder {
                 "no message type known for this key: not recorded (pass --type '{key}=pkg/msg/Type')"
             );
         }
-        self.types.insert(key.to_string(), resolved.clone());
         resolved
     }
 
@@ -291,7 +313,8 @@ impl Recorder {
 
     /// Records one sample (or counts why not), then splits or flushes if due.
     pub fn record(&mut self, s: &Incoming, now: Instant) -> Result<(), DatasetError> {
-        if self.cfg.never_record.iter().any(|p| key_matches(p, &s.key)) {
+        let info = self.key_info(&s.key);
+        if info.own {
             self.skip(SkipReason::Own);
             return Ok(());
         }
@@ -307,10 +330,10 @@ impl Recorder {
             // Not a dropj envelope: record without loss accounting.
             Some(Err(EnvelopeError::Missing { .. })) | None => None,
         };
-        let topic = format!("/{}", s.key);
+        let topic: &str = &info.topic;
         // Sequence numbers are followed even while stopped, so a restart is not a gap.
-        let lost = seq.map_or(0, |q| self.seqs.observe(&topic, q));
-        let Some(ty) = self.resolve(&s.key) else {
+        let lost = seq.map_or(0, |q| self.seqs.observe(topic, q));
+        let Some(ty) = info.ty.as_ref() else {
             self.skip(SkipReason::UnknownType);
             return Ok(());
         };
@@ -320,11 +343,11 @@ impl Recorder {
         };
         if lost > 0 {
             tracing::debug!(topic, lost, "sequence gap");
+            *f.drops.entry(topic.to_string()).or_insert(0) += lost;
+            *self.total_drops.entry(topic.to_string()).or_insert(0) += lost;
         }
-        *f.drops.entry(topic.clone()).or_insert(0) += lost;
-        *self.total_drops.entry(topic.clone()).or_insert(0) += lost;
         f.writer.write_encoded(
-            &topic,
+            topic,
             &ty.type_name,
             &ty.schema_text,
             s.log_time_ns,
