@@ -180,17 +180,6 @@ fn run_mcap(
     t0.elapsed().as_secs_f64()
 }
 
-fn best_of<T>(n: usize, mut f: impl FnMut(usize) -> (f64, T)) -> (f64, T) {
-    let mut best = f(0);
-    for i in 1..n {
-        let r = f(i);
-        if r.0 < best.0 {
-            best = r;
-        }
-    }
-    best
-}
-
 fn main() {
     let dir = tempfile::tempdir().expect("tempdir");
     let n_frames = 3000u32;
@@ -241,15 +230,26 @@ fn main() {
     for (label, samples, ty, schema) in runs {
         let bytes: usize = samples.iter().map(|s| s.data.len()).sum();
         for c in [Compression::Zstd, Compression::None] {
-            let (tr, size) = best_of(3, |i| {
-                run_recorder(dir.path(), &format!("r{i}-{c}"), c, samples)
-            });
-            let (tm, ()) = best_of(3, |i| {
-                (
-                    run_mcap(dir.path(), &format!("m{i}-{c}"), c, samples, ty, &schema),
-                    (),
-                )
-            });
+            // Alternate the two writers (best of 3 each) so that neither always runs while the
+            // other's file is still being written back by the OS.
+            let (mut tr, mut tm, mut size) = (f64::INFINITY, f64::INFINITY, 0);
+            for i in 0..3 {
+                let (t, sz) = run_recorder(dir.path(), &format!("r{i}-{c}"), c, samples);
+                if t < tr {
+                    (tr, size) = (t, sz);
+                }
+                tm = tm.min(run_mcap(
+                    dir.path(),
+                    &format!("m{i}-{c}"),
+                    c,
+                    samples,
+                    ty,
+                    &schema,
+                ));
+                for f in [format!("r{i}-{c}_0000.mcap"), format!("m{i}-{c}.mcap")] {
+                    let _ = std::fs::remove_file(dir.path().join(f));
+                }
+            }
             let n = samples.len() as f64;
             let mb = bytes as f64 / 1e6;
             println!(
