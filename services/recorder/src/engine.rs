@@ -566,6 +566,25 @@ mod tests {
     }
 
     #[test]
+    fn split_by_duration_on_tick() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut c = cfg(dir.path());
+        c.split_duration = Some(Duration::from_millis(10));
+        let mut r = Recorder::new(c);
+        let t0 = Instant::now();
+        r.start("", t0).expect("start");
+        r.record(&sample("dropj/x/simulator/s/action", Some(0), 1), t0)
+            .expect("record");
+        r.tick(t0 + Duration::from_millis(5)).expect("tick");
+        assert_eq!(r.state("").files_finished, 0);
+        r.tick(t0 + Duration::from_millis(11)).expect("tick");
+        assert_eq!(r.state("").files_finished, 1);
+        assert!(r.state("").file.ends_with("t_0001.mcap"));
+        let rep = r.finish().expect("finish");
+        assert_eq!(rep.files.len(), 2);
+    }
+
+    #[test]
     fn flush_interval_bounds_what_a_crash_loses() {
         let dir = tempfile::tempdir().expect("tempdir");
         let mut r = Recorder::new(cfg(dir.path()));

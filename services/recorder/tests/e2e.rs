@@ -341,9 +341,29 @@ async fn playing_a_bag_while_recording_it_again_gives_the_same_messages() {
     );
     assert!(String::from_utf8_lossy(&play.stdout).contains(&format!("published {n} messages")));
     wait_messages(&bus, "play", n as u64, &rec).await;
+    // Split and stop on command over the bus.
+    let st = command(&bus, "play", RecorderCommandKind::Split)
+        .await
+        .expect("split");
+    assert!(
+        st.recording && st.files_finished == 1 && st.file.ends_with("again_0001.mcap"),
+        "{st:?}"
+    );
+    let st = command(&bus, "play", RecorderCommandKind::Stop)
+        .await
+        .expect("stop");
+    assert!(!st.recording && st.files_finished == 2, "{st:?}");
     assert!(rec.interrupt().success(), "{}", rec.log());
     let again = out_dir.join("again_0000.mcap");
     assert_eq!(contents(&src), contents(&again));
+    assert_eq!(
+        BagReader::open(&out_dir.join("again_0001.mcap"))
+            .expect("split file")
+            .info()
+            .expect("info")
+            .message_count,
+        0
+    );
     let info = BagReader::open(&again).expect("open").info().expect("info");
     assert_eq!(info.total_drops(), Some(0));
     assert!(
