@@ -8,6 +8,7 @@
 pub mod checkpoint;
 pub mod config;
 pub mod data;
+#[cfg(feature = "recordings")]
 pub mod dataset_io;
 pub mod dream;
 pub mod eval;

@@ -109,7 +109,21 @@ fn load_data(args: &DataArgs, size: usize) -> anyhow::Result<Vec<EpisodeData>> {
     if args.data.is_empty() {
         bail!("give --data <recordings…> or --synthetic <episodes>");
     }
-    dropj_world_model::dataset_io::load_recordings(&args.data)
+    load_recordings(&args.data)
+}
+
+#[cfg(feature = "recordings")]
+fn load_recordings(paths: &[PathBuf]) -> anyhow::Result<Vec<EpisodeData>> {
+    dropj_world_model::dataset_io::load_recordings(paths)
+}
+
+#[cfg(not(feature = "recordings"))]
+fn load_recordings(paths: &[PathBuf]) -> anyhow::Result<Vec<EpisodeData>> {
+    bail!(
+        "this build cannot read recordings ({} paths given): rebuild with \
+         `--features recordings`, or use --synthetic N",
+        paths.len()
+    )
 }
 
 fn main() -> anyhow::Result<()> {

@@ -357,6 +357,9 @@ pub fn train(
             model.vae = best;
         }
         let mse = vae_val_mse(&model.valid(), &data.val, size, cfg.vae_val_frames, device)?;
+        if progress.vae_val_curve.last().map(|p| p.0) != Some(progress.vae_steps) {
+            progress.vae_val_curve.push((progress.vae_steps, mse));
+        }
         metrics.insert("vae_val_mse".into(), mse);
         progress.vae_done = true;
         progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
@@ -464,6 +467,11 @@ pub fn train(
     }
     let valid = model.valid();
     let err = latent_error(&valid, &val_lat, 50, device)?;
+    if progress.mdn_val_curve.last().map(|p| p.0) != Some(progress.mdn_steps) {
+        progress
+            .mdn_val_curve
+            .push((progress.mdn_steps, err.model_mse));
+    }
     metrics.insert("mdn_val_latent_mse".into(), err.model_mse);
     metrics.insert("copy_last_latent_mse".into(), err.copy_last_mse);
     progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
