@@ -338,16 +338,23 @@ pub fn train(
                     best = model.vae.clone();
                 }
                 progress.vae_lr = plateau.lr;
-                pb.println(format!(
-                    "VAE step {}: validation MSE {mse:.5} (best {:.5}), lr {:.0e}",
-                    progress.vae_steps, plateau.best, plateau.lr
-                ));
+                pb.suspend(|| {
+                    tracing::info!(
+                        "{}",
+                        format!(
+                            "VAE step {}: validation MSE {mse:.5} (best {:.5}), lr {:.0e}",
+                            progress.vae_steps, plateau.best, plateau.lr
+                        )
+                    )
+                });
                 progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
                 metrics.insert("vae_val_mse".into(), plateau.best);
                 checkpoint::save(&opts.out_dir, &model, &manifest_of(&progress, &metrics))?;
                 save_optim(&vae_optim, &vae_optim_path)?;
                 if stop {
-                    pb.println("VAE: plateau at the lowest learning rate, early stop");
+                    pb.suspend(|| {
+                        tracing::info!("VAE: plateau at the lowest learning rate, early stop")
+                    });
                     break;
                 }
             }
@@ -445,16 +452,23 @@ pub fn train(
                     best = model.mdn.clone();
                 }
                 progress.mdn_lr = plateau.lr;
-                pb.println(format!(
-                    "MDN step {}: next-latent MSE {:.5} (copy-last {:.5}), lr {:.0e}",
-                    progress.mdn_steps, err.model_mse, err.copy_last_mse, plateau.lr
-                ));
+                pb.suspend(|| {
+                    tracing::info!(
+                        "{}",
+                        format!(
+                            "MDN step {}: next-latent MSE {:.5} (copy-last {:.5}), lr {:.0e}",
+                            progress.mdn_steps, err.model_mse, err.copy_last_mse, plateau.lr
+                        )
+                    )
+                });
                 progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
                 metrics.insert("mdn_val_latent_mse".into(), plateau.best);
                 checkpoint::save(&opts.out_dir, &model, &manifest_of(&progress, &metrics))?;
                 save_optim(&mdn_optim, &mdn_optim_path)?;
                 if stop {
-                    pb.println("MDN-RNN: plateau at the lowest learning rate, early stop");
+                    pb.suspend(|| {
+                        tracing::info!("MDN-RNN: plateau at the lowest learning rate, early stop")
+                    });
                     break;
                 }
             }
