@@ -164,18 +164,19 @@ async fn raw(payload: usize, port: u16, tput_n: usize) -> Row {
         }
     }
     let t = Instant::now();
-    let sender = async {
+    let out = std::sync::Arc::new(out);
+    let sender_out = out.clone();
+    let sender_bytes = bytes.clone();
+    let sender = tokio::spawn(async move {
         for _ in 0..tput_n {
-            out.put(bytes.clone()).await.expect("put");
+            sender_out.put(sender_bytes.clone()).await.expect("put");
         }
-    };
-    let receiver = async {
-        for _ in 0..tput_n {
-            pongs.recv_async().await.expect("pong");
-        }
-    };
-    tokio::join!(sender, receiver);
+    });
+    for _ in 0..tput_n {
+        pongs.recv_async().await.expect("pong");
+    }
     let rate = tput_n as f64 / t.elapsed().as_secs_f64();
+    sender.await.expect("sender");
     out.put(Vec::<u8>::new()).await.expect("stop");
     let _ = echo_task.await;
     let _ = b.close().await;
@@ -193,7 +194,7 @@ fn us(d: Duration) -> String {
 
 fn main() {
     let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
+        .worker_threads(4)
         .enable_all()
         .build()
         .expect("rt");

@@ -77,6 +77,13 @@ enum Cmd {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Record a group's traffic to MCAP as a service (runs `dropj-recorder record …`).
+    #[command(disable_help_flag = true)]
+    Record {
+        /// Arguments for `dropj-recorder record`; try `dropj record --help`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Collect "real-world" episodes with the scripted driver (runs `dropj-simulator collect …`).
     #[command(disable_help_flag = true)]
     Collect {
@@ -200,6 +207,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Bag { args } => dispatch("dropj-recorder", &["bag"], &args),
+        Cmd::Record { args } => dispatch("dropj-recorder", &["record"], &args),
         Cmd::Collect { args } => dispatch("dropj-simulator", &["collect"], &args),
         Cmd::Wm { args } => dispatch("dropj-world-model", &[], &args),
         Cmd::Sim { args } => dispatch("dropj-simulator", &[], &args),
