@@ -352,6 +352,11 @@ pub fn draw_scene<C: Canvas>(canvas: &mut C, scene: &Scene<'_>) {
     };
     let sink = &mut *canvas;
     let pf = PLAYFIELD as f32;
+    // World-space cull before projecting: the frame's farthest corner is hypot(500, 600) window
+    // px from the car; tiles and checker squares span less than 20 units.
+    let reach = 782.0 / scene.camera.zoom.max(1e-3) + 20.0;
+    let [cx, cy] = scene.camera.center;
+    let near = |p: [f32; 2]| (p[0] - cx).abs() < reach && (p[1] - cy).abs() < reach;
     fill(
         sink,
         &[[-pf, pf], [pf, pf], [pf, -pf], [-pf, -pf]],
@@ -362,6 +367,9 @@ pub fn draw_scene<C: Canvas>(canvas: &mut C, scene: &Scene<'_>) {
     for xi in (-20..20).step_by(2) {
         for yi in (-20..20).step_by(2) {
             let (x, y) = (k * xi as f32, k * yi as f32);
+            if !near([x, y]) {
+                continue;
+            }
             fill(
                 sink,
                 &[[x + k, y], [x, y], [x, y + k], [x + k, y + k]],
@@ -370,7 +378,9 @@ pub fn draw_scene<C: Canvas>(canvas: &mut C, scene: &Scene<'_>) {
         }
     }
     for t in scene.track.tiles.iter().chain(&scene.track.kerbs) {
-        fill(sink, &t.pts, rgb8(t.rgb));
+        if near(t.pts[0]) {
+            fill(sink, &t.pts, rgb8(t.rgb));
+        }
     }
     if !scene.chuckholes.is_empty() {
         let r = scene.chuckhole_radius;
@@ -535,22 +545,25 @@ impl LanczosH {
 
     /// Resizes the first `rows` rows of an rgb8 image of width `in_w` into `out` (width `out_w`).
     pub fn apply(&self, src: &[u8], rows: usize, out: &mut [u8]) {
-        for y in 0..rows {
-            let row = &src[y * self.in_w * 3..(y + 1) * self.in_w * 3];
-            for xx in 0..self.out_w {
+        let half = 1i32 << (PRECISION_BITS - 1);
+        for (row, out_row) in src
+            .chunks_exact(self.in_w * 3)
+            .zip(out.chunks_exact_mut(self.out_w * 3))
+            .take(rows)
+        {
+            for (xx, o) in out_row.chunks_exact_mut(3).enumerate() {
                 let (xmin, xmax) = self.bounds[xx];
                 let k = &self.kk[xx * self.ksize..xx * self.ksize + xmax];
-                let mut ss = [1i32 << (PRECISION_BITS - 1); 3];
-                for (x, &kv) in k.iter().enumerate() {
-                    let p = &row[(xmin + x) * 3..(xmin + x) * 3 + 3];
-                    for c in 0..3 {
-                        ss[c] += p[c] as i32 * kv;
-                    }
+                let taps = &row[xmin * 3..(xmin + xmax) * 3];
+                let (mut s0, mut s1, mut s2) = (half, half, half);
+                for (p, &kv) in taps.chunks_exact(3).zip(k) {
+                    s0 += p[0] as i32 * kv;
+                    s1 += p[1] as i32 * kv;
+                    s2 += p[2] as i32 * kv;
                 }
-                let o = (y * self.out_w + xx) * 3;
-                for c in 0..3 {
-                    out[o + c] = clip8(ss[c]);
-                }
+                o[0] = clip8(s0);
+                o[1] = clip8(s1);
+                o[2] = clip8(s2);
             }
         }
     }

@@ -1,0 +1,313 @@
+//! `dropj-simulator`: the simulator service and its tools. `collect` plays the scripted driver
+//! into an MCAP recording, `serve` answers lockstep `reset`/`step` queries for several envs (or,
+//! with `--realtime`, runs a 50 Hz loop publishing obs/telemetry/episode and holding the latest
+//! `action`), `play` serves keyboard play in the browser on loopback. Domain logic lives in the
+//! library; this file only parses arguments and wires the bus.
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use dropj_bus::{Bus, BusArgs};
+use dropj_protocol::msg::sim::{SimReset, SimResetReply, SimStep, SimStepReply};
+use dropj_protocol::msg::{CarAction, CarTelemetry, EpisodeEvent, Image};
+use dropj_protocol::topics;
+use dropj_simulator::collect::{CollectPlan, collect};
+use dropj_simulator::driver::DriverConfig;
+use dropj_simulator::lockstep::{Lockstep, Realtime};
+use dropj_simulator::{EnvKind, SimConfig};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::Mutex;
+
+/// Car Racing / Obstacle Car Racing simulator of dropj.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Record scripted-driver episodes to an MCAP file (headless "real-world" data).
+    Collect {
+        /// Environment: cr, ocr-chuck or ocr-cars.
+        #[arg(long, default_value = "cr")]
+        env: String,
+        /// Episodes to record.
+        #[arg(long, default_value_t = 10)]
+        episodes: u32,
+        /// Output folder (the file is `<env>-s<seed>-n<episodes>.mcap`).
+        #[arg(long, default_value = "data/collect")]
+        out: PathBuf,
+        /// Seed of the first episode (episode k uses seed + k).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// A SimConfig TOML file (its `kind` is replaced by --env).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Deliberate grass excursions per simulated minute.
+        #[arg(long)]
+        excursions_per_min: Option<f32>,
+    },
+    /// Serve the simulator on the bus (lockstep queryables, or a 50 Hz real-time loop).
+    Serve {
+        /// Environment: cr, ocr-chuck or ocr-cars.
+        #[arg(long, default_value = "cr")]
+        env: String,
+        /// Environments in this process (lockstep mode).
+        #[arg(long, default_value_t = 1)]
+        envs: usize,
+        /// Real-time mode: 50 Hz clock, publishes obs/telemetry/episode, holds the latest action.
+        #[arg(long)]
+        realtime: bool,
+        /// Seed of the first real-time episode.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// A SimConfig TOML file (its `kind` is replaced by --env).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[command(flatten)]
+        bus: BusArgs,
+    },
+    /// Keyboard play in the browser (arrow keys), served on loopback.
+    Play {
+        /// Environment: cr, ocr-chuck or ocr-cars.
+        #[arg(long, default_value = "cr")]
+        env: String,
+        /// Address to bind (loopback by default).
+        #[arg(long, default_value = "127.0.0.1:8765")]
+        bind: String,
+        /// Seed of the first episode.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Side of the view, px.
+        #[arg(long, default_value_t = 512)]
+        view_px: u32,
+    },
+}
+
+fn sim_config(env: &str, path: Option<&PathBuf>) -> anyhow::Result<SimConfig> {
+    let kind = EnvKind::parse(env)
+        .with_context(|| format!("unknown env `{env}` (cr, ocr-chuck, ocr-cars)"))?;
+    let mut cfg = match path {
+        Some(p) => SimConfig::from_toml(
+            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+        )
+        .with_context(|| format!("parsing {}", p.display()))?,
+        None => SimConfig::default(),
+    };
+    cfg.kind = kind;
+    Ok(cfg)
+}
+
+fn main() -> std::process::ExitCode {
+    dropj_bus::init_tracing();
+    let cli = Cli::parse();
+    let rt = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: cannot start the runtime: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    match rt.block_on(run(cli)) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+async fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.cmd {
+        Cmd::Collect {
+            env,
+            episodes,
+            out,
+            seed,
+            config,
+            excursions_per_min,
+        } => {
+            let sim = sim_config(&env, config.as_ref())?;
+            let mut driver = DriverConfig::default();
+            if let Some(r) = excursions_per_min {
+                driver.excursions_per_min = r;
+            }
+            let plan = CollectPlan {
+                sim,
+                driver,
+                episodes,
+                seed,
+                group: "collect".into(),
+                instance: "sim0".into(),
+            };
+            let path = out.join(format!("{env}-s{seed}-n{episodes}.mcap"));
+            let bar = indicatif::ProgressBar::new(episodes as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:40} {pos}/{len} episodes {msg} [{elapsed_precise} < {eta}]",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            let path2 = path.clone();
+            let summary = tokio::task::spawn_blocking(move || {
+                collect(&plan, &path2, |_, m| {
+                    bar.set_message(format!(
+                        "return {:.0} grass {:.2}",
+                        m.episode_return,
+                        m.grass_rate()
+                    ));
+                    bar.inc(1);
+                })
+            })
+            .await??;
+            println!(
+                "wrote {} ({} messages, {:.1} MB, {:.1} s simulated): {:?}",
+                summary.path.display(),
+                summary.message_count,
+                summary.size_bytes as f64 / 1e6,
+                (summary.end_ns - summary.start_ns) as f64 / 1e9,
+                summary.topic_counts
+            );
+            Ok(())
+        }
+        Cmd::Serve {
+            env,
+            envs,
+            realtime,
+            seed,
+            config,
+            bus,
+        } => {
+            let cfg = sim_config(&env, config.as_ref())?;
+            let bus = Bus::open("simulator", &bus).await?;
+            if realtime {
+                serve_realtime(&bus, cfg, seed).await
+            } else {
+                serve_lockstep(&bus, cfg, envs).await
+            }
+        }
+        Cmd::Play {
+            env,
+            bind,
+            seed,
+            view_px,
+        } => {
+            let cfg = sim_config(&env, None)?;
+            let listener =
+                std::net::TcpListener::bind(&bind).with_context(|| format!("binding {bind}"))?;
+            println!("play at http://{} (arrow keys)", listener.local_addr()?);
+            let (state, _stop) = dropj_simulator::play::start_sim(cfg, seed, view_px);
+            tokio::task::spawn_blocking(move || dropj_simulator::play::serve(listener, state))
+                .await?;
+            Ok(())
+        }
+    }
+}
+
+async fn serve_lockstep(bus: &Bus, cfg: SimConfig, envs: usize) -> anyhow::Result<()> {
+    let ls = Arc::new(Mutex::new(Lockstep::new(&cfg, envs)));
+    let reset_key = bus.addr().topic(topics::sim::RESET);
+    let step_key = bus.addr().topic(topics::sim::STEP);
+    let resets = bus.serve::<SimReset, SimResetReply>(&reset_key).await?;
+    let steps = bus.serve::<SimStep, SimStepReply>(&step_key).await?;
+    tracing::info!(%reset_key, %step_key, envs, env_id = cfg.kind.env_id(), "lockstep simulator ready");
+    let ls2 = ls.clone();
+    let reset_task = tokio::spawn(async move {
+        while let Some(inc) = resets.next().await {
+            let res = ls2.lock().await.reset(&inc.req);
+            let sent = match res {
+                Ok(rep) => inc.reply(&rep).await,
+                Err(e) => {
+                    tracing::warn!("reset refused: {e}");
+                    inc.reply_err(&e.to_string()).await
+                }
+            };
+            if let Err(e) = sent {
+                tracing::warn!("reply failed: {e}");
+            }
+        }
+    });
+    while let Some(inc) = steps.next().await {
+        let res = ls.lock().await.step(&inc.req);
+        let sent = match res {
+            Ok(rep) => inc.reply(&rep).await,
+            Err(e) => {
+                let n = ls.lock().await.rejections.total();
+                if n.is_power_of_two() {
+                    tracing::warn!(rejected = n, "step refused: {e}");
+                }
+                inc.reply_err(&e.to_string()).await
+            }
+        };
+        if let Err(e) = sent {
+            tracing::warn!("reply failed: {e}");
+        }
+    }
+    reset_task.abort();
+    Ok(())
+}
+
+async fn serve_realtime(bus: &Bus, cfg: SimConfig, seed: u64) -> anyhow::Result<()> {
+    let obs = bus.publisher::<Image>(topics::sim::OBS).await?;
+    let tel = bus
+        .publisher::<CarTelemetry>(topics::sim::TELEMETRY)
+        .await?;
+    let ep = bus.publisher::<EpisodeEvent>(topics::sim::EPISODE).await?;
+    let view = bus.publisher::<Image>(topics::sim::VIEW).await?;
+    let actions = bus
+        .subscribe::<CarAction>(&bus.addr().topic(topics::sim::ACTION.name))
+        .await?;
+    let rt = Arc::new(Mutex::new(Realtime::new(&cfg)));
+    let rt2 = rt.clone();
+    tokio::spawn(async move {
+        while let Some(a) = actions.recv().await {
+            let mut r = rt2.lock().await;
+            if let Err(e) = r.set_action(a.msg) {
+                let n = r.rejections.total();
+                if n.is_power_of_two() {
+                    tracing::warn!(rejected = n, "action refused: {e}");
+                }
+            }
+        }
+    });
+    tracing::info!(base = %bus.addr().base(), env_id = cfg.kind.env_id(), "real-time simulator at 50 Hz");
+    let mut clock = tokio::time::interval(Duration::from_secs_f32(cfg.dt_secs));
+    clock.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut tick_no = 0u64;
+    loop {
+        clock.tick().await;
+        let (out, big) = {
+            let mut r = rt.lock().await;
+            let out = r.tick(seed)?;
+            // The large view for people at 10 Hz.
+            let big = (tick_no % 5 == 0)
+                .then(|| r.env().render_view(512))
+                .flatten();
+            (out, big)
+        };
+        tick_no += 1;
+        for e in &out.events {
+            ep.put(e).await?;
+        }
+        if let Some(o) = &out.obs {
+            obs.put(o).await?;
+            if let Some(f) = big {
+                view.put(&dropj_simulator::record::image(
+                    &f,
+                    o.header.stamp.as_nanos(),
+                    0,
+                ))
+                .await?;
+            }
+        }
+        if let Some(t) = &out.telemetry {
+            tel.put(t).await?;
+        }
+    }
+}

@@ -1,0 +1,229 @@
+//! Keyboard play in the browser: a tiny HTTP/1.1 server on loopback (std only) that serves one
+//! page, the live large view as PNG frames (`/frame.png`) and key events (`/key?k=ArrowLeft&d=1`),
+//! while a thread steps the env at 50 Hz with the [`Keyboard`] action. Episodes restart when they
+//! end. No Zenoh here.
+
+use crate::config::SimConfig;
+use crate::env::CarEnv;
+use crate::keyboard::{Key, Keyboard};
+use dropj_env::Env;
+use std::io::{BufRead, BufReader, Write};
+use std::net::{TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The page: shows `/frame.png` in a loop and posts arrow keys.
+pub const PAGE: &str = r#"<!doctype html><html><head><meta charset="utf-8"><title>dropj play</title>
+<style>body{background:#222;color:#ddd;font-family:sans-serif;text-align:center}img{image-rendering:pixelated;width:512px;height:512px}</style></head>
+<body><h3>dropj — arrow keys drive (steer −1/0/+1, gas 1, brake 0.8)</h3><img id="v" src="/frame.png"><pre id="s"></pre>
+<script>
+const v=document.getElementById('v'), s=document.getElementById('s');
+function next(){ v.src='/frame.png?t='+Date.now(); }
+v.onload=()=>setTimeout(next,15); v.onerror=()=>setTimeout(next,200);
+const held={};
+function send(k,d){ fetch('/key?k='+k+'&d='+(d?1:0)).then(r=>r.text()).then(t=>s.textContent=t); }
+addEventListener('keydown',e=>{ if(e.key.startsWith('Arrow')){ e.preventDefault(); if(!held[e.key]){held[e.key]=1; send(e.key,1);} }});
+addEventListener('keyup',e=>{ if(e.key.startsWith('Arrow')){ e.preventDefault(); held[e.key]=0; send(e.key,0);} });
+</script></body></html>"#;
+
+/// Shared state of the play server.
+pub struct PlayState {
+    /// The keyboard action.
+    pub keyboard: Keyboard,
+    /// The latest PNG of the large view.
+    pub png: Vec<u8>,
+    /// Steps taken, episode return, episodes finished.
+    pub status: String,
+}
+
+/// Runs the env loop in a thread; returns the shared state and a stop flag.
+pub fn start_sim(
+    cfg: SimConfig,
+    seed: u64,
+    view_px: u32,
+) -> (Arc<Mutex<PlayState>>, Arc<AtomicBool>) {
+    let state = Arc::new(Mutex::new(PlayState {
+        keyboard: Keyboard::default(),
+        png: Vec::new(),
+        status: String::new(),
+    }));
+    let stop = Arc::new(AtomicBool::new(false));
+    let (st, sp) = (state.clone(), stop.clone());
+    std::thread::spawn(move || {
+        let mut env = CarEnv::new(cfg);
+        let mut episodes = 0u32;
+        if let Err(e) = env.reset(Some(seed)) {
+            tracing::error!("reset failed: {e}");
+            return;
+        }
+        let period = Duration::from_millis(20);
+        let mut next = Instant::now();
+        while !sp.load(Ordering::Relaxed) {
+            let action = st.lock().map(|s| s.keyboard.action).unwrap_or_default();
+            match env.step(&action) {
+                Ok(step) if step.done() => {
+                    episodes += 1;
+                    let m = env.metrics();
+                    tracing::info!(
+                        return_ = m.episode_return,
+                        grass_rate = m.grass_rate(),
+                        "episode {episodes} ended: {:?}",
+                        step.end
+                    );
+                    if let Err(e) = env.reset(None) {
+                        tracing::error!("reset failed: {e}");
+                        return;
+                    }
+                }
+                Ok(_) => {}
+                Err(e) => tracing::warn!("step refused: {e}"),
+            }
+            let png = env
+                .render_view(view_px)
+                .and_then(|f| f.to_png().ok())
+                .unwrap_or_default();
+            let m = env.metrics();
+            if let Ok(mut s) = st.lock() {
+                s.png = png;
+                s.status = format!(
+                    "step {} return {} tiles {} episodes {episodes} action {:?}",
+                    m.steps, m.episode_return, m.tiles_visited, action
+                );
+            }
+            next += period;
+            let now = Instant::now();
+            if next > now {
+                std::thread::sleep(next - now);
+            } else {
+                next = now;
+            }
+        }
+    });
+    (state, stop)
+}
+
+fn respond(stream: &mut TcpStream, status: &str, ctype: &str, body: &[u8]) -> std::io::Result<()> {
+    write!(
+        stream,
+        "HTTP/1.1 {status}\r\nContent-Type: {ctype}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n",
+        body.len()
+    )?;
+    stream.write_all(body)
+}
+
+/// Handles one HTTP request (GET only).
+pub fn handle(mut stream: TcpStream, state: &Mutex<PlayState>) -> std::io::Result<()> {
+    stream.set_read_timeout(Some(Duration::from_secs(2)))?;
+    let mut line = String::new();
+    BufReader::new(&stream).read_line(&mut line)?;
+    let path = line.split_whitespace().nth(1).unwrap_or("/").to_string();
+    let (route, query) = path.split_once('?').unwrap_or((path.as_str(), ""));
+    match route {
+        "/" => respond(
+            &mut stream,
+            "200 OK",
+            "text/html; charset=utf-8",
+            PAGE.as_bytes(),
+        ),
+        "/frame.png" => {
+            let png = state.lock().map(|s| s.png.clone()).unwrap_or_default();
+            respond(&mut stream, "200 OK", "image/png", &png)
+        }
+        "/key" => {
+            let mut key = None;
+            let mut down = false;
+            for kv in query.split('&') {
+                match kv.split_once('=') {
+                    Some(("k", v)) => key = Key::from_browser(v),
+                    Some(("d", v)) => down = v == "1",
+                    _ => {}
+                }
+            }
+            let Some(key) = key else {
+                return respond(&mut stream, "400 Bad Request", "text/plain", b"unknown key");
+            };
+            let status = match state.lock() {
+                Ok(mut s) => {
+                    if down {
+                        s.keyboard.press(key);
+                    } else {
+                        s.keyboard.release(key);
+                    }
+                    format!("{:?}", s.keyboard.action)
+                }
+                Err(_) => String::new(),
+            };
+            respond(&mut stream, "200 OK", "text/plain", status.as_bytes())
+        }
+        "/status" => {
+            let s = state.lock().map(|s| s.status.clone()).unwrap_or_default();
+            respond(&mut stream, "200 OK", "text/plain", s.as_bytes())
+        }
+        _ => respond(&mut stream, "404 Not Found", "text/plain", b"not found"),
+    }
+}
+
+/// Serves the page on `listener` until the process ends.
+pub fn serve(listener: TcpListener, state: Arc<Mutex<PlayState>>) {
+    for stream in listener.incoming() {
+        match stream {
+            Ok(s) => {
+                let st = state.clone();
+                std::thread::spawn(move || {
+                    if let Err(e) = handle(s, &st) {
+                        tracing::debug!("http: {e}");
+                    }
+                });
+            }
+            Err(e) => tracing::warn!("accept: {e}"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Read;
+
+    fn get(addr: std::net::SocketAddr, path: &str) -> (String, Vec<u8>) {
+        let mut s = TcpStream::connect(addr).expect("connect");
+        write!(s, "GET {path} HTTP/1.1\r\nHost: x\r\n\r\n").expect("write");
+        let mut buf = Vec::new();
+        s.read_to_end(&mut buf).expect("read");
+        let split = buf
+            .windows(4)
+            .position(|w| w == b"\r\n\r\n")
+            .expect("header end");
+        (
+            String::from_utf8_lossy(&buf[..split]).to_string(),
+            buf[split + 4..].to_vec(),
+        )
+    }
+
+    #[test]
+    fn page_frames_and_keys_over_http() {
+        let (state, stop) = start_sim(SimConfig::default(), 1, 128);
+        let listener = TcpListener::bind("127.0.0.1:0").expect("bind");
+        let addr = listener.local_addr().expect("addr");
+        let st = state.clone();
+        std::thread::spawn(move || serve(listener, st));
+        let (h, body) = get(addr, "/");
+        assert!(h.starts_with("HTTP/1.1 200"));
+        assert!(
+            String::from_utf8_lossy(&body).contains("ArrowLeft")
+                || String::from_utf8_lossy(&body).contains("Arrow")
+        );
+        let (_, body) = get(addr, "/key?k=ArrowUp&d=1");
+        assert!(String::from_utf8_lossy(&body).contains("gas: 1.0"));
+        let (_, body) = get(addr, "/key?k=ArrowLeft&d=1");
+        assert!(String::from_utf8_lossy(&body).contains("steer: -1.0"));
+        std::thread::sleep(Duration::from_millis(300));
+        let (h, png) = get(addr, "/frame.png");
+        assert!(h.contains("image/png"));
+        assert_eq!(&png[1..4], b"PNG");
+        let (h, _) = get(addr, "/key?k=Space&d=1");
+        assert!(h.starts_with("HTTP/1.1 400"));
+        stop.store(true, Ordering::Relaxed);
+    }
+}

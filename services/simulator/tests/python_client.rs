@@ -1,0 +1,89 @@
+//! Runs `examples/lockstep_client.py` (eclipse-zenoh) against a `dropj-simulator serve` process
+//! on loopback. Skipped, with the reason printed, when python3 or its `zenoh` module is missing.
+
+use std::process::{Command, Stdio};
+
+struct Kill(std::process::Child);
+impl Drop for Kill {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .expect("bind")
+        .local_addr()
+        .expect("addr")
+        .port()
+}
+
+#[test]
+fn python_drives_the_lockstep_simulator() {
+    let ok = Command::new("python3")
+        .args(["-c", "import zenoh"])
+        .stderr(Stdio::null())
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if !ok {
+        println!("SKIPPED: python3 with the eclipse-zenoh module is not available");
+        return;
+    }
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let sim = Command::new(env!("CARGO_BIN_EXE_dropj-simulator"))
+        .args([
+            "serve",
+            "--env",
+            "cr",
+            "--envs",
+            "2",
+            "--group",
+            "pytest",
+            "--instance",
+            "sim0",
+        ])
+        .args([
+            "--listen",
+            &endpoint,
+            "--connect",
+            &format!("tcp/127.0.0.1:{}", free_port()),
+        ])
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("start simulator");
+    let _guard = Kill(sim);
+    let script = format!(
+        "{}/../../examples/lockstep_client.py",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let out = Command::new("python3")
+        .arg(&script)
+        .args([
+            "--connect",
+            &endpoint,
+            "--group",
+            "pytest",
+            "--instance",
+            "sim0",
+        ])
+        .args([
+            "--envs",
+            "2",
+            "--episodes",
+            "1",
+            "--max-steps",
+            "60",
+            "--timeout",
+            "20",
+        ])
+        .output()
+        .expect("run python");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    println!("{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "python client failed");
+    assert!(stdout.contains("env 1 episode 0"), "{stdout}");
+    assert!(stdout.contains("\"rejected_nan\": true"), "{stdout}");
+}
