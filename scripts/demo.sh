@@ -17,12 +17,14 @@ sleep 3
 kill -TERM $UP; wait $UP || true
 trap - EXIT
 
-if [ -x "$BIN/dropj-simulator" ] && "$BIN/dropj-simulator" collect --help >/dev/null 2>&1; then
-  echo "== 2. collect a small Car Racing dataset with the scripted driver"
-  "$BIN/dropj" collect --env cr --episodes "${DEMO_EPISODES:-6}" --out "$OUT/data/cr"
-fi
-if [ -x "$BIN/dropj-world-model" ] && "$BIN/dropj-world-model" train --help >/dev/null 2>&1 && [ -d "$OUT/data/cr" ]; then
-  echo "== 3. train the quick world model on it, then write the sheets"
-  "$BIN/dropj" wm train --data "$OUT/data/cr" --out "$OUT/wm" ${DEMO_WM_ARGS:-}
-fi
-echo "== demo done: outputs in $OUT"
+echo "== 2. collect a small Car Racing dataset with the scripted driver (MCAP, ROS 2 profile)"
+"$BIN/dropj" collect --env cr --episodes "${DEMO_EPISODES:-6}" --out "$OUT/data/cr"
+"$BIN/dropj" bag info "$OUT"/data/cr/*.mcap
+
+echo "== 3. train the quick world model on it (CPU, ${DEMO_MINUTES:-8} minutes budget)"
+"$BIN/dropj" wm train --data "$OUT/data/cr" --out "$OUT/wm" --minutes "${DEMO_MINUTES:-8}"
+
+echo "== 4. held-out figures and the reconstruction / 15-step dream sheets"
+"$BIN/dropj" wm eval --checkpoint "$OUT/wm" --data "$OUT/data/cr"
+"$BIN/dropj" wm sheets --checkpoint "$OUT/wm" --data "$OUT/data/cr"
+echo "== demo done: sheets and curves in $OUT/wm (sheet-reconstruction.png, sheet-dream.png)"
