@@ -26,7 +26,9 @@ clippy:
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
 
 test-only:
-	$(CARGO) build --workspace --bins
+	# --all-targets: the same feature set as `cargo test` (building only --bins would resolve
+	# features without dev-dependencies and compile zenoh, tokio and friends a second time).
+	$(CARGO) build --workspace --all-targets
 	$(CARGO) test --workspace
 
 bench: ## benchmarks, printed as tables side by side with their references
