@@ -97,6 +97,26 @@ pub fn init_tracing() {
         .try_init();
 }
 
+/// Runs a binary's async body on a 2-worker tokio runtime (what every dropj `main` does). An
+/// error is printed as one line `<name>: error: <chain>` and becomes exit code 1.
+pub fn block_on<T, E: std::fmt::Display>(
+    name: &str,
+    body: impl std::future::Future<Output = Result<T, E>>,
+) -> Result<T, std::process::ExitCode> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| {
+            eprintln!("{name}: cannot start the async runtime: {e}");
+            std::process::ExitCode::from(1)
+        })?;
+    rt.block_on(body).map_err(|e| {
+        eprintln!("{name}: error: {e:#}");
+        std::process::ExitCode::from(1)
+    })
+}
+
 /// An open bus of one process.
 pub struct Bus {
     session: zenoh::Session,

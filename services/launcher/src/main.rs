@@ -217,22 +217,5 @@ async fn run(cli: Cli) -> Result<ExitCode> {
 fn main() -> ExitCode {
     dropj_bus::init_tracing();
     let cli = Cli::parse();
-    let rt = match tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-    {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("dropj: cannot start the async runtime: {e}");
-            return ExitCode::from(1);
-        }
-    };
-    match rt.block_on(run(cli)) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("dropj: error: {e:#}");
-            ExitCode::from(1)
-        }
-    }
+    dropj_bus::block_on("dropj", run(cli)).unwrap_or_else(|code| code)
 }

@@ -121,22 +121,8 @@ async fn run(cli: Cli) -> Result<()> {
 fn main() -> std::process::ExitCode {
     dropj_bus::init_tracing();
     let cli = Cli::parse();
-    let rt = match tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-    {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("dropj-ping: cannot start the async runtime: {e}");
-            return std::process::ExitCode::from(1);
-        }
-    };
-    match rt.block_on(run(cli)) {
+    match dropj_bus::block_on("dropj-ping", run(cli)) {
         Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("dropj-ping: error: {e:#}");
-            std::process::ExitCode::from(1)
-        }
+        Err(code) => code,
     }
 }
