@@ -11,7 +11,9 @@ help: ## list targets
 build: ## build every binary (release)
 	$(CARGO) build --release --workspace --bins
 
-demo: build ## set up and run the main job on embedded defaults (no router, nothing to install)
+demo: ## set up and run the main job on embedded defaults (no router, nothing to install)
+	# The dev profile compiles dependencies at opt-level 3 and shares `make test`'s build.
+	$(CARGO) build --workspace --all-targets
 	bash scripts/demo.sh
 
 test: fmt-check clippy test-only ## fmt check, clippy -D warnings, and every test

@@ -3,7 +3,7 @@
 # Grows with every issue; each step says what it does.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-BIN=target/release
+BIN=${DROPJ_BIN:-target/debug}
 OUT=${DEMO_OUT:-runs/demo}
 mkdir -p "$OUT"
 
