@@ -37,6 +37,27 @@ async fn wait_for<F: Fn(&[ServiceStatus]) -> bool>(
     }
 }
 
+/// Ends `dropj up` (and so its group) even when an assertion fails: SIGTERM, then SIGKILL.
+struct UpGuard(std::process::Child);
+
+impl Drop for UpGuard {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_some() {
+            return;
+        }
+        let _ = kill(Pid::from_raw(self.0.id() as i32), Signal::SIGTERM);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            if self.0.try_wait().ok().flatten().is_some() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 fn pid_alive(pid: u32) -> bool {
     kill(Pid::from_raw(pid as i32), None).is_ok()
         && !std::fs::read_to_string(format!("/proc/{pid}/stat"))
@@ -85,13 +106,15 @@ inputs = {{ pong = "pong/pong" }}
     )
     .expect("write group file");
 
-    let mut up = Command::new(bin("dropj"))
-        .arg("up")
-        .arg(&group_file)
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("start dropj up");
+    let mut up = UpGuard(
+        Command::new(bin("dropj"))
+            .arg("up")
+            .arg(&group_file)
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start dropj up"),
+    );
 
     let session = zenoh::open(
         peer_config(&["tcp/127.0.0.1:0".into()], std::slice::from_ref(&endpoint)).expect("cfg"),
@@ -133,10 +156,10 @@ inputs = {{ pong = "pong/pong" }}
     assert!(!pid_alive(pong_pid), "killed pong still exists");
 
     // Graceful shutdown: SIGTERM to the launcher stops everything.
-    kill(Pid::from_raw(up.id() as i32), Signal::SIGTERM).expect("sigterm dropj up");
+    kill(Pid::from_raw(up.0.id() as i32), Signal::SIGTERM).expect("sigterm dropj up");
     let deadline = Instant::now() + Duration::from_secs(20);
     let status = loop {
-        if let Some(s) = up.try_wait().expect("wait") {
+        if let Some(s) = up.0.try_wait().expect("wait") {
             break s;
         }
         assert!(

@@ -9,6 +9,16 @@ use rand::{Rng, SeedableRng};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// Kills the service when the test ends, also when an assertion fails.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn random_bytes_are_counted_and_dropped_and_service_keeps_serving() {
     let port = free_port();
@@ -17,21 +27,23 @@ async fn random_bytes_are_counted_and_dropped_and_service_keeps_serving() {
     let session = zenoh::open(peer_config(std::slice::from_ref(&endpoint), &[]).expect("cfg"))
         .await
         .expect("open");
-    let mut child = Command::new(bin("dropj-ping"))
-        .args([
-            "--group",
-            "fuzz",
-            "--instance",
-            "pong",
-            "--connect",
-            &endpoint,
-            "serve",
-        ])
-        .args(["--ping-key", "dropj/fuzz/ping/probe/ping"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start dropj-ping");
+    let mut child = KillOnDrop(
+        Command::new(bin("dropj-ping"))
+            .args([
+                "--group",
+                "fuzz",
+                "--instance",
+                "pong",
+                "--connect",
+                &endpoint,
+                "serve",
+            ])
+            .args(["--ping-key", "dropj/fuzz/ping/probe/ping"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start dropj-ping"),
+    );
 
     let deadline = Instant::now() + Duration::from_secs(30);
     while dropj_bus::alive(&session, Some("fuzz"), Duration::from_millis(300))
@@ -106,7 +118,10 @@ async fn random_bytes_are_counted_and_dropped_and_service_keeps_serving() {
     };
     // Some random strings could in principle decode as a Ping; with this seed none do.
     assert_eq!(status.malformed, N, "{status:#?}");
-    assert!(child.try_wait().expect("wait").is_none(), "dropj-ping died");
+    assert!(
+        child.0.try_wait().expect("wait").is_none(),
+        "dropj-ping died"
+    );
 
     // The next valid message is still served.
     while pongs.try_recv().ok().flatten().is_some() {}
@@ -119,7 +134,6 @@ async fn random_bytes_are_counted_and_dropped_and_service_keeps_serving() {
     let pong: Ping = dropj_protocol::decode(&sample.payload().to_bytes()).expect("decode pong");
     assert_eq!(pong.seq, 99);
 
-    let _ = child.kill();
-    let _ = child.wait();
+    drop(child);
     let _ = session.close().await;
 }
