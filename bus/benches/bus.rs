@@ -2,16 +2,27 @@
 //! through the bus module (typed, CDR-encoded, enveloped), side by side with raw Zenoh carrying
 //! the same bytes in the same run, for a 16-byte message and an 84×84×3 frame. Two sessions in
 //! one process, connected over loopback TCP (as two processes of a group are).
+//!
+//! The echo-throughput phase keeps at most [`WINDOW`] messages in flight (the sender takes a
+//! permit per message, the receiver returns one per echo). Without a window, a flood of frames
+//! published with `CongestionControl::Block` in both directions over the one link stalls: the
+//! echo side's subscriber queue fills while its own echo `put` waits for the link, whose
+//! receiving end is in turn waiting on a full queue. A window is what a real request/response
+//! client does anyway, and both paths run with the same one.
 
 use dropj_bus::{Bus, BusArgs};
 use dropj_protocol::msg::Ping;
 use dropj_protocol::topics::Reliability;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+use tokio::sync::Semaphore;
 use zenoh::qos::CongestionControl;
 
 const RTT_N: usize = 2000;
 const TPUT_N: usize = 20_000;
 const TPUT_N_FRAME: usize = 3000;
+/// Messages in flight at most during the echo-throughput phase.
+const WINDOW: usize = 64;
 
 fn pct(mut v: Vec<Duration>, q: f64) -> Duration {
     v.sort_unstable();
@@ -82,23 +93,28 @@ async fn typed(payload: usize, port: u16, tput_n: usize) -> Row {
         }
     }
     // Throughput: the echo side answers each; count pongs.
+    // As in the raw case: the sender runs in its own task, the receiver here.
+    let window = Arc::new(Semaphore::new(WINDOW));
     let t = Instant::now();
-    let sender = async {
+    let out = Arc::new(out);
+    let sender_out = out.clone();
+    let sender_window = window.clone();
+    let sender = tokio::spawn(async move {
         for i in 0..tput_n {
+            sender_window.acquire().await.expect("window").forget();
             let msg = Ping {
                 seq: i as u64,
                 sent_ns: 0,
                 payload: vec![7u8; payload],
             };
-            out.put(&msg).await.expect("put");
+            sender_out.put(&msg).await.expect("put");
         }
-    };
-    let receiver = async {
-        for _ in 0..tput_n {
-            pongs.recv().await.expect("pong");
-        }
-    };
-    tokio::join!(sender, receiver);
+    });
+    for _ in 0..tput_n {
+        pongs.recv().await.expect("pong");
+        window.add_permits(1);
+    }
+    sender.await.expect("sender");
     let rate = tput_n as f64 / t.elapsed().as_secs_f64();
     out.put(&Ping {
         seq: u64::MAX,
@@ -163,17 +179,21 @@ async fn raw(payload: usize, port: u16, tput_n: usize) -> Row {
             rtts.push(t.elapsed());
         }
     }
+    let window = Arc::new(Semaphore::new(WINDOW));
     let t = Instant::now();
-    let out = std::sync::Arc::new(out);
+    let out = Arc::new(out);
     let sender_out = out.clone();
     let sender_bytes = bytes.clone();
+    let sender_window = window.clone();
     let sender = tokio::spawn(async move {
         for _ in 0..tput_n {
+            sender_window.acquire().await.expect("window").forget();
             sender_out.put(sender_bytes.clone()).await.expect("put");
         }
     });
     for _ in 0..tput_n {
         pongs.recv_async().await.expect("pong");
+        window.add_permits(1);
     }
     let rate = tput_n as f64 / t.elapsed().as_secs_f64();
     sender.await.expect("sender");
@@ -185,6 +205,22 @@ async fn raw(payload: usize, port: u16, tput_n: usize) -> Row {
         p50: pct(rtts.clone(), 0.5),
         p99: pct(rtts, 0.99),
         msgs_per_s: rate,
+    }
+}
+
+/// Per-figure medians over rounds.
+fn median(rows: Vec<Row>) -> Row {
+    let mid = rows.len() / 2;
+    let mut p50: Vec<Duration> = rows.iter().map(|r| r.p50).collect();
+    let mut p99: Vec<Duration> = rows.iter().map(|r| r.p99).collect();
+    let mut rate: Vec<f64> = rows.iter().map(|r| r.msgs_per_s).collect();
+    p50.sort_unstable();
+    p99.sort_unstable();
+    rate.sort_unstable_by(f64::total_cmp);
+    Row {
+        p50: p50[mid],
+        p99: p99[mid],
+        msgs_per_s: rate[mid],
     }
 }
 
@@ -201,18 +237,24 @@ fn main() {
     rt.block_on(async {
         println!("## Bus: round trip and echo throughput, dropj-bus vs raw Zenoh (same run)\n");
         println!(
-            "{} · {} cores · `cargo bench -p dropj-bus --bench bus` · {RTT_N} round trips, then {TPUT_N} (16 B) / {TPUT_N_FRAME} (frame) echoed messages\n",
+            "{} · {} cores · `cargo bench -p dropj-bus --bench bus` · {RTT_N} round trips, then {TPUT_N} (16 B) / {TPUT_N_FRAME} (frame) echoed messages, at most {WINDOW} in flight\n",
             std::process::Command::new("date").arg("-u").arg("+%Y-%m-%d").output().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string()).unwrap_or_default(),
             std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
         );
         println!("| message | path | RTT p50 µs | RTT p99 µs | echoed msg/s | p50 ratio bus/raw | msg/s ratio bus/raw |");
         println!("|---|---|---|---|---|---|---|");
+        let rounds: usize = std::env::var("DROPJ_BENCH_ROUNDS").ok().and_then(|v| v.parse().ok()).unwrap_or(5).max(1);
         let mut port = 17_600u16 + (std::process::id() % 1000) as u16;
         for (name, payload, n) in [("16 B", 16usize, TPUT_N), ("84×84×3 frame", 84 * 84 * 3, TPUT_N_FRAME)] {
-            port += 2;
-            let r = raw(payload, port, n).await;
-            port += 2;
-            let t = typed(payload, port, n).await;
+            // Alternate raw and typed rounds so both see the same machine load; report medians.
+            let (mut raws, mut typeds) = (Vec::new(), Vec::new());
+            for _ in 0..rounds {
+                port += 2;
+                raws.push(raw(payload, port, n).await);
+                port += 2;
+                typeds.push(typed(payload, port, n).await);
+            }
+            let (r, t) = (median(raws), median(typeds));
             println!("| {name} | raw zenoh | {} | {} | {:.0} | | |", us(r.p50), us(r.p99), r.msgs_per_s);
             println!(
                 "| {name} | dropj-bus | {} | {} | {:.0} | {:.2} | {:.2} |",
@@ -223,5 +265,6 @@ fn main() {
                 t.msgs_per_s / r.msgs_per_s
             );
         }
+        println!("\nMedians of {rounds} alternating rounds (DROPJ_BENCH_ROUNDS).");
     });
 }
