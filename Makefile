@@ -3,7 +3,7 @@ SHELL := /bin/bash
 CARGO ?= cargo
 PY ?= python3
 
-.PHONY: help build demo test fmt fmt-check clippy test-only bench py-deps golden clean
+.PHONY: help build demo test fmt fmt-check clippy test-only bench bench-deps py-deps golden clean
 
 help: ## list targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s $$'\t'
@@ -35,6 +35,11 @@ test-only:
 
 bench: ## benchmarks, printed as tables side by side with their references
 	bash scripts/bench.sh
+
+bench-deps: ## the references `make bench` compares with: gymnasium CarRacing-v3, and PyTorch in .venv-torch (several GB)
+	$(PY) -m pip install --quiet "gymnasium==1.*" box2d pygame
+	[ -x .venv-torch/bin/python ] || $(PY) -m venv .venv-torch
+	.venv-torch/bin/pip install --quiet torch numpy
 
 py-deps: ## Python packages the interop tests use (rosbags, mcap, eclipse-zenoh)
 	$(PY) -m pip install --quiet -r scripts/requirements-test.txt
