@@ -4,6 +4,7 @@
 //!
 //! The gymnasium figure: `DROPJ_GYM_STEPS_PER_SEC` if set (measure it with
 //! `python3 services/simulator/benches/gym_steps.py`), else the issue's ≈150 steps/s.
+//! `DROPJ_BENCH_STEPS` sets the steps per row (default 20 000), `DROPJ_BENCH_ONLY` one row by name.
 
 use dropj_env::Env;
 use dropj_protocol::msg::CarAction;
@@ -68,12 +69,41 @@ fn main() {
         "| env | frames | steps/s (1 thread) | × gymnasium ({gym:.0} steps/s, {gym_src}) | reset (ms) |"
     );
     println!("|---|---|---:|---:|---:|");
+    if std::env::var("DROPJ_BENCH_LANCZOS").is_ok() {
+        let mut env = CarEnv::new(SimConfig::for_kind(EnvKind::Cr));
+        env.reset(Some(0)).expect("reset");
+        for i in 0..100 {
+            env.step(&action(i)).expect("step");
+        }
+        let raw = env.raw_frame().clone();
+        let l = dropj_simulator::render::LanczosH::new(96, 84);
+        let mut out = vec![0u8; 84 * 84 * 3];
+        for (name, fast) in [("exact", false), ("fast", true)] {
+            let t = Instant::now();
+            for _ in 0..10000 {
+                if fast {
+                    l.apply_fast(std::hint::black_box(&raw.data), 84, &mut out);
+                } else {
+                    l.apply(std::hint::black_box(&raw.data), 84, &mut out);
+                }
+            }
+            println!(
+                "lanczos {name}: {:.2} us",
+                t.elapsed().as_secs_f64() * 100.0
+            );
+        }
+    }
+    // `DROPJ_BENCH_ONLY=CR` (a row name prefix) measures only the matching rows (for profiling).
+    let only = std::env::var("DROPJ_BENCH_ONLY").unwrap_or_default();
     for (name, kind, render) in [
         ("CR", EnvKind::Cr, true),
         ("OCR chuckholes", EnvKind::OcrChuck, true),
         ("OCR chuckholes + cars", EnvKind::OcrCars, true),
         ("CR physics only", EnvKind::Cr, false),
     ] {
+        if !only.is_empty() && name != only {
+            continue;
+        }
         let cfg = SimConfig {
             render_obs: render,
             ..SimConfig::for_kind(kind)

@@ -74,13 +74,29 @@ pub trait Canvas {
     fn clear(&mut self, rgb: [u8; 3]);
     /// Fills a convex polygon (pixel coordinates, y down).
     fn fill_convex(&mut self, pts: &[[f32; 2]], rgb: [u8; 3]);
+    /// Restricts later fills to rows `0..rows` (a canvas may ignore this and draw everything;
+    /// `draw_scene` only uses it for rows the indicator bar covers anyway).
+    fn limit_rows(&mut self, _rows: u32) {}
 }
 
 /// Exact scan-line filling of convex polygons at pixel centres (no anti-aliasing).
+///
+/// Per polygon, each edge is walked over the rows it spans (one intersection per row and edge,
+/// the same arithmetic as testing every edge on every row) and the spans are copied from a
+/// row-long colour pattern. `row_limit` stops drawing below a row (the Car Racing observation
+/// crops rows 84.. away, so those are not drawn for observations).
 #[derive(Debug, Clone)]
 pub struct ScanlineCanvas {
     /// The frame drawn into.
     pub frame: Frame,
+    /// Rows `row_limit..` are left untouched by `fill_convex`.
+    row_limit: u32,
+    /// Per-row (left, right) intersections of the polygon being filled.
+    spans: Vec<(f32, f32)>,
+    /// The colour `pattern` repeats.
+    pattern_rgb: Option<[u8; 3]>,
+    /// One row of `pattern_rgb`.
+    pattern: Vec<u8>,
 }
 
 impl ScanlineCanvas {
@@ -88,7 +104,22 @@ impl ScanlineCanvas {
     pub fn new(width: u32, height: u32) -> Self {
         ScanlineCanvas {
             frame: Frame::new(width, height),
+            row_limit: height,
+            spans: vec![(f32::MAX, f32::MIN); height as usize],
+            pattern_rgb: None,
+            pattern: vec![0; width as usize * 3],
         }
+    }
+}
+
+/// `x.ceil() as i32` for finite `x` (saturating like `as`), without a libm call.
+#[inline]
+fn ceil_i32(x: f32) -> i32 {
+    let i = x as i32;
+    if (i as f32) < x {
+        i.saturating_add(1)
+    } else {
+        i
     }
 }
 
@@ -97,12 +128,19 @@ impl Canvas for ScanlineCanvas {
         (self.frame.width, self.frame.height)
     }
     fn clear(&mut self, rgb: [u8; 3]) {
-        for px in self.frame.data.chunks_exact_mut(3) {
-            px.copy_from_slice(&rgb);
+        if rgb[0] == rgb[1] && rgb[1] == rgb[2] {
+            self.frame.data.fill(rgb[0]);
+        } else {
+            for px in self.frame.data.chunks_exact_mut(3) {
+                px.copy_from_slice(&rgb);
+            }
         }
     }
+    fn limit_rows(&mut self, rows: u32) {
+        self.row_limit = rows.min(self.frame.height);
+    }
     fn fill_convex(&mut self, pts: &[[f32; 2]], rgb: [u8; 3]) {
-        let (w, h) = (self.frame.width as i32, self.frame.height as i32);
+        let (w, h) = (self.frame.width as i32, self.row_limit as i32);
         let n = pts.len();
         if n < 3 {
             return;
@@ -119,37 +157,64 @@ impl Canvas for ScanlineCanvas {
             return;
         }
         // Rows whose centre y + 0.5 lies in [ymin, ymax).
-        let r0 = ((ymin - 0.5).ceil() as i32).max(0);
-        let r1 = ((ymax - 0.5).ceil() as i32).min(h);
-        let width = self.frame.width as usize;
-        for row in r0..r1 {
-            let yc = row as f32 + 0.5;
-            let (mut xl, mut xr) = (f32::MAX, f32::MIN);
-            for i in 0..n {
-                let a = pts[i];
-                let b = pts[(i + 1) % n];
-                let (lo, hi) = if a[1] <= b[1] { (a, b) } else { (b, a) };
-                if yc < lo[1] || yc >= hi[1] {
-                    continue;
-                }
-                let x = lo[0] + (yc - lo[1]) * (hi[0] - lo[0]) / (hi[1] - lo[1]);
-                xl = xl.min(x);
-                xr = xr.max(x);
+        let r0 = ceil_i32(ymin - 0.5).max(0);
+        let r1 = ceil_i32(ymax - 0.5).min(h);
+        if r0 >= r1 {
+            return;
+        }
+        let (r0u, r1u) = (r0 as usize, r1 as usize);
+        let spans = &mut self.spans[r0u..r1u];
+        spans.fill((f32::MAX, f32::MIN));
+        for i in 0..n {
+            let a = pts[i];
+            let b = pts[(i + 1) % n];
+            let (lo, hi) = if a[1] <= b[1] { (a, b) } else { (b, a) };
+            if lo[1].partial_cmp(&hi[1]) != Some(std::cmp::Ordering::Less) {
+                continue;
             }
+            // Rows with lo.y <= centre < hi.y, clipped to r0..r1.
+            let mut ra = ceil_i32(lo[1] - 0.5).max(r0);
+            while ra < r1 && (ra as f32 + 0.5) < lo[1] {
+                ra += 1;
+            }
+            while ra > r0 && ((ra - 1) as f32 + 0.5) >= lo[1] {
+                ra -= 1;
+            }
+            let mut rb = ceil_i32(hi[1] - 0.5).min(r1);
+            while rb > ra && ((rb - 1) as f32 + 0.5) >= hi[1] {
+                rb -= 1;
+            }
+            while rb < r1 && (rb as f32 + 0.5) < hi[1] {
+                rb += 1;
+            }
+            let (dx, dy) = (hi[0] - lo[0], hi[1] - lo[1]);
+            for row in ra..rb {
+                let yc = row as f32 + 0.5;
+                let x = lo[0] + (yc - lo[1]) * dx / dy;
+                let s = &mut spans[(row - r0) as usize];
+                s.0 = s.0.min(x);
+                s.1 = s.1.max(x);
+            }
+        }
+        if self.pattern_rgb != Some(rgb) {
+            for px in self.pattern.chunks_exact_mut(3) {
+                px.copy_from_slice(&rgb);
+            }
+            self.pattern_rgb = Some(rgb);
+        }
+        let width = self.frame.width as usize;
+        for (row, &(xl, xr)) in (r0u..r1u).zip(spans.iter()) {
             if xl > xr {
                 continue;
             }
-            let c0 = ((xl - 0.5).ceil() as i32).max(0);
-            let c1 = ((xr - 0.5).ceil() as i32).min(w);
+            let c0 = ceil_i32(xl - 0.5).max(0);
+            let c1 = ceil_i32(xr - 0.5).min(w);
             if c0 >= c1 {
                 continue;
             }
-            let base = row as usize * width;
-            for px in self.frame.data[(base + c0 as usize) * 3..(base + c1 as usize) * 3]
-                .chunks_exact_mut(3)
-            {
-                px.copy_from_slice(&rgb);
-            }
+            let base = (row * width + c0 as usize) * 3;
+            let len = (c1 - c0) as usize * 3;
+            self.frame.data[base..base + len].copy_from_slice(&self.pattern[..len]);
         }
     }
 }
@@ -331,6 +396,12 @@ pub fn draw_scene<C: Canvas>(canvas: &mut C, scene: &Scene<'_>) {
     let (w, h) = canvas.size();
     let proj = Projection::new(&scene.camera, w, h);
     canvas.clear([0, 0, 0]);
+    // The indicator bar covers the rows whose centres lie below its top edge: the scene need
+    // not be drawn there.
+    if scene.indicators.is_some() {
+        let bar_top_px = h as f32 - 5.0 * (WINDOW_H / 40.0) * (h as f32 / WINDOW_H);
+        canvas.limit_rows(ceil_i32(bar_top_px - 0.5).clamp(0, h as i32) as u32);
+    }
     let mut buf: Vec<[f32; 2]> = Vec::with_capacity(16);
     let (wf, hf) = (w as f32, h as f32);
     // Projects a world polygon, culls it when it is off the frame, fills it.
@@ -384,20 +455,17 @@ pub fn draw_scene<C: Canvas>(canvas: &mut C, scene: &Scene<'_>) {
     }
     if !scene.chuckholes.is_empty() {
         let r = scene.chuckhole_radius;
-        let ring: Vec<[f32; 2]> = (0..15)
-            .map(|i| (i as f32) * std::f32::consts::TAU / 15.0)
-            .map(|a| [a.cos(), a.sin()])
-            .collect();
+        let ring: [[f32; 2]; 15] = std::array::from_fn(|i| {
+            let a = (i as f32) * std::f32::consts::TAU / 15.0;
+            [a.cos(), a.sin()]
+        });
         for c in scene.chuckholes {
-            let outer: Vec<[f32; 2]> = ring
-                .iter()
-                .map(|d| [c[0] + r * d[0], c[1] + r * d[1]])
-                .collect();
+            if !near(*c) {
+                continue;
+            }
+            let outer = ring.map(|d| [c[0] + r * d[0], c[1] + r * d[1]]);
             fill(sink, &outer, [0, 0, 0]);
-            let inner: Vec<[f32; 2]> = ring
-                .iter()
-                .map(|d| [c[0] + (r - 0.3) * d[0], c[1] + (r - 0.3) * d[1]])
-                .collect();
+            let inner = ring.map(|d| [c[0] + (r - 0.3) * d[0], c[1] + (r - 0.3) * d[1]]);
             fill(sink, &inner, rgb8(CHUCK_RGB));
         }
     }
@@ -430,16 +498,15 @@ pub fn draw_scene<C: Canvas>(canvas: &mut C, scene: &Scene<'_>) {
         let (s, c) = car.hull[2].sin_cos();
         let sz = crate::car::SIZE as f32;
         for poly in crate::car::HULL_POLY {
-            let pts: Vec<[f32; 2]> = poly
-                .iter()
-                .map(|p| {
-                    let (px, py) = (p[0] as f32 * sz, p[1] as f32 * sz);
-                    [car.hull[0] + c * px - s * py, car.hull[1] + s * px + c * py]
-                })
-                .collect();
-            fill(sink, &pts, rgb8(car.rgb));
+            let mut pts = [[0.0f32; 2]; 8];
+            for (q, p) in pts.iter_mut().zip(poly.iter()) {
+                let (px, py) = (p[0] as f32 * sz, p[1] as f32 * sz);
+                *q = [car.hull[0] + c * px - s * py, car.hull[1] + s * px + c * py];
+            }
+            fill(sink, &pts[..poly.len().min(8)], rgb8(car.rgb));
         }
     }
+    canvas.limit_rows(h);
     if let Some(ind) = scene.indicators {
         draw_indicators(canvas, &ind);
     }
@@ -478,6 +545,11 @@ const PRECISION_BITS: u32 = 32 - 8 - 2;
 
 /// Horizontal Lanczos coefficients exactly as PIL's `precompute_coeffs` +
 /// `normalize_coeffs_8bpc` (support 3, scaled by the down-sampling factor).
+///
+/// [`LanczosH::apply`] is PIL's loop. [`LanczosH::apply_fast`] gives the same bytes faster on
+/// rendered frames, which are runs of one colour: it sums each run inside a tap window at once
+/// (`v · Σk` over the run, from prefix sums of the weights) — integer sums do not depend on the
+/// order, so the result is identical (tested on noise and on blocky rows).
 #[derive(Debug, Clone)]
 pub struct LanczosH {
     in_w: usize,
@@ -485,6 +557,15 @@ pub struct LanczosH {
     ksize: usize,
     bounds: Vec<(usize, usize)>,
     kk: Vec<i32>,
+    /// Per output pixel, `ksize + 1` prefix sums of its weights (`prefix[0] = 0`).
+    prefix: Vec<i32>,
+    /// True when, for every output pixel, a window of one colour maps to that colour exactly
+    /// (`clip8(half + v·Σk) == v` for every v), so flat windows are copied.
+    all_identity: bool,
+    /// `first_from[s]`: the first output pixel whose window starts at or after input pixel s.
+    first_from: Vec<usize>,
+    /// `end_until[e]`: one past the last output pixel whose window ends at or before pixel e.
+    end_until: Vec<usize>,
 }
 
 impl LanczosH {
@@ -534,12 +615,107 @@ impl LanczosH {
             }
             bounds.push((xmin, xmax));
         }
+        let mut prefix = vec![0i32; out_w * (ksize + 1)];
+        for xx in 0..out_w {
+            for t in 0..ksize {
+                prefix[xx * (ksize + 1) + t + 1] =
+                    prefix[xx * (ksize + 1) + t] + kk[xx * ksize + t];
+            }
+        }
+        let half = 1i32 << (PRECISION_BITS - 1);
+        let all_identity = (0..out_w).all(|xx| {
+            let ksum = prefix[xx * (ksize + 1) + bounds[xx].1];
+            bounds[xx].1 > 0 && (0..=255i32).all(|v| clip8(half + v * ksum) as i32 == v)
+        });
+        let first_from = (0..=in_w)
+            .map(|s| bounds.partition_point(|&(xmin, _)| xmin < s))
+            .collect();
+        let end_until = (0..=in_w)
+            .map(|e| bounds.partition_point(|&(xmin, n)| xmin + n <= e))
+            .collect();
         LanczosH {
             in_w,
             out_w,
             ksize,
             bounds,
             kk,
+            prefix,
+            all_identity,
+            first_from,
+            end_until,
+        }
+    }
+
+    /// Resizes the first `rows` rows (same contract and bytes as [`LanczosH::apply`]): per row
+    /// the colour runs are found once; outputs whose window lies inside one run are filled with
+    /// its colour in bulk, the others cost one multiply per run and channel instead of one per tap.
+    pub fn apply_fast(&self, src: &[u8], rows: usize, out: &mut [u8]) {
+        if !self.all_identity {
+            return self.apply(src, rows, out);
+        }
+        let half = 1i32 << (PRECISION_BITS - 1);
+        let (w, ow, ks) = (self.in_w, self.out_w, self.ksize + 1);
+        let mut starts: Vec<usize> = Vec::with_capacity(w + 1);
+        let mut cols: Vec<[u8; 3]> = Vec::with_capacity(w);
+        for (row, out_row) in src
+            .chunks_exact(w * 3)
+            .zip(out.chunks_exact_mut(ow * 3))
+            .take(rows)
+        {
+            starts.clear();
+            cols.clear();
+            let mut prev: Option<[u8; 3]> = None;
+            for (x, px) in row.chunks_exact(3).enumerate() {
+                let px = [px[0], px[1], px[2]];
+                if prev != Some(px) {
+                    starts.push(x);
+                    cols.push(px);
+                    prev = Some(px);
+                }
+            }
+            starts.push(w);
+            let mut rp = 0usize;
+            let general = |xx: usize, rp: &mut usize, o: &mut [u8]| {
+                let (xmin, n) = self.bounds[xx];
+                let end = xmin + n;
+                while *rp + 1 < cols.len() && starts[*rp + 1] <= xmin {
+                    *rp += 1;
+                }
+                let p = &self.prefix[xx * ks..xx * ks + n + 1];
+                let (mut s0, mut s1, mut s2) = (half, half, half);
+                let mut r = *rp;
+                while r < cols.len() && starts[r] < end {
+                    let x0 = starts[r].max(xmin);
+                    let x1 = starts[r + 1].min(end);
+                    let k = p[x1 - xmin] - p[x0 - xmin];
+                    let c = cols[r];
+                    s0 += c[0] as i32 * k;
+                    s1 += c[1] as i32 * k;
+                    s2 += c[2] as i32 * k;
+                    r += 1;
+                }
+                o[0] = clip8(s0);
+                o[1] = clip8(s1);
+                o[2] = clip8(s2);
+            };
+            let mut xx = 0usize;
+            for r in 0..cols.len() {
+                let (fa, fb) = (self.first_from[starts[r]], self.end_until[starts[r + 1]]);
+                if fa >= fb {
+                    continue;
+                }
+                let fa = fa.max(xx);
+                for j in xx..fa {
+                    general(j, &mut rp, &mut out_row[j * 3..j * 3 + 3]);
+                }
+                for o in out_row[fa * 3..fb * 3].chunks_exact_mut(3) {
+                    o.copy_from_slice(&cols[r]);
+                }
+                xx = xx.max(fb);
+            }
+            for j in xx..ow {
+                general(j, &mut rp, &mut out_row[j * 3..j * 3 + 3]);
+            }
         }
     }
 
@@ -583,7 +759,7 @@ fn clip8(v: i32) -> u8 {
 /// width resized 96 → 84 with PIL's Lanczos, exact black → white. Returns an 84×84 frame.
 pub fn process_cr_frame(frame96: &Frame, lanczos: &LanczosH) -> Frame {
     let mut out = Frame::new(84, 84);
-    lanczos.apply(&frame96.data, 84, &mut out.data);
+    lanczos.apply_fast(&frame96.data, 84, &mut out.data);
     for px in out.data.chunks_exact_mut(3) {
         if px == [0, 0, 0] {
             px.copy_from_slice(&[255, 255, 255]);
@@ -656,5 +832,106 @@ mod tests {
         let mut out = vec![0u8; 2 * 84 * 3];
         l.apply(&src, 2, &mut out);
         assert_eq!(out.as_slice(), PIL_84);
+        let mut fast = vec![0u8; 2 * 84 * 3];
+        l.apply_fast(&src, 2, &mut fast);
+        assert_eq!(fast.as_slice(), PIL_84);
+    }
+
+    #[test]
+    fn lanczos_fast_path_equals_the_exact_table_on_noise_and_runs() {
+        let l = LanczosH::new(96, 84);
+        let mut x = 12345u32;
+        let mut rnd = move || {
+            x = x.wrapping_mul(1_103_515_245).wrapping_add(12345);
+            (x >> 16) as u8
+        };
+        // Row y has runs of random length 1..=y+1 with random colours (row 0: pure noise).
+        let mut src = Vec::with_capacity(84 * 96 * 3);
+        for y in 0..84usize {
+            let mut left = 0;
+            let mut px = [0u8; 3];
+            for _ in 0..96 {
+                if left == 0 {
+                    px = [rnd(), rnd(), rnd()];
+                    if y % 4 == 3 {
+                        px = [px[0] % 2 * 255; 3];
+                    }
+                    left = 1 + rnd() as usize % (y + 1);
+                }
+                left -= 1;
+                src.extend_from_slice(&px);
+            }
+        }
+        let (mut a, mut b) = (vec![0u8; 84 * 84 * 3], vec![1u8; 84 * 84 * 3]);
+        l.apply(&src, 84, &mut a);
+        l.apply_fast(&src, 84, &mut b);
+        assert_eq!(a, b);
+    }
+
+    /// The scan-line rule the filler implements: every edge tested on every row.
+    fn fill_reference(f: &mut Frame, pts: &[[f32; 2]], rgb: [u8; 3]) {
+        let (w, h) = (f.width as i32, f.height as i32);
+        let n = pts.len();
+        let ymin = pts.iter().map(|p| p[1]).fold(f32::MAX, f32::min);
+        let ymax = pts.iter().map(|p| p[1]).fold(f32::MIN, f32::max);
+        let r0 = ((ymin - 0.5).ceil() as i32).max(0);
+        let r1 = ((ymax - 0.5).ceil() as i32).min(h);
+        for row in r0..r1 {
+            let yc = row as f32 + 0.5;
+            let (mut xl, mut xr) = (f32::MAX, f32::MIN);
+            for i in 0..n {
+                let (a, b) = (pts[i], pts[(i + 1) % n]);
+                let (lo, hi) = if a[1] <= b[1] { (a, b) } else { (b, a) };
+                if yc < lo[1] || yc >= hi[1] {
+                    continue;
+                }
+                let x = lo[0] + (yc - lo[1]) * (hi[0] - lo[0]) / (hi[1] - lo[1]);
+                xl = xl.min(x);
+                xr = xr.max(x);
+            }
+            if xl > xr {
+                continue;
+            }
+            let c0 = ((xl - 0.5).ceil() as i32).max(0);
+            let c1 = ((xr - 0.5).ceil() as i32).min(w);
+            for c in c0..c1 {
+                let i = ((row * w + c) * 3) as usize;
+                f.data[i..i + 3].copy_from_slice(&rgb);
+            }
+        }
+    }
+
+    #[test]
+    fn scanline_filler_equals_the_every_edge_rule() {
+        let mut x = 99u32;
+        let mut rnd = move |lo: f32, hi: f32| {
+            x = x.wrapping_mul(1_103_515_245).wrapping_add(12345);
+            lo + (hi - lo) * ((x >> 8) as f32 / (1u32 << 24) as f32)
+        };
+        let mut c = ScanlineCanvas::new(96, 96);
+        let mut reference = Frame::new(96, 96);
+        for i in 0..3000u32 {
+            // Random convex polygons: points on an ellipse, some snapped to half pixels
+            // (edges through pixel centres) and some far outside the frame.
+            let (cx, cy) = (rnd(-40.0, 136.0), rnd(-40.0, 136.0));
+            let (rx, ry) = (rnd(0.2, 60.0), rnd(0.2, 60.0));
+            let k = 3 + (i % 6) as usize;
+            let a0 = rnd(0.0, std::f32::consts::TAU);
+            let mut pts: Vec<[f32; 2]> = (0..k)
+                .map(|j| {
+                    let a = a0 + j as f32 * std::f32::consts::TAU / k as f32;
+                    [cx + rx * a.cos(), cy + ry * a.sin()]
+                })
+                .collect();
+            if i % 3 == 0 {
+                for p in &mut pts {
+                    *p = [(p[0] * 2.0).round() / 2.0, (p[1] * 2.0).round() / 2.0];
+                }
+            }
+            let rgb = [(i % 251) as u8, (i % 13) as u8, 7];
+            c.fill_convex(&pts, rgb);
+            fill_reference(&mut reference, &pts, rgb);
+            assert_eq!(c.frame, reference, "polygon {i}: {pts:?}");
+        }
     }
 }
