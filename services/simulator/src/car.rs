@@ -10,7 +10,9 @@
 //! (4 iterations), and its multibody joints delay external forces by one substep. So each car is
 //! one rapier rigid body (hull + wheel colliders, the same mass and inertia as the Box2D bodies
 //! together) and each wheel's force is applied at its position; the steering angle is integrated
-//! with the motor law and clamped to the limits. This matches gymnasium's traces (tests/golden.rs).
+//! with the motor law and clamped to the limits. The tyre model reads each wheel's velocity as
+//! Box2D's separate wheel bodies have it after a step (the rigid velocity before the step's
+//! rotation, [`box2d_wheel_velocity`]). This matches gymnasium's traces (tests/golden.rs).
 //!
 //! Also the [`Physics`] world that holds every car of an env (serialisable, for snapshots).
 //! Which surface a wheel is on is decided by the env (tiles are geometry, not rapier bodies);
@@ -377,7 +379,7 @@ impl Car {
             let forw = rot * Vector::Y;
             let side = rot * Vector::X;
             let p = pose.rotation * Vector::new(w.offset[0], w.offset[1]) + pose.translation;
-            let v = body.velocity_at_point(p);
+            let v = box2d_wheel_velocity(body, p, dt);
             let vf = (forw.x * v.x + forw.y * v.y) as f64;
             let vs = (side.x * v.x + side.y * v.y) as f64;
             w.omega_radps +=
@@ -443,6 +445,23 @@ impl Car {
             self.scale_hull_velocity(phys, max / speed);
         }
     }
+}
+
+/// The velocity Box2D's car reads for a wheel at world point `p` after a world step.
+///
+/// In Box2D each wheel is its own body; the joints' velocity constraints are solved before the
+/// positions are integrated, so after a step a wheel's velocity is the hull's rigid velocity at
+/// the wheel's position *before* the step's rotation: `v_c + ω × R(−ω·dt)·(p − c)`. On a
+/// spinning car that adds a radial ω²·dt·r (2 units/s at ω = 7.6 rad/s) to the tyre model's
+/// input — measured on gymnasium's car, and the reason the flat-road turn trace drifted when
+/// the rigid velocity at `p` was used.
+pub fn box2d_wheel_velocity(body: &RigidBody, p: Vector, dt: f64) -> Vector {
+    let w = body.angvel();
+    let r = p - body.center_of_mass();
+    let (s, c) = (-(w as f64) * dt).sin_cos();
+    let (s, c) = (s as f32, c as f32);
+    let r_old = Vector::new(c * r.x - s * r.y, s * r.x + c * r.y);
+    body.linvel() + Vector::new(-w * r_old.y, w * r_old.x)
 }
 
 /// Position, angle and velocities of a body.

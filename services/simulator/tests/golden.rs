@@ -138,10 +138,10 @@ fn car_flat_road_turn() {
         "speed RMSE over 50 steps {:.4}",
         early.speed_rel_rmse
     );
-    // FIXME: the car spins from step ~50; Box2D's steering joint creeps 0.009 rad past its
-    // limit (inside the angular slop) and the spin amplifies it: full-trace speed RMSE ≈ 5.4 %.
+    // The whole 200-step spin: needs Box2D's lagged wheel velocities (car::box2d_wheel_velocity);
+    // with the rigid velocity at the wheel this was 5.4 %.
     assert!(
-        fit.speed_rel_rmse < 0.07,
+        fit.speed_rel_rmse < 0.02,
         "speed RMSE {:.4}",
         fit.speed_rel_rmse
     );
@@ -242,10 +242,10 @@ fn seed0_full_turn() {
             brake: 0.0,
         },
     );
-    // The spin leaves the road onto grass, where small differences grow (see car_flat_road_turn).
-    assert!(speed < 0.05, "speed {speed}");
-    assert!(heading < 0.1, "heading {heading}");
-    assert!(road <= 5, "wheels-on-road mismatches {road}");
+    // The spin leaves the road onto grass, where small differences grow.
+    assert!(speed < 0.02, "speed {speed}");
+    assert!(heading < 0.04, "heading {heading}");
+    assert!(road <= 2, "wheels-on-road mismatches {road}");
 }
 
 #[test]
