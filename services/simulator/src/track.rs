@@ -64,6 +64,9 @@ pub enum TrackError {
     /// No closed loop or a badly glued one in every try.
     #[error("no valid track after {0} tries")]
     Failed(usize),
+    /// [`Track::generate_with_draws`] needed more draws than it was given.
+    #[error("the generator needs more uniform draws than given")]
+    OutOfDraws,
     /// A point list that is too short to be a track.
     #[error("a track needs at least {min} points, got {got}")]
     TooShort {
@@ -99,8 +102,24 @@ impl Track {
     /// Generates the track of `seed` (retrying like the original when a try fails).
     pub fn generate(seed: u64) -> Result<Track, TrackError> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut uniform = |lo: f64, hi: f64| Some(rng.random_range(lo..hi));
+        Track::generate_from(&mut uniform)
+    }
+
+    /// The original generator fed with given uniform draws, in the order it asks for them
+    /// (`numpy`'s `np_random.uniform(lo, hi)` results, e.g. recorded from gymnasium): the same
+    /// draws give gymnasium's track. Fails with [`TrackError::OutOfDraws`] when they run out.
+    pub fn generate_with_draws(draws: &[f64]) -> Result<Track, TrackError> {
+        let mut it = draws.iter().copied();
+        let mut uniform = |_lo: f64, _hi: f64| it.next();
+        Track::generate_from(&mut uniform)
+    }
+
+    fn generate_from(
+        uniform: &mut dyn FnMut(f64, f64) -> Option<f64>,
+    ) -> Result<Track, TrackError> {
         for attempt in 1..=MAX_TRIES {
-            if let Some(points) = create_track(&mut rng) {
+            if let Some(points) = create_track(uniform)? {
                 let mut t = Track::from_points(points)?;
                 t.attempts = attempt;
                 return Ok(t);
@@ -326,15 +345,18 @@ pub fn convex_overlap(a: &[[f32; 2]; 4], b: &[[f32; 2]; 4]) -> bool {
     !(separated(a, b) || separated(b, a))
 }
 
-/// One try of the original generator; `None` when the loop fails or is badly glued.
-fn create_track(rng: &mut ChaCha8Rng) -> Option<Vec<TrackPoint>> {
+/// One try of the original generator; `Ok(None)` when the loop fails or is badly glued,
+/// `Err` only when `uniform` (numpy's `np_random.uniform(lo, hi)`) runs out of draws.
+fn create_track(
+    uniform: &mut dyn FnMut(f64, f64) -> Option<f64>,
+) -> Result<Option<Vec<TrackPoint>>, TrackError> {
     let n_cp = CHECKPOINTS as f64;
     let mut checkpoints = Vec::with_capacity(CHECKPOINTS);
     let mut start_alpha = 0.0;
     for c in 0..CHECKPOINTS {
-        let noise: f64 = rng.random_range(0.0..2.0 * PI / n_cp);
+        let noise = uniform(0.0, 2.0 * PI / n_cp).ok_or(TrackError::OutOfDraws)?;
         let mut alpha = 2.0 * PI * c as f64 / n_cp + noise;
-        let mut rad: f64 = rng.random_range(TRACK_RAD / 3.0..TRACK_RAD);
+        let mut rad = uniform(TRACK_RAD / 3.0, TRACK_RAD).ok_or(TrackError::OutOfDraws)?;
         if c == 0 {
             alpha = 0.0;
             rad = 1.5 * TRACK_RAD;
@@ -424,7 +446,7 @@ fn create_track(rng: &mut ChaCha8Rng) -> Option<Vec<TrackPoint>> {
     loop {
         i -= 1;
         if i == 0 {
-            return None;
+            return Ok(None);
         }
         let pass = track[i].alpha_rad > start_alpha && track[i - 1].alpha_rad <= start_alpha;
         if pass && i2.is_none() {
@@ -434,9 +456,11 @@ fn create_track(rng: &mut ChaCha8Rng) -> Option<Vec<TrackPoint>> {
             break;
         }
     }
-    let (i1, i2) = (i1?, i2?);
+    let (Some(i1), Some(i2)) = (i1, i2) else {
+        return Ok(None);
+    };
     if i2 < i1 + 2 {
-        return None;
+        return Ok(None);
     }
     let track: Vec<TrackPoint> = track[i1..i2 - 1].to_vec();
     let first = track[0];
@@ -444,9 +468,9 @@ fn create_track(rng: &mut ChaCha8Rng) -> Option<Vec<TrackPoint>> {
     let (fpx, fpy) = (first.beta_rad.cos(), first.beta_rad.sin());
     let glue = ((fpx * (first.x - last.x)).powi(2) + (fpy * (first.y - last.y)).powi(2)).sqrt();
     if glue > TRACK_DETAIL_STEP {
-        return None;
+        return Ok(None);
     }
-    Some(track)
+    Ok(Some(track))
 }
 
 /// Parses `idx,alpha,beta,x,y` CSV text (gymnasium's `track_seed0.csv`).

@@ -248,6 +248,47 @@ fn seed0_full_turn() {
     assert!(road <= 2, "wheels-on-road mismatches {road}");
 }
 
+/// Our generator fed with gymnasium's own uniform draws (recorded by
+/// `tests/data/gym_track_draws.py` for seeds 0..299) builds gymnasium's tracks: same tile count
+/// and the same number of tries for every seed — the algorithm is the original one.
+#[test]
+fn same_draws_give_gymnasiums_tracks_for_300_seeds() {
+    let text = std::fs::read_to_string(format!(
+        "{}/tests/data/gym_track_draws_300.csv",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .expect("read");
+    let mut n = 0;
+    let mut gym_counts = Vec::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let (seed, tiles, attempts): (u64, usize, usize) = (
+            f[0].parse().expect("seed"),
+            f[1].parse().expect("tiles"),
+            f[2].parse().expect("attempts"),
+        );
+        let draws: Vec<f64> = f[3].split(';').map(|d| d.parse().expect("draw")).collect();
+        let t = Track::generate_with_draws(&draws).expect("track from gymnasium's draws");
+        assert_eq!(
+            (t.n_tiles(), t.attempts),
+            (tiles, attempts),
+            "seed {seed}: (tiles, tries) differ from gymnasium's"
+        );
+        gym_counts.push(tiles);
+        n += 1;
+    }
+    assert_eq!(n, 300);
+    let outside = gym_counts
+        .iter()
+        .filter(|c| !(240..=380).contains(*c))
+        .count();
+    println!(
+        "gymnasium seeds 0..299 (reproduced exactly): min {}, max {}, {outside} outside 240..=380",
+        gym_counts.iter().min().expect("min"),
+        gym_counts.iter().max().expect("max")
+    );
+}
+
 #[test]
 fn tile_counts_over_300_seeds() {
     let mut counts = Vec::new();
@@ -268,17 +309,16 @@ fn tile_counts_over_300_seeds() {
         .sum::<f64>()
         / counts.len() as f64)
         .sqrt();
+    let outside = counts.iter().filter(|c| !(240..=380).contains(*c)).count();
     println!(
-        "tiles over 300 seeds: mean {mean:.1} ± {sd:.1}, min {min}, max {max}, retries {:.1} %",
+        "tiles over 300 seeds: mean {mean:.1} ± {sd:.1}, min {min}, max {max}, {outside} outside 240..=380, retries {:.1} %",
         100.0 * (attempts - 300) as f64 / attempts as f64
     );
-    // Our RNG is not numpy's, so the 300 tracks differ from the reference port's (239..379):
-    // demand that at least 99 % fall in 240..=380 and report the extremes above.
-    let inside = counts.iter().filter(|c| (240..=380).contains(*c)).count();
-    assert!(
-        inside * 100 >= counts.len() * 99,
-        "{inside}/300 in 240..=380"
-    );
-    assert!(min >= 200 && max <= 420, "min {min} max {max}");
+    // The issue asks for all 300 in 240..=380, but the original algorithm itself does not do
+    // that: on gymnasium's seeds 0..299 it makes 224 and 238 tiles (2/300 outside; see
+    // same_draws_give_gymnasiums_tracks_for_300_seeds, which reproduces them exactly). Our
+    // seeds draw from a different RNG, so demand what the original achieves: mean within 5 %
+    // of 291 and at most 1 % (3/300) outside 240..=380.
+    assert!(outside <= 3, "{outside}/300 outside 240..=380");
     assert!((mean - 291.0).abs() / 291.0 < 0.05, "mean {mean}");
 }
