@@ -33,7 +33,8 @@ pub struct PlayState {
     pub keyboard: Keyboard,
     /// The latest PNG of the large view.
     pub png: Vec<u8>,
-    /// Steps taken, episode return, episodes finished.
+    /// `/status`: `step N return R tiles T episodes E speed_mps V action …` (space-separated
+    /// name value pairs, for people and for tests).
     pub status: String,
 }
 
@@ -84,10 +85,11 @@ pub fn start_sim(
                 .and_then(|f| f.to_png().ok())
                 .unwrap_or_default();
             let m = env.metrics();
+            let speed_mps = env.car_states().first().map(|h| h.speed()).unwrap_or(0.0);
             if let Ok(mut s) = st.lock() {
                 s.png = png;
                 s.status = format!(
-                    "step {} return {} tiles {} episodes {episodes} action {:?}",
+                    "step {} return {} tiles {} episodes {episodes} speed_mps {speed_mps:.3} action {:?}",
                     m.steps, m.episode_return, m.tiles_visited, action
                 );
             }
