@@ -72,7 +72,15 @@ macro_rules! all_messages {
             $crate::msg::diag::Ping,
             $crate::msg::diag::ServiceStatus,
             $crate::msg::recorder::RecorderCommand,
-            $crate::msg::recorder::RecorderState
+            $crate::msg::recorder::RecorderState,
+            $crate::msg::world_model::WmEncode,
+            $crate::msg::world_model::WmEncodeReply,
+            $crate::msg::world_model::WmDecode,
+            $crate::msg::world_model::WmDecodeReply,
+            $crate::msg::world_model::WmDreamReset,
+            $crate::msg::world_model::WmDreamStep,
+            $crate::msg::world_model::WmDreamState,
+            $crate::msg::world_model::WmModelVersion
         )
     };
 }

@@ -111,6 +111,28 @@ pub mod recorder {
     pub const STATE: Topic<RecorderState> = Topic::new("state", Reliability::MayDrop);
 }
 
+/// Topics of the `world-model` service (per instance): queryables answering one request with
+/// one reply (a refused request gets an error reply), and the model-version announcement.
+pub mod world_model {
+    use super::*;
+    use crate::msg::{WmDecode, WmDreamReset, WmDreamStep, WmEncode, WmModelVersion};
+    /// Queryable: [`WmEncode`] → `WmEncodeReply`. Must not lose: a request/reply pair.
+    pub const ENCODE: Topic<WmEncode> = Topic::new("encode", Reliability::MustNotLose);
+    /// Queryable: [`WmDecode`] → `WmDecodeReply`. Must not lose, as above.
+    pub const DECODE: Topic<WmDecode> = Topic::new("decode", Reliability::MustNotLose);
+    /// Queryable: [`WmDreamReset`] → `WmDreamState` (creates or replaces a session). Must not
+    /// lose, as above.
+    pub const DREAM_RESET: Topic<WmDreamReset> =
+        Topic::new("dream-reset", Reliability::MustNotLose);
+    /// Queryable: [`WmDreamStep`] → `WmDreamState`; steps that arrive together are batched.
+    /// Must not lose, as above.
+    pub const DREAM_STEP: Topic<WmDreamStep> = Topic::new("dream-step", Reliability::MustNotLose);
+    /// Which weights are served (content hash, config, metrics), on start and periodically.
+    /// Must not lose: other processes load the same weights in-process by it.
+    pub const MODEL_VERSION: Topic<WmModelVersion> =
+        Topic::new("model-version", Reliability::MustNotLose);
+}
+
 /// What a kind of service publishes and subscribes to, for `dropj validate`.
 #[derive(Debug, Clone)]
 pub struct ServiceDef {
@@ -153,8 +175,13 @@ pub fn services() -> Vec<ServiceDef> {
         ServiceDef {
             name: "world-model",
             binary: "dropj-world-model",
-            outputs: vec![],
-            inputs: vec![],
+            outputs: vec![world_model::MODEL_VERSION.info()],
+            inputs: vec![
+                world_model::ENCODE.info(),
+                world_model::DECODE.info(),
+                world_model::DREAM_RESET.info(),
+                world_model::DREAM_STEP.info(),
+            ],
         },
     ]
 }

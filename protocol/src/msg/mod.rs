@@ -5,11 +5,16 @@ pub mod diag;
 pub mod recorder;
 pub mod sim;
 pub mod std_msgs;
+pub mod world_model;
 
 pub use diag::{Ping, ServiceStatus};
 pub use recorder::{RecorderCommand, RecorderCommandKind, RecorderState};
 pub use sim::{CarAction, CarTelemetry, EpisodeEvent, EpisodeEventKind};
 pub use std_msgs::{Header, Image, Time};
+pub use world_model::{
+    WmDecode, WmDecodeReply, WmDreamReset, WmDreamState, WmDreamStep, WmEncode, WmEncodeReply,
+    WmModelVersion,
+};
 
 /// Implements [`crate::Message`] for a type with its ROS 2 name, `.msg` text and dependencies.
 #[macro_export]
