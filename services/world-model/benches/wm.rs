@@ -4,7 +4,8 @@
 //! `../shared/bench/torch_baseline_bench.py` runs in the same bench run), printed as a
 //! markdown table with ratios. Without torch the PyTorch column shows the figures measured in
 //! `shared/bench/README.md`, labelled as such. Knobs: `WM_BENCH_REPS` (default 10),
-//! `DROPJ_TORCH_PYTHON` (interpreter with torch), `WM_BENCH_SKIP_TORCH=1`.
+//! `DROPJ_TORCH_PYTHON` (interpreter with torch), `WM_BENCH_SKIP_TORCH=1`, `WM_BENCH_ONLY=text`
+//! (time only the rows whose name contains `text`, e.g. `quick`; for profiling).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -165,38 +166,45 @@ fn main() {
     let v64 = ArchConfig::vae64();
     let quick = ArchConfig::quick();
     eprintln!("timing burn flex ({threads} threads, {reps} reps)…");
-    let rows: Vec<(&str, &str, f64)> = vec![
+    let only = std::env::var("WM_BENCH_ONLY").unwrap_or_default();
+    type Timed<'a> = (&'static str, &'static str, Box<dyn Fn() -> f64 + 'a>);
+    let all: Vec<Timed> = vec![
         (
             "VAE 84×84 CR (24-48-96-192-384) train step, batch 32",
             "vae84_train_b32",
-            vae_step_ms(&cr, reps),
+            Box::new(|| vae_step_ms(&cr, reps)),
         ),
         (
             "VAE 64×64 (32-64-128-256) train step, batch 32",
             "vae64_train_b32",
-            vae_step_ms(&v64, reps),
+            Box::new(|| vae_step_ms(&v64, reps)),
         ),
         (
             "VAE 84×84 quick (8-16-32-64-128) train step, batch 32",
             "",
-            vae_step_ms(&quick, reps),
+            Box::new(|| vae_step_ms(&quick, reps)),
         ),
         (
             "MDN-RNN CR (LSTM 256, 5 mix) train step, 32 × 32 steps",
             "mdn_train_b32_T32_fused",
-            mdn_step_ms(&cr, reps),
+            Box::new(|| mdn_step_ms(&cr, reps)),
         ),
         (
             "MDN-RNN quick (LSTM 128) train step, 32 × 32 steps",
             "",
-            mdn_step_ms(&quick, reps),
+            Box::new(|| mdn_step_ms(&quick, reps)),
         ),
         (
             "dream rollout, 15 sequences × 15 steps batched, τ = 0.1 mean (CR)",
             "mpc_replan_batched",
-            rollout_ms(&cr, reps),
+            Box::new(|| rollout_ms(&cr, reps)),
         ),
     ];
+    let rows: Vec<(&str, &str, f64)> = all
+        .into_iter()
+        .filter(|(name, _, _)| name.contains(only.as_str()))
+        .map(|(name, key, f)| (name, key, f()))
+        .collect();
     eprintln!("timing PyTorch…");
     let torch = torch_figures(threads);
     let source = if torch.is_some() {

@@ -59,6 +59,12 @@ pub struct MdnConfig {
     pub hidden: usize,
     /// Gaussians per latent dimension.
     pub mixtures: usize,
+    /// Residual mixture means: the head predicts Δ and the means are `z_t + Δ_k` (so an
+    /// untrained model starts at "copy the last latent", and at 50 Hz, where consecutive
+    /// latents differ little, it only has to learn the change). Off = the reference's head,
+    /// which predicts the means directly (the paper's presets keep it).
+    #[serde(default)]
+    pub residual: bool,
 }
 
 /// Both parts of the world model.
@@ -171,6 +177,7 @@ impl ArchConfig {
                 action_dim: 3,
                 hidden,
                 mixtures: 5,
+                residual: false,
             },
         }
     }
@@ -180,9 +187,12 @@ impl ArchConfig {
         Self::cr_like("cr", 24, 256)
     }
 
-    /// The CPU default: the CR topology at a third of the channels (8-16-32-64-128), LSTM 128.
+    /// The CPU default: the CR topology at a third of the channels (8-16-32-64-128), LSTM 128,
+    /// residual mixture means (see [`MdnConfig::residual`]).
     pub fn quick() -> ArchConfig {
-        Self::cr_like("quick", 8, 128)
+        let mut a = Self::cr_like("quick", 8, 128);
+        a.mdn.residual = true;
+        a
     }
 
     /// The paper's Obstacle Car Racing world model (128×128, d = 64, LSTM 1024, 7 mixtures).
@@ -214,6 +224,7 @@ impl ArchConfig {
                 action_dim: 3,
                 hidden: 1024,
                 mixtures: 7,
+                residual: false,
             },
         }
     }
@@ -245,6 +256,7 @@ impl ArchConfig {
                 action_dim: 3,
                 hidden: 256,
                 mixtures: 5,
+                residual: false,
             },
         }
     }
@@ -305,6 +317,19 @@ fn differences(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &m
     }
 }
 
+/// Which latents the MDN-RNN is trained on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MdnLatents {
+    /// Inputs and targets re-sampled from the posterior N(μ, σ²) for every batch (the
+    /// original). The targets then carry the posterior noise, which at 50 Hz is far larger than
+    /// the step-to-step change of μ that the model is meant to learn.
+    Sampled,
+    /// The posterior means μ as inputs and targets: what the LSTM is fed when it tracks the
+    /// real env (reference §3.3) and what `eval` scores.
+    Mean,
+}
+
 /// Training hyper-parameters (defaults are the CPU-friendly `quick` schedule).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -337,6 +362,8 @@ pub struct TrainConfig {
     pub mdn_max_secs: f64,
     /// Gradient value clip of the MDN-RNN (paper: 1.0).
     pub mdn_clip_value: f32,
+    /// Latents the MDN-RNN trains on (the original: `sampled`; the CPU default: `mean`).
+    pub mdn_latents: MdnLatents,
     /// Validations without improvement before the learning rate is divided by 10.
     pub patience: usize,
     /// Fraction of episodes held out for validation.
@@ -364,6 +391,7 @@ impl Default for TrainConfig {
             mdn_max_steps: 20_000,
             mdn_max_secs: 150.0,
             mdn_clip_value: 1.0,
+            mdn_latents: MdnLatents::Mean,
             patience: 3,
             val_fraction: 0.1,
             vae_val_frames: 512,

@@ -74,6 +74,10 @@ pub struct LatentError {
     pub model_mse: f64,
     /// Error of predicting μ_{t+1} = μ_t.
     pub copy_last_mse: f64,
+    /// Variance of the targets μ_{t+1} per latent dimension (the error of predicting their
+    /// mean), for scale.
+    #[serde(default)]
+    pub target_var: f64,
     /// Transitions scored.
     pub transitions: usize,
 }
@@ -105,6 +109,7 @@ pub fn latent_error(
         }
     }
     let (mut sm, mut sc, mut count) = (0f64, 0f64, 0usize);
+    let (mut s1, mut s2) = (vec![0f64; d], vec![0f64; d]);
     for group in chunks.chunks(256) {
         let b = group.len();
         let mut z = vec![0f32; b * reset * d];
@@ -132,15 +137,25 @@ pub fn latent_error(
                     let y = pred[(r * reset + t) * d + j] as f64;
                     sm += (y - target).powi(2);
                     sc += (prev - target).powi(2);
+                    s1[j] += target;
+                    s2[j] += target * target;
                 }
                 count += 1;
             }
         }
     }
     let n = (count * d).max(1) as f64;
+    let c = count.max(1) as f64;
+    let var = s1
+        .iter()
+        .zip(&s2)
+        .map(|(a, b)| b / c - (a / c).powi(2))
+        .sum::<f64>()
+        / d.max(1) as f64;
     Ok(LatentError {
         model_mse: sm / n,
         copy_last_mse: sc / n,
+        target_var: var,
         transitions: count,
     })
 }

@@ -2,8 +2,9 @@
 //! wgpu behind the `wgpu` feature), their losses, checkpoints, training, evaluation, sheets
 //! and plots, and the dream environment that drives the model like the simulator.
 //!
-//! Everything here is testable without the bus; the bus-facing service is in `service.rs`
-//! and the binary `dropj-world-model` only parses arguments and calls into this library.
+//! Everything here is testable without the bus: `service.rs` holds the service's request
+//! handling and sessions; the binary `dropj-world-model` parses arguments, wires `serve` to
+//! the bus (feature `service`) and calls into this library.
 
 pub mod checkpoint;
 pub mod config;
@@ -14,6 +15,7 @@ pub mod dream;
 pub mod eval;
 pub mod mdn;
 pub mod model;
+pub mod service;
 pub mod sheets;
 pub mod train;
 pub mod vae;

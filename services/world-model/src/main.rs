@@ -1,6 +1,9 @@
 //! `dropj-world-model` (launched as `dropj wm …`): train, evaluate and draw sheets of the
-//! world model from the command line. Argument parsing and printing only; the work is done
-//! by the library. The bus service is not in this binary yet.
+//! world model from the command line, and `serve` it on the bus. Argument parsing, printing
+//! and the thin bus wiring of `serve` only (`serve.rs`); the work is done by the library.
+
+#[cfg(feature = "service")]
+mod serve;
 
 use std::path::PathBuf;
 
@@ -29,6 +32,10 @@ enum Cmd {
     Eval(EvalArgs),
     /// Write the reconstruction and dream sheets of a checkpoint on held-out episodes.
     Sheets(EvalArgs),
+    /// Serve a checkpoint on the bus: encode, decode, dream-reset and dream-step queryables
+    /// and the model-version topic.
+    #[cfg(feature = "service")]
+    Serve(serve::ServeArgs),
     /// Print a checkpoint's manifest (architecture, hash, metrics).
     Info {
         /// Checkpoint directory.
@@ -130,7 +137,7 @@ fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -139,6 +146,8 @@ fn main() -> anyhow::Result<()> {
         Cmd::Train(a) => run_train(a),
         Cmd::Eval(a) => run_eval(a, false),
         Cmd::Sheets(a) => run_eval(a, true),
+        #[cfg(feature = "service")]
+        Cmd::Serve(a) => serve::run(a),
         Cmd::Info { checkpoint } => {
             let m = checkpoint::read_manifest(&checkpoint)?;
             println!("{}", serde_json::to_string_pretty(&m)?);
@@ -251,6 +260,11 @@ fn run_eval(a: EvalArgs, sheets: bool) -> anyhow::Result<()> {
             "dream NOT closer"
         },
         r.open_loop.rollouts
+    );
+    println!(
+        "  (latent variance per dimension {:.5}: copy-last error is {:.2} % of it)",
+        r.latent.target_var,
+        100.0 * r.latent.copy_last_mse / r.latent.target_var.max(1e-12)
     );
     println!("VAE reconstruction MSE: {:.5}", r.vae_recon_mse);
     Ok(())

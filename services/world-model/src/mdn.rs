@@ -34,6 +34,9 @@ pub struct MdnRnn {
     /// Mixtures K.
     #[module(skip)]
     pub mixtures: usize,
+    /// Means are `z_t + Δ_k` (see [`MdnConfig::residual`]).
+    #[module(skip)]
+    pub residual: bool,
 }
 
 /// LSTM state as tensors, each [B, m].
@@ -79,6 +82,7 @@ impl MdnRnn {
             z_dim: cfg.z_dim,
             hidden: cfg.hidden,
             mixtures: cfg.mixtures,
+            residual: cfg.residual,
         }
     }
 
@@ -93,12 +97,15 @@ impl MdnRnn {
         LstmState { c, h }
     }
 
-    fn split<const D: usize>(&self, raw: Tensor<D>) -> MixtureParams<D> {
+    /// Splits the head output [.., d, 3K]; `base` [.., d, 1] is added to the means when the
+    /// head is residual (the input latent z_t, broadcast over the K components).
+    fn split<const D: usize>(&self, raw: Tensor<D>, base: Tensor<D>) -> MixtureParams<D> {
         let k = self.mixtures;
         let last = D - 1;
+        let mean = raw.clone().narrow(last, k, k);
         MixtureParams {
             logmix: log_softmax(raw.clone().narrow(last, 0, k), last),
-            mean: raw.clone().narrow(last, k, k),
+            mean: if self.residual { mean + base } else { mean },
             logstd: raw.narrow(last, 2 * k, k),
         }
     }
@@ -110,6 +117,7 @@ impl MdnRnn {
         a: Tensor<2>,
         state: LstmState,
     ) -> (MixtureParams<3>, LstmState) {
+        let base: Tensor<3> = z.clone().unsqueeze_dim(2);
         let x = Tensor::cat(vec![z, a], 1);
         let next = self.cell(self.lstm_ih.forward(x), state);
         let b = next.h.dims()[0];
@@ -117,7 +125,7 @@ impl MdnRnn {
             self.head
                 .forward(next.h.clone())
                 .reshape([b, self.z_dim, 3 * self.mixtures]);
-        (self.split(raw), next)
+        (self.split(raw, base), next)
     }
 
     /// A whole sequence: `z` [B, T, d], `a` [B, T, 3] from `state` → mixtures [B, T, d, K] for
@@ -129,6 +137,7 @@ impl MdnRnn {
         state: LstmState,
     ) -> (MixtureParams<4>, LstmState) {
         let [b, t, _] = z.dims();
+        let base: Tensor<4> = z.clone().unsqueeze_dim(3);
         let gx = self.lstm_ih.forward(Tensor::cat(vec![z, a], 2));
         let mut st = state;
         let mut hs = Vec::with_capacity(t);
@@ -142,7 +151,7 @@ impl MdnRnn {
             .head
             .forward(h)
             .reshape([b, t, self.z_dim, 3 * self.mixtures]);
-        (self.split(raw), st)
+        (self.split(raw, base), st)
     }
 }
 
@@ -176,6 +185,27 @@ pub fn mixture_mean<const D: usize, const DM1: usize>(
     let last = D - 1;
     let w = softmax(p.logmix.clone() / temperature.max(1e-6), last);
     (w * p.mean.clone()).sum_dim(last).squeeze_dim(last)
+}
+
+/// [`mixture_mean`] on host copies of [`MixtureParams<3>`] (row-major `[B, d, K]`), for callers
+/// that mix temperatures in one batch (the service); returns `[B, d]` row-major.
+pub fn mixture_mean_host(logmix: &[f32], mean: &[f32], k: usize, temperature: f32) -> Vec<f32> {
+    let tau = temperature.max(1e-6);
+    let k = k.max(1);
+    logmix
+        .chunks_exact(k)
+        .zip(mean.chunks_exact(k))
+        .map(|(lm, mu)| {
+            let mx = lm.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b / tau));
+            let (mut num, mut den) = (0f32, 0f32);
+            for (&l, &m) in lm.iter().zip(mu) {
+                let w = (l / tau - mx).exp();
+                num += w * m;
+                den += w;
+            }
+            num / den
+        })
+        .collect()
 }
 
 /// Sampled next latent at temperature τ, per latent dimension independently: pick component k

@@ -211,9 +211,15 @@ pub fn write_sheets(
     let (w, h, img) = grid(&[real, recon_refs], size, 2);
     write_png(&dir.join("sheet-reconstruction.png"), w, h, &img)?;
 
-    // dream: up to 3 rollouts, each a row of real frames and a row of dream frames
+    // dream: up to 3 rollouts, each a row of real frames and a row of dream frames, taken at
+    // 1/6, 1/2 and 5/6 of the list of start points (so not all at the reset's zoom-in)
     let horizon = 15;
-    let starts = rollout_starts(lat, 10, horizon, 3);
+    let every = rollout_starts(lat, 10, horizon, usize::MAX);
+    let mut starts: Vec<(usize, usize)> = [1, 3, 5]
+        .iter()
+        .filter_map(|&q| every.get(every.len() * q / 6).copied())
+        .collect();
+    starts.dedup();
     let (_, dreams) =
         open_loop(model, val, lat, &starts, 10, horizon, device).map_err(|e| e.to_string())?;
     let mut rows: Vec<Vec<&[u8]>> = Vec::new();

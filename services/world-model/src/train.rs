@@ -5,8 +5,9 @@
 //! `--resume` continues), validation curves and sheets written next to the checkpoint.
 //!
 //! MDN-RNN batches are windows of `mdn_seq_len` transitions cut at random from training
-//! episodes (the original used whole 999-step episodes); latents are re-sampled from
-//! (μ, log σ²) for every batch as the original did; short windows are padded and masked.
+//! episodes (the original used whole 999-step episodes); latents are either re-sampled from
+//! (μ, log σ²) for every batch as the original did or taken as μ (`TrainConfig::mdn_latents`);
+//! short windows are padded and masked.
 //! Evaluation figures are in `eval.rs`, pictures in `sheets.rs`.
 
 use std::path::{Path, PathBuf};
@@ -21,7 +22,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::{self, Manifest, TrainProgress};
-use crate::config::{ArchConfig, TrainConfig};
+use crate::config::{ArchConfig, MdnLatents, TrainConfig};
 use crate::data::{EpisodeData, PreparedEpisode, frames_to_tensor, prepare, split_episodes};
 use crate::eval::{LatentEpisode, encode_episodes, latent_error};
 use crate::mdn::{LstmState, mdn_loss};
@@ -416,8 +417,11 @@ pub fn train(
             let (z, a, y, mask) = mdn_batch(
                 &train_lat,
                 &usable,
-                cfg.mdn_batch,
-                cfg.mdn_seq_len,
+                MdnBatchShape {
+                    batch: cfg.mdn_batch,
+                    len: cfg.mdn_seq_len,
+                    latents: cfg.mdn_latents,
+                },
                 &mut rng,
                 &ad,
             );
@@ -504,16 +508,29 @@ pub fn train(
     })
 }
 
+/// Size and kind of an MDN-RNN batch.
+#[derive(Debug, Clone, Copy)]
+struct MdnBatchShape {
+    batch: usize,
+    len: usize,
+    latents: MdnLatents,
+}
+
 /// One MDN-RNN batch: random windows of `len` transitions; returns inputs z [B, L, d] (sampled
-/// from the posterior), actions [B, L, 3], targets z_{t+1} [B, L, d] and the mask [B, L].
+/// from the posterior or its means, per `latents`), actions [B, L, 3], targets z_{t+1}
+/// [B, L, d] and the mask [B, L].
 fn mdn_batch(
     eps: &[LatentEpisode],
     usable: &[usize],
-    b: usize,
-    len: usize,
+    shape: MdnBatchShape,
     rng: &mut ChaCha8Rng,
     device: &Device,
 ) -> (Tensor<3>, Tensor<3>, Tensor<3>, Tensor<2>) {
+    let MdnBatchShape {
+        batch: b,
+        len,
+        latents,
+    } = shape;
     let d = eps[usable[0]].z_dim;
     let mut zin = vec![0f32; b * len * d];
     let mut zt = vec![0f32; b * len * d];
@@ -530,13 +547,16 @@ fn mdn_batch(
         let take = len.min(n);
         // sample z for frames s ..= s + take
         let sample = |k: usize, rng: &mut ChaCha8Rng| -> Vec<f32> {
-            (0..d)
-                .map(|j| {
-                    let mu = e.mu[k * d + j];
-                    let sd = (0.5 * e.log_var[k * d + j]).exp();
-                    mu + sd * crate::mdn::standard_normal(rng)
-                })
-                .collect()
+            let mu = &e.mu[k * d..(k + 1) * d];
+            match latents {
+                MdnLatents::Mean => mu.to_vec(),
+                MdnLatents::Sampled => (0..d)
+                    .map(|j| {
+                        let sd = (0.5 * e.log_var[k * d + j]).exp();
+                        mu[j] + sd * crate::mdn::standard_normal(rng)
+                    })
+                    .collect(),
+            }
         };
         let mut prev = sample(s, rng);
         for t in 0..take {

@@ -157,6 +157,7 @@ fn lstm_state_is_explicit_and_sequence_equals_steps() {
         action_dim: 3,
         hidden: 8,
         mixtures: 3,
+        residual: false,
     };
     let m = MdnRnn::new(&cfg, &d);
     let z = Tensor::<3>::random([2, 5, 4], burn::tensor::Distribution::Normal(0.0, 1.0), &d);
@@ -187,6 +188,36 @@ fn lstm_state_is_explicit_and_sequence_equals_steps() {
     let (p0, _) = m.step(zt.clone(), at.clone(), LstmState::zeros(2, 8, &d));
     let (p1, _) = m.step(zt, at, other);
     assert!((p0.mean - p1.mean).abs().max().into_scalar::<f32>() > 1e-4);
+}
+
+#[test]
+fn residual_head_adds_the_input_latent_to_every_mean() {
+    let d = dev();
+    let cfg = MdnConfig {
+        z_dim: 4,
+        action_dim: 3,
+        hidden: 8,
+        mixtures: 3,
+        residual: false,
+    };
+    let plain = MdnRnn::new(&cfg, &d);
+    let mut res = plain.clone();
+    res.residual = true;
+    let z = Tensor::<3>::random([2, 5, 4], burn::tensor::Distribution::Normal(0.0, 1.0), &d);
+    let a = Tensor::<3>::random([2, 5, 3], burn::tensor::Distribution::Default, &d);
+    let (pp, _) = plain.forward_seq(z.clone(), a.clone(), LstmState::zeros(2, 8, &d));
+    let (pr, _) = res.forward_seq(z.clone(), a.clone(), LstmState::zeros(2, 8, &d));
+    let want: Tensor<4> = pp.mean + z.clone().unsqueeze_dim::<4>(3);
+    assert!((pr.mean - want).abs().max().into_scalar::<f32>() < 1e-5);
+    // logmix and logstd are untouched, and one step agrees with the sequence
+    assert!((pr.logstd - pp.logstd).abs().max().into_scalar::<f32>() < 1e-6);
+    let z0: Tensor<2> = z.clone().narrow(1, 0, 1).squeeze_dim(1);
+    let a0: Tensor<2> = a.narrow(1, 0, 1).squeeze_dim(1);
+    let (ps, _) = res.step(z0.clone(), a0.clone(), LstmState::zeros(2, 8, &d));
+    let (pq, _) = plain.step(z0.clone(), a0, LstmState::zeros(2, 8, &d));
+    let want: Tensor<3> = pq.mean + z0.unsqueeze_dim::<3>(2);
+    assert!((ps.mean - want).abs().max().into_scalar::<f32>() < 1e-5);
+    assert!(ArchConfig::quick().mdn.residual && !ArchConfig::cr().mdn.residual);
 }
 
 #[test]
