@@ -547,9 +547,11 @@ const PRECISION_BITS: u32 = 32 - 8 - 2;
 /// `normalize_coeffs_8bpc` (support 3, scaled by the down-sampling factor).
 ///
 /// [`LanczosH::apply`] is PIL's loop. [`LanczosH::apply_fast`] gives the same bytes faster on
-/// rendered frames, which are runs of one colour: it sums each run inside a tap window at once
-/// (`v · Σk` over the run, from prefix sums of the weights) — integer sums do not depend on the
-/// order, so the result is identical (tested on noise and on blocky rows).
+/// rendered frames, which are runs of one colour: per row the runs are found once (branch-free),
+/// outputs whose tap window lies inside one run take its colour (the normalised weights map a
+/// flat colour to itself — checked for every output pixel and value at construction), the other
+/// outputs a fixed 8-tap dot product, and a row equal to the one above reuses its output. Integer
+/// sums do not depend on the order, so the bytes are PIL's (tested on noise and blocky rows).
 #[derive(Debug, Clone)]
 pub struct LanczosH {
     in_w: usize,
@@ -557,11 +559,12 @@ pub struct LanczosH {
     ksize: usize,
     bounds: Vec<(usize, usize)>,
     kk: Vec<i32>,
-    /// Per output pixel, `ksize + 1` prefix sums of its weights (`prefix[0] = 0`).
-    prefix: Vec<i32>,
     /// True when, for every output pixel, a window of one colour maps to that colour exactly
     /// (`clip8(half + v·Σk) == v` for every v), so flat windows are copied.
     all_identity: bool,
+    /// Per output pixel: an 8-pixel window start and its weights, zero-padded (when every
+    /// window has at most 8 taps, as 96 → 84 has at most 7), for a fixed-length dot product.
+    fixed8: Option<Vec<(usize, [i32; 8])>>,
     /// `first_from[s]`: the first output pixel whose window starts at or after input pixel s.
     first_from: Vec<usize>,
     /// `end_until[e]`: one past the last output pixel whose window ends at or before pixel e.
@@ -633,13 +636,26 @@ impl LanczosH {
         let end_until = (0..=in_w)
             .map(|e| bounds.partition_point(|&(xmin, n)| xmin + n <= e))
             .collect();
+        let fixed8 = (in_w >= 8 && bounds.iter().all(|&(_, n)| n <= 8)).then(|| {
+            bounds
+                .iter()
+                .enumerate()
+                .map(|(xx, &(xmin, n))| {
+                    let start = xmin.min(in_w - 8);
+                    let mut k = [0i32; 8];
+                    let shift = xmin - start;
+                    k[shift..shift + n].copy_from_slice(&kk[xx * ksize..xx * ksize + n]);
+                    (start, k)
+                })
+                .collect()
+        });
         LanczosH {
             in_w,
             out_w,
             ksize,
             bounds,
             kk,
-            prefix,
+            fixed8,
             all_identity,
             first_from,
             end_until,
@@ -650,53 +666,79 @@ impl LanczosH {
     /// the colour runs are found once; outputs whose window lies inside one run are filled with
     /// its colour in bulk, the others cost one multiply per run and channel instead of one per tap.
     pub fn apply_fast(&self, src: &[u8], rows: usize, out: &mut [u8]) {
-        if !self.all_identity {
-            return self.apply(src, rows, out);
-        }
-        let half = 1i32 << (PRECISION_BITS - 1);
-        let (w, ow, ks) = (self.in_w, self.out_w, self.ksize + 1);
-        let mut starts: Vec<usize> = Vec::with_capacity(w + 1);
-        let mut cols: Vec<[u8; 3]> = Vec::with_capacity(w);
-        for (row, out_row) in src
-            .chunks_exact(w * 3)
-            .zip(out.chunks_exact_mut(ow * 3))
-            .take(rows)
-        {
-            starts.clear();
-            cols.clear();
-            let mut prev: Option<[u8; 3]> = None;
-            for (x, px) in row.chunks_exact(3).enumerate() {
-                let px = [px[0], px[1], px[2]];
-                if prev != Some(px) {
-                    starts.push(x);
-                    cols.push(px);
-                    prev = Some(px);
+        self.apply_fast_mapped(src, rows, out, false);
+    }
+
+    /// [`LanczosH::apply_fast`], then exact black → white when `black_to_white` (the Car Racing
+    /// pre-processing), done where the output pixels are written instead of in a second pass.
+    pub fn apply_fast_mapped(&self, src: &[u8], rows: usize, out: &mut [u8], black_to_white: bool) {
+        let (true, Some(fixed8)) = (self.all_identity, self.fixed8.as_ref()) else {
+            self.apply(src, rows, out);
+            if black_to_white {
+                for px in out.chunks_exact_mut(3).take(rows * self.out_w) {
+                    if px == [0, 0, 0] {
+                        px.copy_from_slice(&[255, 255, 255]);
+                    }
                 }
             }
-            starts.push(w);
-            let mut rp = 0usize;
-            let general = |xx: usize, rp: &mut usize, o: &mut [u8]| {
-                let (xmin, n) = self.bounds[xx];
-                let end = xmin + n;
-                while *rp + 1 < cols.len() && starts[*rp + 1] <= xmin {
-                    *rp += 1;
+            return;
+        };
+        let map = |c: [u8; 3]| {
+            if black_to_white && c == [0, 0, 0] {
+                [255, 255, 255]
+            } else {
+                c
+            }
+        };
+        let half = 1i32 << (PRECISION_BITS - 1);
+        let (w, ow) = (self.in_w, self.out_w);
+        let mut starts_buf = vec![0usize; w + 1];
+        let mut cols_buf = vec![[0u8; 3]; w + 1];
+        let mut prev_row: Option<&[u8]> = None;
+        for (y, row) in src.chunks_exact(w * 3).enumerate().take(rows) {
+            // A row equal to the one above (common: the road runs up the frame) resizes to the
+            // same output row.
+            if prev_row == Some(row) && y > 0 {
+                let (done, rest) = out.split_at_mut(y * ow * 3);
+                if let Some(dst) = rest.get_mut(..ow * 3) {
+                    dst.copy_from_slice(&done[(y - 1) * ow * 3..]);
                 }
-                let p = &self.prefix[xx * ks..xx * ks + n + 1];
+                continue;
+            }
+            prev_row = Some(row);
+            let Some(out_row) = out.get_mut(y * ow * 3..(y + 1) * ow * 3) else {
+                break;
+            };
+            // Branch-free run detection (run boundaries are data-dependent; a branch per pixel
+            // mispredicts): every pixel writes slot `n_runs` — the start of a new run, or
+            // scratch that the next run (or the final `w`) overwrites — and the count
+            // advances when the colour changes.
+            let mut n_runs = 0usize;
+            let mut prev = u32::MAX;
+            for (x, px) in row.chunks_exact(3).enumerate() {
+                let v = px[0] as u32 | (px[1] as u32) << 8 | (px[2] as u32) << 16;
+                starts_buf[n_runs] = x;
+                cols_buf[n_runs] = [px[0], px[1], px[2]];
+                n_runs += (v != prev) as usize;
+                prev = v;
+            }
+            starts_buf[n_runs] = w;
+            let starts = &starts_buf[..=n_runs];
+            let cols = &cols_buf[..n_runs];
+            // A window with more than one colour: the fixed 8-tap dot product (constant trip
+            // count, no data-dependent branches).
+            let general = |xx: usize, o: &mut [u8]| {
+                let (start, k) = &fixed8[xx];
+                let Some(taps) = row.get(start * 3..start * 3 + 24) else {
+                    return;
+                };
                 let (mut s0, mut s1, mut s2) = (half, half, half);
-                let mut r = *rp;
-                while r < cols.len() && starts[r] < end {
-                    let x0 = starts[r].max(xmin);
-                    let x1 = starts[r + 1].min(end);
-                    let k = p[x1 - xmin] - p[x0 - xmin];
-                    let c = cols[r];
-                    s0 += c[0] as i32 * k;
-                    s1 += c[1] as i32 * k;
-                    s2 += c[2] as i32 * k;
-                    r += 1;
+                for t in 0..8 {
+                    s0 += taps[t * 3] as i32 * k[t];
+                    s1 += taps[t * 3 + 1] as i32 * k[t];
+                    s2 += taps[t * 3 + 2] as i32 * k[t];
                 }
-                o[0] = clip8(s0);
-                o[1] = clip8(s1);
-                o[2] = clip8(s2);
+                o.copy_from_slice(&map([clip8(s0), clip8(s1), clip8(s2)]));
             };
             let mut xx = 0usize;
             for r in 0..cols.len() {
@@ -706,15 +748,16 @@ impl LanczosH {
                 }
                 let fa = fa.max(xx);
                 for j in xx..fa {
-                    general(j, &mut rp, &mut out_row[j * 3..j * 3 + 3]);
+                    general(j, &mut out_row[j * 3..j * 3 + 3]);
                 }
+                let c = map(cols[r]);
                 for o in out_row[fa * 3..fb * 3].chunks_exact_mut(3) {
-                    o.copy_from_slice(&cols[r]);
+                    o.copy_from_slice(&c);
                 }
                 xx = xx.max(fb);
             }
             for j in xx..ow {
-                general(j, &mut rp, &mut out_row[j * 3..j * 3 + 3]);
+                general(j, &mut out_row[j * 3..j * 3 + 3]);
             }
         }
     }
@@ -759,12 +802,7 @@ fn clip8(v: i32) -> u8 {
 /// width resized 96 → 84 with PIL's Lanczos, exact black → white. Returns an 84×84 frame.
 pub fn process_cr_frame(frame96: &Frame, lanczos: &LanczosH) -> Frame {
     let mut out = Frame::new(84, 84);
-    lanczos.apply_fast(&frame96.data, 84, &mut out.data);
-    for px in out.data.chunks_exact_mut(3) {
-        if px == [0, 0, 0] {
-            px.copy_from_slice(&[255, 255, 255]);
-        }
-    }
+    lanczos.apply_fast_mapped(&frame96.data, 84, &mut out.data, true);
     out
 }
 
@@ -865,6 +903,23 @@ mod tests {
         let (mut a, mut b) = (vec![0u8; 84 * 84 * 3], vec![1u8; 84 * 84 * 3]);
         l.apply(&src, 84, &mut a);
         l.apply_fast(&src, 84, &mut b);
+        assert_eq!(a, b);
+        // Repeated rows take the row-reuse path.
+        let mut rep = src.clone();
+        for y in (1..84).step_by(3) {
+            rep.copy_within((y - 1) * 288..y * 288, y * 288);
+        }
+        l.apply(&rep, 84, &mut a);
+        l.apply_fast(&rep, 84, &mut b);
+        assert_eq!(a, b);
+        // The CR mapping (exact black → white) fused into the writes.
+        for px in a.chunks_exact_mut(3) {
+            if px == [0, 0, 0] {
+                px.copy_from_slice(&[255, 255, 255]);
+            }
+        }
+        assert!(a.chunks_exact(3).filter(|p| p == &[255, 255, 255]).count() > 50);
+        l.apply_fast_mapped(&rep, 84, &mut b, true);
         assert_eq!(a, b);
     }
 
