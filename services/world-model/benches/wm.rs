@@ -123,6 +123,7 @@ fn torch_figures(threads: usize) -> Option<serde_json::Value> {
     };
     let mut candidates: Vec<String> = std::env::var("DROPJ_TORCH_PYTHON").into_iter().collect();
     candidates.push(root.join(".venv-torch/bin/python").display().to_string());
+    candidates.push(root.join("../.venv-torch/bin/python").display().to_string());
     candidates.push("python3".into());
     let python = candidates.into_iter().find(|p| {
         Command::new(p)
