@@ -652,12 +652,30 @@ impl CarEnv {
             // Chuckholes: contact counts per car, first touches by the agent.
             if !s.chuckholes.is_empty() {
                 let r = cfg.chuckholes.radius;
+                // Every wheel corner lies within WHEEL_REACH of the hull origin: chuckholes
+                // farther than that plus the radius cannot touch a wheel (same result, fewer tests).
+                let wheel_reach = (crate::car::WHEELPOS
+                    .iter()
+                    .map(|w| (w[0] * crate::car::SIZE).hypot(w[1] * crate::car::SIZE))
+                    .fold(0.0, f64::max)
+                    + crate::car::WHEEL_W.hypot(crate::car::WHEEL_R))
+                    as f32
+                    + 0.1;
                 for (j, car) in s.cars.iter().enumerate() {
                     let mut count = 0;
+                    let h = car.hull_state(&s.phys);
+                    let near: Vec<usize> = s
+                        .chuckholes
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, c)| (c[0] - h.x).hypot(c[1] - h.y) <= wheel_reach + r)
+                        .map(|(ci, _)| ci)
+                        .collect();
                     for i in 0..4 {
                         let q = car.wheel_quad(&s.phys, i);
                         let mut under: Vec<u16> = Vec::new();
-                        for (ci, c) in s.chuckholes.iter().enumerate() {
+                        for &ci in &near {
+                            let c = &s.chuckholes[ci];
                             if circle_quad_overlap(*c, r, &q) {
                                 count += 1;
                                 under.push(ci as u16);
