@@ -549,8 +549,9 @@ const PRECISION_BITS: u32 = 32 - 8 - 2;
 /// [`LanczosH::apply`] is PIL's loop. [`LanczosH::apply_fast`] gives the same bytes faster on
 /// rendered frames, which are runs of one colour: per row the runs are found once (branch-free),
 /// outputs whose tap window lies inside one run take its colour (the normalised weights map a
-/// flat colour to itself — checked for every output pixel and value at construction), the other
-/// outputs a fixed 8-tap dot product, and a row equal to the one above reuses its output. Integer
+/// flat colour to itself — checked for every output pixel and value at construction), windows
+/// over exactly two runs take two multiplies per channel (prefix sums of the weights), the others
+/// a fixed 8-tap dot product, and a row equal to the one above reuses its output. Integer
 /// sums do not depend on the order, so the bytes are PIL's (tested on noise and blocky rows).
 #[derive(Debug, Clone)]
 pub struct LanczosH {
@@ -565,6 +566,9 @@ pub struct LanczosH {
     /// Per output pixel: an 8-pixel window start and its weights, zero-padded (when every
     /// window has at most 8 taps, as 96 → 84 has at most 7), for a fixed-length dot product.
     fixed8: Option<Vec<(usize, [i32; 8])>>,
+    /// Per output pixel, `ksize + 1` prefix sums of its weights (`prefix[0] = 0`): a window over
+    /// exactly two runs is `c₁·P[split] + c₂·(P[n] − P[split])`.
+    prefix: Vec<i32>,
     /// `first_from[s]`: the first output pixel whose window starts at or after input pixel s.
     first_from: Vec<usize>,
     /// `end_until[e]`: one past the last output pixel whose window ends at or before pixel e.
@@ -656,6 +660,7 @@ impl LanczosH {
             bounds,
             kk,
             fixed8,
+            prefix,
             all_identity,
             first_from,
             end_until,
@@ -740,16 +745,37 @@ impl LanczosH {
                 }
                 o.copy_from_slice(&map([clip8(s0), clip8(s1), clip8(s2)]));
             };
+            let ks = self.ksize + 1;
             let mut xx = 0usize;
+            // The last run that had outputs of its own colour.
+            let mut last_flat: Option<usize> = None;
             for r in 0..cols.len() {
                 let (fa, fb) = (self.first_from[starts[r]], self.end_until[starts[r + 1]]);
                 if fa >= fb {
                     continue;
                 }
                 let fa = fa.max(xx);
-                for j in xx..fa {
-                    general(j, &mut out_row[j * 3..j * 3 + 3]);
+                if r > 0 && last_flat == Some(r - 1) {
+                    // Between the flat outputs of two adjacent runs every window covers exactly
+                    // those two runs (window starts and ends grow with the output index).
+                    let (c1, c2) = (cols[r - 1], cols[r]);
+                    let split = starts[r];
+                    for j in xx..fa {
+                        let (xmin, n) = self.bounds[j];
+                        let p = &self.prefix[j * ks..j * ks + n + 1];
+                        let k1 = p[split.clamp(xmin, xmin + n) - xmin];
+                        let k2 = p[n] - k1;
+                        let px = std::array::from_fn(|c| {
+                            clip8(half + c1[c] as i32 * k1 + c2[c] as i32 * k2)
+                        });
+                        out_row[j * 3..j * 3 + 3].copy_from_slice(&map(px));
+                    }
+                } else {
+                    for j in xx..fa {
+                        general(j, &mut out_row[j * 3..j * 3 + 3]);
+                    }
                 }
+                last_flat = Some(r);
                 let c = map(cols[r]);
                 for o in out_row[fa * 3..fb * 3].chunks_exact_mut(3) {
                     o.copy_from_slice(&c);
