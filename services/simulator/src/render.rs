@@ -714,18 +714,39 @@ impl LanczosH {
             let Some(out_row) = out.get_mut(y * ow * 3..(y + 1) * ow * 3) else {
                 break;
             };
-            // Branch-free run detection (run boundaries are data-dependent; a branch per pixel
-            // mispredicts): every pixel writes slot `n_runs` — the start of a new run, or
-            // scratch that the next run (or the final `w`) overwrites — and the count
-            // advances when the colour changes.
-            let mut n_runs = 0usize;
-            let mut prev = u32::MAX;
-            for (x, px) in row.chunks_exact(3).enumerate() {
-                let v = px[0] as u32 | (px[1] as u32) << 8 | (px[2] as u32) << 16;
+            // Run starts: pixel 0 and every pixel that differs from its left neighbour.
+            // Rows are long runs, so the row is compared with itself shifted by one pixel,
+            // 8 bytes at a time, and only a differing word is looked at closely.
+            let bytes = w * 3;
+            starts_buf[0] = 0;
+            cols_buf[0] = [row[0], row[1], row[2]];
+            let mut n_runs = 1usize;
+            let mut i = 3usize;
+            while i + 8 <= bytes {
+                let (Ok(a), Ok(b)) = (
+                    <[u8; 8]>::try_from(&row[i..i + 8]),
+                    <[u8; 8]>::try_from(&row[i - 3..i + 5]),
+                ) else {
+                    break;
+                };
+                let diff = u64::from_le_bytes(a) ^ u64::from_le_bytes(b);
+                if diff == 0 {
+                    i += 8;
+                    continue;
+                }
+                let x = (i + (diff.trailing_zeros() / 8) as usize) / 3;
                 starts_buf[n_runs] = x;
-                cols_buf[n_runs] = [px[0], px[1], px[2]];
-                n_runs += (v != prev) as usize;
-                prev = v;
+                cols_buf[n_runs] = [row[x * 3], row[x * 3 + 1], row[x * 3 + 2]];
+                n_runs += 1;
+                i = (x + 1) * 3;
+            }
+            // The tail, pixel by pixel (bytes before `i` are known equal to their left pixel's).
+            for x in (i / 3).max(1)..w {
+                if row[x * 3..x * 3 + 3] != row[x * 3 - 3..x * 3] {
+                    starts_buf[n_runs] = x;
+                    cols_buf[n_runs] = [row[x * 3], row[x * 3 + 1], row[x * 3 + 2]];
+                    n_runs += 1;
+                }
             }
             starts_buf[n_runs] = w;
             let starts = &starts_buf[..=n_runs];
