@@ -18,13 +18,26 @@ kill -TERM $UP; wait $UP || true
 trap - EXIT
 
 echo "== 2. collect a small Car Racing dataset with the scripted driver (MCAP, ROS 2 profile)"
-"$BIN/dropj" collect --env cr --episodes "${DEMO_EPISODES:-6}" --out "$OUT/data/cr"
+"$BIN/dropj" collect --env cr --episodes "${DEMO_EPISODES:-30}" --out "$OUT/data/cr"
 "$BIN/dropj" bag info "$OUT"/data/cr/*.mcap
 
-echo "== 3. train the quick world model on it (CPU, ${DEMO_MINUTES:-8} minutes budget)"
-"$BIN/dropj" wm train --data "$OUT/data/cr" --out "$OUT/wm" --minutes "${DEMO_MINUTES:-8}"
+# The quick config's own budgets train a usable model in about 9 minutes on 2 cores
+# (services/world-model/README.md); DEMO_MINUTES=M caps the whole training at M minutes.
+BUDGET=${DEMO_MINUTES:+$DEMO_MINUTES minutes}
+echo "== 3. train the quick world model on it (CPU; budget: ${BUDGET:-the quick config budgets})"
+"$BIN/dropj" wm train --data "$OUT/data/cr" --out "$OUT/wm" ${DEMO_MINUTES:+--minutes "$DEMO_MINUTES"}
 
 echo "== 4. held-out figures and the reconstruction / 15-step dream sheets"
 "$BIN/dropj" wm eval --checkpoint "$OUT/wm" --data "$OUT/data/cr"
 "$BIN/dropj" wm sheets --checkpoint "$OUT/wm" --data "$OUT/data/cr"
+echo "== 5. serve it on the bus next to the lockstep simulator (deploy/dream.toml) for a few seconds"
+sed "s#runs/demo/wm#$OUT/wm#" deploy/dream.toml > "$OUT/dream.toml"
+"$BIN/dropj" validate "$OUT/dream.toml"
+"$BIN/dropj" up "$OUT/dream.toml" & UP=$!
+trap 'kill -TERM $UP 2>/dev/null || true' EXIT
+sleep 6
+"$BIN/dropj" ps --group dream || true
+"$BIN/dropj" echo dropj/dream/world-model/wm0/model-version --count 1 || true
+kill -TERM $UP; wait $UP || true
+trap - EXIT
 echo "== demo done: sheets and curves in $OUT/wm (sheet-reconstruction.png, sheet-dream.png)"

@@ -15,9 +15,28 @@ pub async fn session(connect: &[String]) -> Result<zenoh::Session> {
         &[dropj_bus::config::EPHEMERAL_LISTEN.to_string()],
         connect,
     )?;
-    zenoh::open(config)
+    let session = zenoh::open(config)
         .await
-        .map_err(|e| anyhow::anyhow!("cannot open the bus: {e}"))
+        .map_err(|e| anyhow::anyhow!("cannot open the bus: {e}"))?;
+    settle(&session).await;
+    Ok(session)
+}
+
+/// Waits until gossip has connected this session to the group's peers: peers do not answer
+/// queries for each other, so `ps` right after opening would see only the endpoint's owner.
+/// Returns once the peer count has been non-zero and unchanged for 300 ms, or after 2 s.
+async fn settle(session: &zenoh::Session) {
+    let start = Instant::now();
+    let (mut last, mut stable_since) = (0usize, Instant::now());
+    while start.elapsed() < Duration::from_secs(2) {
+        let n = session.info().peers_zid().await.count();
+        if n != last {
+            (last, stable_since) = (n, Instant::now());
+        } else if n > 0 && stable_since.elapsed() >= Duration::from_millis(300) {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
 }
 
 /// The message type carried by a key, from the topic table (by service kind and topic name).
