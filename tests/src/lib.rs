@@ -22,6 +22,17 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+/// Kills and reaps a child process when dropped, so a test ends what it started also when an
+/// assertion fails.
+pub struct Kill(pub std::process::Child);
+
+impl Drop for Kill {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// A free loopback TCP port (bound and released; good enough for tests that run their own groups).
 pub fn free_port() -> u16 {
     let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");

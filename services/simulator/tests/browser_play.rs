@@ -9,20 +9,12 @@
 //! `chromium-driver`; `DROPJ_CHROMIUM` / `DROPJ_CHROMEDRIVER` override the paths). When either
 //! is missing the test prints why and returns. It does not test the page's looks.
 
+use dropj_tests::{Kill, free_port};
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-/// Kills and reaps a child process when dropped.
-struct Kill(Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 /// Deletes the WebDriver session (closes Chromium) when dropped.
 struct Session {
@@ -38,14 +30,6 @@ impl Drop for Session {
             None,
         );
     }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("addr")
-        .port()
 }
 
 /// One HTTP/1.1 request with `Connection: close`; returns (status code, body).

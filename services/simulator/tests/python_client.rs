@@ -1,23 +1,8 @@
 //! Runs `examples/lockstep_client.py` (eclipse-zenoh) against a `dropj-simulator serve` process
 //! on loopback. Skipped, with the reason printed, when python3 or its `zenoh` module is missing.
 
+use dropj_tests::{Kill, free_port};
 use std::process::{Command, Stdio};
-
-struct Kill(std::process::Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("addr")
-        .port()
-}
 
 #[test]
 fn python_drives_the_lockstep_simulator() {

@@ -4,7 +4,7 @@
 //! service keeps answering. The serve process is ended by a drop guard, also on failure.
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use burn::prelude::*;
@@ -14,25 +14,10 @@ use dropj_protocol::msg::{
     WmEncodeReply, WmModelVersion,
 };
 use dropj_protocol::topics::world_model as topics;
+use dropj_tests::{Kill, free_port};
 use dropj_world_model::checkpoint::{self, FORMAT, FORMAT_VERSION, Manifest};
 use dropj_world_model::config::{ArchConfig, TrainConfig};
 use dropj_world_model::model::WorldModel;
-
-struct Kill(Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("addr")
-        .port()
-}
 
 fn write_checkpoint(dir: &Path) -> (WorldModel, String) {
     let device = Device::flex();
