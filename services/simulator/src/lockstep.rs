@@ -98,6 +98,11 @@ impl Lockstep {
     /// Handles a `SimReset`.
     pub fn reset(&mut self, req: &SimReset) -> Result<SimResetReply, RequestError> {
         let res = self.do_reset(req);
+        self.counted(res)
+    }
+
+    /// Counts a refused request (by kind) and passes the result on.
+    fn counted<T>(&self, res: Result<T, RequestError>) -> Result<T, RequestError> {
         if let Err(e) = &res {
             self.rejections.count(e);
         }
@@ -121,10 +126,7 @@ impl Lockstep {
     /// Handles a `SimStep`.
     pub fn step(&mut self, req: &SimStep) -> Result<SimStepReply, RequestError> {
         let res = self.do_step(req);
-        if let Err(e) = &res {
-            self.rejections.count(e);
-        }
-        res
+        self.counted(res)
     }
 
     fn do_step(&mut self, req: &SimStep) -> Result<SimStepReply, RequestError> {

@@ -128,6 +128,22 @@ pub struct Manifest {
     pub progress: TrainProgress,
 }
 
+impl Manifest {
+    /// A manifest of the current format for `arch` trained with `train`: no content hash yet
+    /// ([`save`] fills it), no metrics, no progress.
+    pub fn new(arch: ArchConfig, train: TrainConfig) -> Manifest {
+        Manifest {
+            format: FORMAT.into(),
+            format_version: FORMAT_VERSION,
+            arch,
+            train,
+            content_hash: String::new(),
+            metrics: Default::default(),
+            progress: TrainProgress::default(),
+        }
+    }
+}
+
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
     move |source| CheckpointError::Io {
         path: path.to_path_buf(),
@@ -269,15 +285,7 @@ mod tests {
     }
 
     fn manifest(arch: &ArchConfig) -> Manifest {
-        Manifest {
-            format: FORMAT.into(),
-            format_version: FORMAT_VERSION,
-            arch: arch.clone(),
-            train: TrainConfig::default(),
-            content_hash: String::new(),
-            metrics: Default::default(),
-            progress: TrainProgress::default(),
-        }
+        Manifest::new(arch.clone(), TrainConfig::default())
     }
 
     #[test]

@@ -457,7 +457,6 @@ impl WorldModelService {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::checkpoint::{FORMAT, FORMAT_VERSION};
     use crate::config::{ArchConfig, TrainConfig};
     use dropj_protocol::msg::CarAction;
 
@@ -467,13 +466,8 @@ mod tests {
         arch.mdn.hidden = 16;
         let model = WorldModel::new(&arch, &device).expect("model");
         let manifest = Manifest {
-            format: FORMAT.into(),
-            format_version: FORMAT_VERSION,
-            arch,
-            train: TrainConfig::default(),
             content_hash: "feed".into(),
-            metrics: Default::default(),
-            progress: Default::default(),
+            ..Manifest::new(arch, TrainConfig::default())
         };
         WorldModelService::new(model, manifest, "mem", device, 2)
     }

@@ -253,13 +253,9 @@ pub fn train(
     let prior_secs = progress.train_secs;
     let manifest_of =
         |progress: &TrainProgress, metrics: &std::collections::BTreeMap<String, f64>| Manifest {
-            format: checkpoint::FORMAT.into(),
-            format_version: checkpoint::FORMAT_VERSION,
-            arch: arch.clone(),
-            train: cfg.clone(),
-            content_hash: String::new(),
             metrics: metrics.clone(),
             progress: progress.clone(),
+            ..Manifest::new(arch.clone(), cfg.clone())
         };
 
     // ---------------------------------------------------------------- VAE

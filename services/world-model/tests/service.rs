@@ -15,7 +15,7 @@ use dropj_protocol::msg::{
 };
 use dropj_protocol::topics::world_model as topics;
 use dropj_tests::{Kill, free_port};
-use dropj_world_model::checkpoint::{self, FORMAT, FORMAT_VERSION, Manifest};
+use dropj_world_model::checkpoint::{self, Manifest};
 use dropj_world_model::config::{ArchConfig, TrainConfig};
 use dropj_world_model::model::WorldModel;
 
@@ -24,15 +24,7 @@ fn write_checkpoint(dir: &Path) -> (WorldModel, String) {
     let mut arch = ArchConfig::quick();
     arch.mdn.hidden = 32;
     let model = WorldModel::new(&arch, &device).expect("model");
-    let manifest = Manifest {
-        format: FORMAT.into(),
-        format_version: FORMAT_VERSION,
-        arch,
-        train: TrainConfig::default(),
-        content_hash: String::new(),
-        metrics: Default::default(),
-        progress: Default::default(),
-    };
+    let manifest = Manifest::new(arch, TrainConfig::default());
     let hash = checkpoint::save(dir, &model, &manifest).expect("save");
     (model, hash)
 }
