@@ -1,0 +1,167 @@
+//! Hand-derived forward and backward passes of dropj's networks on the CPU.
+//!
+//! burn's CPU backend lowers every convolution through a generic path and records every LSTM
+//! step as a graph of small ops; on two cores that made one training step 3–8× slower than
+//! PyTorch (BENCHMARKS.md). This crate computes the same losses and the same gradients
+//! directly: convolutions as im2col + one matrix product per sample, transposed convolutions as
+//! the adjoint (matrix product + col2im), the LSTM with its gate gradients written out and the
+//! recurrent products batched, all matrix products on the `gemm` crate (the one burn uses).
+//! A batch is split across the rayon pool, one contiguous slice of samples per thread, and the
+//! per-thread weight gradients are summed, so each thread runs single-threaded products on
+//! cache-sized operands.
+//!
+//! Parameters live in flat `Vec<f32>`s in burn's layouts (so the world model copies them into
+//! its burn modules for inference, checkpoints and the GPU path); every gradient is checked
+//! against finite differences in the tests here and against burn's autodiff in the world-model
+//! crate.
+
+pub mod adam;
+pub mod conv;
+pub mod linalg;
+pub mod mdn;
+pub mod vae;
+
+/// Shapes that do not fit together, found when a network is built or fed.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum KernelError {
+    /// A layer or an input has the wrong size.
+    #[error("{0}")]
+    Shape(String),
+}
+
+/// Where one named parameter tensor sits in the flat parameter vector (burn's layouts:
+/// conv `[C_out, C_in, k, k]`, transposed conv `[C_in, C_out, k, k]`, linear `[d_in, d_out]`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Slot {
+    /// burn's parameter path, e.g. `encoder.0.weight`.
+    pub name: String,
+    /// First element.
+    pub offset: usize,
+    /// Shape.
+    pub shape: Vec<usize>,
+}
+
+impl Slot {
+    /// Element count.
+    pub fn len(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    /// True for a zero-sized tensor.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Runs `f` with subnormal floats flushed to zero on this thread (x86-64 MXCSR FTZ and DAZ),
+/// restoring the previous mode afterwards.
+///
+/// Why: a trained MDN-RNN's mixture responsibilities and saturated gates underflow into
+/// subnormals, and every FMA that touches one takes a microcode assist: measured here, a quick
+/// MDN-RNN step went from 10 ms on fresh weights to 100 ms a few hundred steps into training.
+/// Values below 1.2e-38 do not change any loss or update that f32 can represent otherwise.
+pub fn with_flush_to_zero<R>(f: impl FnOnce() -> R) -> R {
+    let saved = ftz::enable();
+    let r = f();
+    ftz::restore(saved);
+    r
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code, deprecated)]
+mod ftz {
+    use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+    /// FTZ (bit 15) | DAZ (bit 6).
+    const FLUSH: u32 = 0x8040;
+
+    pub fn enable() -> u32 {
+        // SAFETY: reading and writing MXCSR only changes how this thread rounds subnormal
+        // results and operands; no memory is touched. The caller restores the saved value.
+        unsafe {
+            let saved = _mm_getcsr();
+            _mm_setcsr(saved | FLUSH);
+            saved
+        }
+    }
+
+    pub fn restore(saved: u32) {
+        // SAFETY: as above; `saved` came from `_mm_getcsr` on this thread.
+        unsafe { _mm_setcsr(saved) }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+mod ftz {
+    pub fn enable() -> u32 {
+        0
+    }
+    pub fn restore(_: u32) {}
+}
+
+/// Splits `n` items into at most `parts` contiguous ranges of near-equal length (none empty).
+pub fn split_ranges(n: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
+    let parts = parts.clamp(1, n.max(1));
+    let base = n / parts;
+    let extra = n % parts;
+    let mut out = Vec::with_capacity(parts);
+    let mut start = 0;
+    for i in 0..parts {
+        let len = base + usize::from(i < extra);
+        if len == 0 {
+            continue;
+        }
+        out.push(start..start + len);
+        start += len;
+    }
+    out
+}
+
+#[cfg(test)]
+pub(crate) mod testutil {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Deterministic values in [-scale, scale].
+    pub fn rand_vec(n: usize, scale: f32, seed: u64) -> Vec<f32> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..n).map(|_| rng.random_range(-scale..scale)).collect()
+    }
+
+    /// Asserts |a − b| ≤ tol · max(1, |a|, |b|) element-wise, naming the first failure.
+    pub fn assert_close(what: &str, a: &[f32], b: &[f32], tol: f32) {
+        assert_eq!(a.len(), b.len(), "{what}: lengths differ");
+        for (i, (&x, &y)) in a.iter().zip(b).enumerate() {
+            let scale = 1f32.max(x.abs()).max(y.abs());
+            assert!(
+                (x - y).abs() <= tol * scale,
+                "{what}[{i}]: {x} vs {y} (tol {tol})"
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flush_to_zero_applies_inside_and_is_restored_after() {
+        let tiny = std::hint::black_box(f32::MIN_POSITIVE);
+        let half = std::hint::black_box(0.5f32);
+        let outside = tiny * half;
+        assert!(outside > 0.0, "subnormal results exist by default");
+        let inside = with_flush_to_zero(|| std::hint::black_box(tiny) * std::hint::black_box(half));
+        if cfg!(target_arch = "x86_64") {
+            assert_eq!(inside, 0.0);
+        }
+        assert_eq!(tiny * half, outside, "mode restored");
+    }
+
+    #[test]
+    fn split_ranges_cover_everything_once() {
+        assert_eq!(split_ranges(32, 2), vec![0..16, 16..32]);
+        assert_eq!(split_ranges(5, 2), vec![0..3, 3..5]);
+        assert_eq!(split_ranges(1, 4), vec![0..1]);
+        assert_eq!(split_ranges(0, 2), Vec::<std::ops::Range<usize>>::new());
+    }
+}

@@ -1,0 +1,1099 @@
+//! The world model's VAE: loss and gradient of one training batch, computed directly.
+//!
+//! Same network and loss as `dropj-world-model`'s burn `Vae`: encoder convolutions (ReLU),
+//! linear μ and log σ² heads, z = μ + exp(½ log σ²)·ε, a linear decoder input reshaped to
+//! (C, H, W), transposed convolutions (ReLU, the last a sigmoid clamped to [1e-8, 1 − 1e-8]);
+//! loss = batch mean of the per-image summed squared error plus the batch mean of
+//! max(KL_i, floor). Activations are kept channel-major (`[C, N, H, W]`, see [`crate::conv`]),
+//! so each layer of each thread's slice of the batch is one matrix product forward and two
+//! backward.
+
+use rayon::prelude::*;
+
+use crate::KernelError;
+use crate::conv::{Geom, col2im, im2col};
+use crate::linalg::{Op, matmul};
+
+/// One convolution or transposed-convolution layer (square kernel).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvLayer {
+    /// Output channels.
+    pub out_channels: usize,
+    /// Kernel side.
+    pub kernel: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding on each side.
+    pub padding: usize,
+}
+
+/// The VAE's architecture.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VaeSpec {
+    /// Frames are `input_size_px`² RGB.
+    pub input_size_px: usize,
+    /// Latent dimension d.
+    pub z_dim: usize,
+    /// Encoder convolutions (3 input channels).
+    pub encoder: Vec<ConvLayer>,
+    /// Decoder input shape (C, H, W) the linear layer's output is reshaped to.
+    pub decoder_input_chw: [usize; 3],
+    /// Decoder transposed convolutions; the last outputs 3 × input².
+    pub decoder: Vec<ConvLayer>,
+    /// Free-bits floor of the per-sample KL, in nats.
+    pub kl_floor_nats: f32,
+}
+
+pub use crate::Slot;
+
+#[derive(Debug, Clone)]
+struct Layer {
+    /// im2col geometry on the larger image (conv input, transposed-conv output).
+    geom: Geom,
+    c_in: usize,
+    c_out: usize,
+    w_off: usize,
+    b_off: usize,
+    /// Spatial positions per image of the layer's input and output.
+    in_pos: usize,
+    out_pos: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Dense {
+    d_in: usize,
+    d_out: usize,
+    w_off: usize,
+    b_off: usize,
+}
+
+/// A VAE ready to compute losses and gradients of batches.
+#[derive(Debug, Clone)]
+pub struct VaeNet {
+    spec: VaeSpec,
+    enc: Vec<Layer>,
+    dec: Vec<Layer>,
+    fc_mu: Dense,
+    fc_lv: Dense,
+    dec_fc: Dense,
+    slots: Vec<Slot>,
+    n_params: usize,
+}
+
+/// Batch means of the loss terms.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct VaeLossValue {
+    /// Reconstruction SSE + floored KL.
+    pub total: f32,
+    /// Per-image summed squared error.
+    pub recon_sse: f32,
+    /// KL before the floor.
+    pub kl: f32,
+}
+
+/// Reusable per-thread buffers (keeps a step from re-faulting ~100 MB of fresh pages).
+#[derive(Debug, Default)]
+pub struct VaeScratch {
+    threads: Vec<ThreadBufs>,
+}
+
+#[derive(Debug, Default)]
+struct ThreadBufs {
+    /// Encoder: acts[l] is layer l's input (CNHW), acts[L] the encoder output.
+    enc_acts: Vec<Vec<f32>>,
+    enc_cols: Vec<Vec<f32>>,
+    /// Decoder: acts[l] is layer l's input, acts[L] the sigmoid output.
+    dec_acts: Vec<Vec<f32>>,
+    flat: Vec<f32>,
+    mu: Vec<f32>,
+    lv: Vec<f32>,
+    z: Vec<f32>,
+    dec_in: Vec<f32>,
+    /// Decoder column matrices (forward, then reused for the backward im2col), per layer.
+    dec_cols: Vec<Vec<f32>>,
+    /// Encoder backward column gradients, per layer.
+    enc_dcols: Vec<Vec<f32>>,
+    /// Gradients w.r.t. the pre-activations of dec_acts / enc_acts, per level.
+    dec_d: Vec<Vec<f32>>,
+    enc_d: Vec<Vec<f32>>,
+    /// d(loss)/d(pre-sigmoid output).
+    da: Vec<f32>,
+    small: Vec<f32>,
+    dflat: Vec<f32>,
+    dz: Vec<f32>,
+    dmu: Vec<f32>,
+    dlv: Vec<f32>,
+    grad: Vec<f32>,
+}
+
+/// Sets the length to `n` keeping stale contents (for buffers the next op overwrites whole).
+fn reuse(v: &mut Vec<f32>, n: usize) {
+    if v.len() < n {
+        v.resize(n, 0.0);
+    } else {
+        v.truncate(n);
+    }
+}
+
+/// Sets the length to `n`, all zeros (for buffers that are accumulated into).
+fn zeroed(v: &mut Vec<f32>, n: usize) {
+    reuse(v, n);
+    v.fill(0.0);
+}
+
+impl VaeNet {
+    /// Lays out the parameters of `spec`, or names the layer that does not fit.
+    pub fn new(spec: VaeSpec) -> Result<VaeNet, KernelError> {
+        let shape = |m: String| KernelError::Shape(m);
+        let mut slots = Vec::new();
+        let mut off = 0;
+        let mut push = |name: String, shape: Vec<usize>| {
+            let s = Slot {
+                name,
+                offset: off,
+                shape,
+            };
+            off += s.len();
+            let o = s.offset;
+            slots.push(s);
+            o
+        };
+        let (mut c, mut side) = (3, spec.input_size_px);
+        let mut enc = Vec::new();
+        for (i, l) in spec.encoder.iter().enumerate() {
+            let geom = Geom::new(c, side, side, l.kernel, l.stride, l.padding)
+                .filter(|g| g.ho > 0)
+                .ok_or_else(|| shape(format!("encoder layer {i} has no output for {side} px")))?;
+            let w_off = push(
+                format!("encoder.{i}.weight"),
+                vec![l.out_channels, c, l.kernel, l.kernel],
+            );
+            let b_off = push(format!("encoder.{i}.bias"), vec![l.out_channels]);
+            enc.push(Layer {
+                geom,
+                c_in: c,
+                c_out: l.out_channels,
+                w_off,
+                b_off,
+                in_pos: side * side,
+                out_pos: geom.out_positions(),
+            });
+            c = l.out_channels;
+            side = geom.ho;
+        }
+        let flat = c * side * side;
+        let d = spec.z_dim;
+        let mut dense = |name: &str, d_in: usize, d_out: usize| Dense {
+            d_in,
+            d_out,
+            w_off: push(format!("{name}.weight"), vec![d_in, d_out]),
+            b_off: push(format!("{name}.bias"), vec![d_out]),
+        };
+        let fc_mu = dense("fc_mu", flat, d);
+        let fc_lv = dense("fc_log_var", flat, d);
+        let [dc, dh, dw] = spec.decoder_input_chw;
+        if dh != dw {
+            return Err(shape("decoder input must be square".into()));
+        }
+        let dec_fc = dense("dec_fc", d, dc * dh * dw);
+        let (mut c, mut side) = (dc, dh);
+        let mut dec = Vec::new();
+        for (i, l) in spec.decoder.iter().enumerate() {
+            let out_side = ((side.max(1) - 1) * l.stride + l.kernel)
+                .checked_sub(2 * l.padding)
+                .filter(|&v| v > 0)
+                .ok_or_else(|| shape(format!("decoder layer {i} has no output")))?;
+            let geom = Geom::new(
+                l.out_channels,
+                out_side,
+                out_side,
+                l.kernel,
+                l.stride,
+                l.padding,
+            )
+            .filter(|g| g.ho == side && g.wo == side)
+            .ok_or_else(|| shape(format!("decoder layer {i}: geometry does not invert")))?;
+            let w_off = push(
+                format!("decoder.{i}.weight"),
+                vec![c, l.out_channels, l.kernel, l.kernel],
+            );
+            let b_off = push(format!("decoder.{i}.bias"), vec![l.out_channels]);
+            dec.push(Layer {
+                geom,
+                c_in: c,
+                c_out: l.out_channels,
+                w_off,
+                b_off,
+                in_pos: side * side,
+                out_pos: out_side * out_side,
+            });
+            c = l.out_channels;
+            side = out_side;
+        }
+        if c != 3 || side != spec.input_size_px || dec.is_empty() {
+            return Err(shape(format!(
+                "decoder outputs {c}×{side}×{side}, expected 3×{0}×{0}",
+                spec.input_size_px
+            )));
+        }
+        Ok(VaeNet {
+            spec,
+            enc,
+            dec,
+            fc_mu,
+            fc_lv,
+            dec_fc,
+            slots,
+            n_params: off,
+        })
+    }
+
+    /// Total parameter count.
+    pub fn param_count(&self) -> usize {
+        self.n_params
+    }
+
+    /// Named parameter tensors in flat order.
+    pub fn slots(&self) -> &[Slot] {
+        &self.slots
+    }
+
+    /// The architecture.
+    pub fn spec(&self) -> &VaeSpec {
+        &self.spec
+    }
+
+    /// Loss of a batch and its gradient.
+    ///
+    /// `x`: `n` frames NCHW in [0, 1]; `eps`: `n × d` standard-normal draws of the
+    /// reparameterisation; `grad` (length [`VaeNet::param_count`]) is overwritten with
+    /// dLoss/dparams. The batch is split across the current rayon pool.
+    pub fn loss_and_grad(
+        &self,
+        params: &[f32],
+        x: &[f32],
+        eps: &[f32],
+        grad: &mut [f32],
+        scratch: &mut VaeScratch,
+    ) -> Result<VaeLossValue, KernelError> {
+        self.run(params, x, eps, Some(grad), scratch)
+    }
+
+    /// Loss of a batch without the gradient.
+    pub fn loss(
+        &self,
+        params: &[f32],
+        x: &[f32],
+        eps: &[f32],
+        scratch: &mut VaeScratch,
+    ) -> Result<VaeLossValue, KernelError> {
+        self.run(params, x, eps, None, scratch)
+    }
+
+    fn run(
+        &self,
+        params: &[f32],
+        x: &[f32],
+        eps: &[f32],
+        grad: Option<&mut [f32]>,
+        scratch: &mut VaeScratch,
+    ) -> Result<VaeLossValue, KernelError> {
+        let img = 3 * self.spec.input_size_px * self.spec.input_size_px;
+        let d = self.spec.z_dim;
+        if params.len() != self.n_params {
+            return Err(KernelError::Shape(format!(
+                "params: {} values, the network has {}",
+                params.len(),
+                self.n_params
+            )));
+        }
+        if x.is_empty() || x.len() % img != 0 {
+            return Err(KernelError::Shape(format!(
+                "frames: {} values is not a whole number of 3×{px}×{px} frames",
+                x.len(),
+                px = self.spec.input_size_px
+            )));
+        }
+        let n = x.len() / img;
+        if eps.len() != n * d {
+            return Err(KernelError::Shape(format!(
+                "eps: {} values, expected {n}×{d}",
+                eps.len()
+            )));
+        }
+        if let Some(g) = &grad
+            && g.len() != self.n_params
+        {
+            return Err(KernelError::Shape(format!(
+                "grad: {} values, the network has {}",
+                g.len(),
+                self.n_params
+            )));
+        }
+        let want_grad = grad.is_some();
+        let ranges = crate::split_ranges(n, rayon::current_num_threads());
+        scratch
+            .threads
+            .resize_with(ranges.len(), ThreadBufs::default);
+        let inv_n = 1.0 / n as f32;
+        let sums: Vec<[f64; 3]> = ranges
+            .par_iter()
+            .zip(scratch.threads.par_iter_mut())
+            .map(|(r, bufs)| {
+                crate::with_flush_to_zero(|| {
+                    self.slice(
+                        params,
+                        &x[r.start * img..r.end * img],
+                        &eps[r.start * d..r.end * d],
+                        inv_n,
+                        want_grad,
+                        bufs,
+                    )
+                })
+            })
+            .collect();
+        if let Some(g) = grad {
+            let used = &scratch.threads[..ranges.len()];
+            g.copy_from_slice(&used[0].grad);
+            for t in &used[1..] {
+                for (a, b) in g.iter_mut().zip(&t.grad) {
+                    *a += b;
+                }
+            }
+        }
+        let tot = sums
+            .iter()
+            .fold([0f64; 3], |a, s| [a[0] + s[0], a[1] + s[1], a[2] + s[2]]);
+        Ok(VaeLossValue {
+            total: (tot[0] / n as f64) as f32,
+            recon_sse: (tot[1] / n as f64) as f32,
+            kl: (tot[2] / n as f64) as f32,
+        })
+    }
+
+    /// Forward (and backward) of `ns` samples on this thread; returns the sums over the slice
+    /// of (total, SSE, KL); the gradient (already scaled by `inv_n`) lands in `b.grad`.
+    fn slice(
+        &self,
+        p: &[f32],
+        x: &[f32],
+        eps: &[f32],
+        inv_n: f32,
+        want_grad: bool,
+        b: &mut ThreadBufs,
+    ) -> [f64; 3] {
+        let side = self.spec.input_size_px;
+        let hw = side * side;
+        let d = self.spec.z_dim;
+        let ns = eps.len() / d;
+        let ne = self.enc.len();
+        let nd = self.dec.len();
+        b.enc_acts.resize_with(ne + 1, Vec::new);
+        b.enc_cols.resize_with(ne, Vec::new);
+        b.dec_acts.resize_with(nd + 1, Vec::new);
+
+        // ---- encoder (input NCHW → CNHW)
+        reuse(&mut b.enc_acts[0], 3 * ns * hw);
+        for s in 0..ns {
+            for c in 0..3 {
+                b.enc_acts[0][(c * ns + s) * hw..(c * ns + s + 1) * hw]
+                    .copy_from_slice(&x[(s * 3 + c) * hw..(s * 3 + c + 1) * hw]);
+            }
+        }
+        for (l, layer) in self.enc.iter().enumerate() {
+            let g = &layer.geom;
+            let (k_rows, cols_n) = (g.rows(), ns * layer.out_pos);
+            reuse(&mut b.enc_cols[l], k_rows * cols_n);
+            im2col(g, ns, &b.enc_acts[l], &mut b.enc_cols[l]);
+            let mut out = std::mem::take(&mut b.enc_acts[l + 1]);
+            reuse(&mut out, layer.c_out * cols_n);
+            let w = &p[layer.w_off..layer.w_off + layer.c_out * k_rows];
+            matmul(
+                layer.c_out,
+                cols_n,
+                k_rows,
+                w,
+                Op::N,
+                &b.enc_cols[l],
+                Op::N,
+                &mut out,
+                false,
+            );
+            bias_act(
+                &mut out,
+                &p[layer.b_off..layer.b_off + layer.c_out],
+                cols_n,
+                Act::Relu,
+            );
+            b.enc_acts[l + 1] = out;
+        }
+        // ---- flatten CNHW [C, ns, P] → [ns, C·P]
+        let last = &self.enc[ne - 1];
+        let (fc, fp) = (last.c_out, last.out_pos);
+        reuse(&mut b.flat, ns * fc * fp);
+        cnhw_to_rows(&b.enc_acts[ne], fc, ns, fp, &mut b.flat);
+        dense_fwd(&self.fc_mu, p, &b.flat, ns, &mut b.mu);
+        dense_fwd(&self.fc_lv, p, &b.flat, ns, &mut b.lv);
+        reuse(&mut b.z, ns * d);
+        let mut kl_i = vec![0f32; ns];
+        for s in 0..ns {
+            let mut kl = 0f32;
+            for j in 0..d {
+                let (m, lv) = (b.mu[s * d + j], b.lv[s * d + j]);
+                b.z[s * d + j] = m + (0.5 * lv).exp() * eps[s * d + j];
+                kl += 1.0 + lv - m * m - lv.exp();
+            }
+            kl_i[s] = -0.5 * kl;
+        }
+        // ---- decoder
+        dense_fwd(&self.dec_fc, p, &b.z, ns, &mut b.dec_in);
+        let [dc, dh, dw] = self.spec.decoder_input_chw;
+        reuse(&mut b.dec_acts[0], ns * dc * dh * dw);
+        rows_to_cnhw(&b.dec_in, dc, ns, dh * dw, &mut b.dec_acts[0]);
+        for (l, layer) in self.dec.iter().enumerate() {
+            let g = &layer.geom;
+            let (k_rows, cols_n) = (g.rows(), ns * layer.in_pos);
+            b.dec_cols.resize_with(nd, Vec::new);
+            let cols = &mut b.dec_cols[l];
+            reuse(cols, k_rows * cols_n);
+            let w = &p[layer.w_off..layer.w_off + layer.c_in * k_rows];
+            matmul(
+                k_rows,
+                cols_n,
+                layer.c_in,
+                w,
+                Op::T,
+                &b.dec_acts[l],
+                Op::N,
+                cols,
+                false,
+            );
+            let mut out = std::mem::take(&mut b.dec_acts[l + 1]);
+            zeroed(&mut out, layer.c_out * ns * layer.out_pos);
+            col2im(g, ns, cols, &mut out);
+            let act = if l + 1 == nd { Act::Sigmoid } else { Act::Relu };
+            bias_act(
+                &mut out,
+                &p[layer.b_off..layer.b_off + layer.c_out],
+                ns * layer.out_pos,
+                act,
+            );
+            b.dec_acts[l + 1] = out;
+        }
+        // ---- loss; d(loss)/d(pre-sigmoid) into da
+        let floor = self.spec.kl_floor_nats;
+        let mut sse_i = vec![0f64; ns];
+        let y = &b.dec_acts[nd];
+        if want_grad {
+            reuse(&mut b.da, y.len());
+        }
+        for c in 0..3 {
+            for (s, sse) in sse_i.iter_mut().enumerate() {
+                let base = (c * ns + s) * hw;
+                let xs = &x[(s * 3 + c) * hw..(s * 3 + c + 1) * hw];
+                let mut acc = 0f64;
+                for (i, &xv) in xs.iter().enumerate() {
+                    let yv = y[base + i];
+                    let r = yv.clamp(1e-8, 1.0 - 1e-8);
+                    let diff = r - xv;
+                    acc += (diff * diff) as f64;
+                    if want_grad {
+                        let pass = if (1e-8..=1.0 - 1e-8).contains(&yv) {
+                            1.0
+                        } else {
+                            0.0
+                        };
+                        b.da[base + i] = 2.0 * diff * inv_n * pass * yv * (1.0 - yv);
+                    }
+                }
+                *sse += acc;
+            }
+        }
+        let mut sums = [0f64; 3];
+        for (&sse, &kl) in sse_i.iter().zip(&kl_i) {
+            sums[0] += sse + kl.max(floor) as f64;
+            sums[1] += sse;
+            sums[2] += kl as f64;
+        }
+        if !want_grad {
+            return sums;
+        }
+
+        // ---- backward. Every buffer has one size for the life of the scratch (one per layer),
+        // so after the first step nothing is allocated or zero-filled needlessly.
+        reuse(&mut b.grad, self.n_params);
+        let grad = &mut b.grad;
+        // dec_d[i]: d(pre-activation) of dec_acts[i]; dec_d[nd] came from the loss (da).
+        b.dec_d.resize_with(nd + 1, Vec::new);
+        b.dec_cols.resize_with(nd, Vec::new);
+        std::mem::swap(&mut b.dec_d[nd], &mut b.da);
+        for (l, layer) in self.dec.iter().enumerate().rev() {
+            let g = &layer.geom;
+            let (k_rows, cols_n) = (g.rows(), ns * layer.in_pos);
+            let (lower, upper) = b.dec_d.split_at_mut(l + 1);
+            let (da, dx) = (&upper[0], &mut lower[l]);
+            bias_grad(
+                da,
+                layer.c_out,
+                ns * layer.out_pos,
+                &mut grad[layer.b_off..],
+            );
+            let cols = &mut b.dec_cols[l];
+            reuse(cols, k_rows * cols_n);
+            im2col(g, ns, da, cols);
+            let (w_off, wl) = (layer.w_off, layer.c_in * k_rows);
+            matmul(
+                layer.c_in,
+                k_rows,
+                cols_n,
+                &b.dec_acts[l],
+                Op::N,
+                cols,
+                Op::T,
+                &mut grad[w_off..w_off + wl],
+                false,
+            );
+            reuse(dx, layer.c_in * cols_n);
+            matmul(
+                layer.c_in,
+                cols_n,
+                k_rows,
+                &p[w_off..w_off + wl],
+                Op::N,
+                cols,
+                Op::N,
+                dx,
+                false,
+            );
+            if l > 0 {
+                relu_mask(dx, &b.dec_acts[l]);
+            }
+        }
+        std::mem::swap(&mut b.dec_d[nd], &mut b.da);
+        // dec_d[0] = d(dec_fc output) in CNHW → rows
+        reuse(&mut b.small, ns * dc * dh * dw);
+        cnhw_to_rows(&b.dec_d[0], dc, ns, dh * dw, &mut b.small);
+        reuse(&mut b.dz, ns * d);
+        dense_bwd(&self.dec_fc, p, &b.z, &b.small, ns, grad, &mut b.dz, false);
+        reuse(&mut b.dmu, ns * d);
+        reuse(&mut b.dlv, ns * d);
+        for (s, &kl) in kl_i.iter().enumerate() {
+            let active = kl > floor;
+            for j in 0..d {
+                let i = s * d + j;
+                let (m, lv) = (b.mu[i], b.lv[i]);
+                let sd = (0.5 * lv).exp();
+                b.dmu[i] = b.dz[i];
+                b.dlv[i] = b.dz[i] * eps[i] * 0.5 * sd;
+                if active {
+                    b.dmu[i] += m * inv_n;
+                    b.dlv[i] += 0.5 * (lv.exp() - 1.0) * inv_n;
+                }
+            }
+        }
+        reuse(&mut b.dflat, ns * fc * fp);
+        dense_bwd(
+            &self.fc_mu,
+            p,
+            &b.flat,
+            &b.dmu,
+            ns,
+            grad,
+            &mut b.dflat,
+            false,
+        );
+        dense_bwd(
+            &self.fc_lv,
+            p,
+            &b.flat,
+            &b.dlv,
+            ns,
+            grad,
+            &mut b.dflat,
+            true,
+        );
+        // enc_d[i]: d(pre-activation) of enc_acts[i] (i ≥ 1).
+        b.enc_d.resize_with(ne + 1, Vec::new);
+        b.enc_dcols.resize_with(ne, Vec::new);
+        reuse(&mut b.enc_d[ne], fc * ns * fp);
+        rows_to_cnhw(&b.dflat, fc, ns, fp, &mut b.enc_d[ne]);
+        relu_mask(&mut b.enc_d[ne], &b.enc_acts[ne]);
+        for (l, layer) in self.enc.iter().enumerate().rev() {
+            let g = &layer.geom;
+            let (k_rows, cols_n) = (g.rows(), ns * layer.out_pos);
+            let (lower, upper) = b.enc_d.split_at_mut(l + 1);
+            let (da, dx) = (&upper[0], &mut lower[l]);
+            bias_grad(da, layer.c_out, cols_n, &mut grad[layer.b_off..]);
+            let (w_off, wl) = (layer.w_off, layer.c_out * k_rows);
+            matmul(
+                layer.c_out,
+                k_rows,
+                cols_n,
+                da,
+                Op::N,
+                &b.enc_cols[l],
+                Op::T,
+                &mut grad[w_off..w_off + wl],
+                false,
+            );
+            if l == 0 {
+                break;
+            }
+            let cols = &mut b.enc_dcols[l];
+            reuse(cols, k_rows * cols_n);
+            matmul(
+                k_rows,
+                cols_n,
+                layer.c_out,
+                &p[w_off..w_off + wl],
+                Op::T,
+                da,
+                Op::N,
+                cols,
+                false,
+            );
+            zeroed(dx, layer.c_in * ns * layer.in_pos);
+            col2im(g, ns, cols, dx);
+            relu_mask(dx, &b.enc_acts[l]);
+        }
+        sums
+    }
+}
+
+#[derive(Clone, Copy)]
+enum Act {
+    Relu,
+    Sigmoid,
+}
+
+/// Adds the per-channel bias to `[C, len]` and applies the activation in place.
+fn bias_act(out: &mut [f32], bias: &[f32], len: usize, act: Act) {
+    for (row, &bv) in out.chunks_exact_mut(len).zip(bias) {
+        match act {
+            Act::Relu => row.iter_mut().for_each(|v| *v = (*v + bv).max(0.0)),
+            Act::Sigmoid => row
+                .iter_mut()
+                .for_each(|v| *v = 1.0 / (1.0 + (-(*v + bv)).exp())),
+        }
+    }
+}
+
+/// `g[c] = Σ d[c, ·]` over `[C, len]`.
+fn bias_grad(d: &[f32], c: usize, len: usize, g: &mut [f32]) {
+    for (gc, row) in g[..c].iter_mut().zip(d.chunks_exact(len)) {
+        *gc = row.iter().sum();
+    }
+}
+
+/// Zeroes gradients where the ReLU output was 0.
+fn relu_mask(d: &mut [f32], act: &[f32]) {
+    for (g, &a) in d.iter_mut().zip(act) {
+        if a <= 0.0 {
+            *g = 0.0;
+        }
+    }
+}
+
+/// `[C, N, P]` → `[N, C·P]`.
+fn cnhw_to_rows(src: &[f32], c: usize, n: usize, p: usize, dst: &mut [f32]) {
+    for ci in 0..c {
+        for s in 0..n {
+            dst[(s * c + ci) * p..(s * c + ci + 1) * p]
+                .copy_from_slice(&src[(ci * n + s) * p..(ci * n + s + 1) * p]);
+        }
+    }
+}
+
+/// `[N, C·P]` → `[C, N, P]`.
+fn rows_to_cnhw(src: &[f32], c: usize, n: usize, p: usize, dst: &mut [f32]) {
+    for ci in 0..c {
+        for s in 0..n {
+            dst[(ci * n + s) * p..(ci * n + s + 1) * p]
+                .copy_from_slice(&src[(s * c + ci) * p..(s * c + ci + 1) * p]);
+        }
+    }
+}
+
+/// `y[n, d_out] = x[n, d_in] · W + b`.
+fn dense_fwd(l: &Dense, p: &[f32], x: &[f32], n: usize, y: &mut Vec<f32>) {
+    reuse(y, n * l.d_out);
+    let w = &p[l.w_off..l.w_off + l.d_in * l.d_out];
+    matmul(n, l.d_out, l.d_in, x, Op::N, w, Op::N, y, false);
+    let b = &p[l.b_off..l.b_off + l.d_out];
+    for row in y.chunks_exact_mut(l.d_out) {
+        for (v, &bv) in row.iter_mut().zip(b) {
+            *v += bv;
+        }
+    }
+}
+
+/// Gradients of [`dense_fwd`]: dW = xᵀ·dy, db = Σ dy into `grad`; dx (=|+=) dy·Wᵀ.
+#[allow(clippy::too_many_arguments)]
+fn dense_bwd(
+    l: &Dense,
+    p: &[f32],
+    x: &[f32],
+    dy: &[f32],
+    n: usize,
+    grad: &mut [f32],
+    dx: &mut [f32],
+    accumulate_dx: bool,
+) {
+    let wl = l.d_in * l.d_out;
+    matmul(
+        l.d_in,
+        l.d_out,
+        n,
+        x,
+        Op::T,
+        dy,
+        Op::N,
+        &mut grad[l.w_off..l.w_off + wl],
+        false,
+    );
+    let gb = &mut grad[l.b_off..l.b_off + l.d_out];
+    gb.fill(0.0);
+    for row in dy.chunks_exact(l.d_out) {
+        for (g, &v) in gb.iter_mut().zip(row) {
+            *g += v;
+        }
+    }
+    let w = &p[l.w_off..l.w_off + wl];
+    matmul(n, l.d_in, l.d_out, dy, Op::N, w, Op::T, dx, accumulate_dx);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::rand_vec;
+
+    fn tiny(floor: f32) -> VaeNet {
+        let l = |out_channels, kernel, stride, padding| ConvLayer {
+            out_channels,
+            kernel,
+            stride,
+            padding,
+        };
+        VaeNet::new(VaeSpec {
+            input_size_px: 8,
+            z_dim: 2,
+            encoder: vec![l(3, 3, 2, 1), l(4, 2, 1, 0)],
+            decoder_input_chw: [2, 3, 3],
+            decoder: vec![l(4, 3, 1, 1), l(3, 4, 2, 0)],
+            kl_floor_nats: floor,
+        })
+        .expect("tiny spec is valid")
+    }
+
+    /// The definition, in f64, NCHW, one image at a time, straight from burn's layouts.
+    fn reference_loss(net: &VaeNet, p: &[f64], x: &[f64], eps: &[f64]) -> f64 {
+        let slot = |name: &str| {
+            net.slots()
+                .iter()
+                .find(|s| s.name == name)
+                .map(|s| s.offset)
+                .expect("slot")
+        };
+        let spec = net.spec();
+        let side0 = spec.input_size_px;
+        let d = spec.z_dim;
+        let n = x.len() / (3 * side0 * side0);
+        let mut total = 0.0;
+        for s in 0..n {
+            let mut a: Vec<f64> = x[s * 3 * side0 * side0..(s + 1) * 3 * side0 * side0].to_vec();
+            let (mut c, mut side) = (3usize, side0);
+            for (i, l) in spec.encoder.iter().enumerate() {
+                let (w, b) = (
+                    slot(&format!("encoder.{i}.weight")),
+                    slot(&format!("encoder.{i}.bias")),
+                );
+                let (k, st, pd) = (l.kernel, l.stride, l.padding);
+                let so = (side + 2 * pd - k) / st + 1;
+                let co_n = l.out_channels;
+                let mut out = vec![0f64; co_n * so * so];
+                for co in 0..co_n {
+                    for oy in 0..so {
+                        for ox in 0..so {
+                            let mut v = p[b + co];
+                            for ci in 0..c {
+                                for ki in 0..k {
+                                    for kj in 0..k {
+                                        let iy = (oy * st + ki) as isize - pd as isize;
+                                        let ix = (ox * st + kj) as isize - pd as isize;
+                                        if iy < 0
+                                            || ix < 0
+                                            || iy as usize >= side
+                                            || ix as usize >= side
+                                        {
+                                            continue;
+                                        }
+                                        v += p[w + ((co * c + ci) * k + ki) * k + kj]
+                                            * a[(ci * side + iy as usize) * side + ix as usize];
+                                    }
+                                }
+                            }
+                            out[(co * so + oy) * so + ox] = v.max(0.0);
+                        }
+                    }
+                }
+                a = out;
+                c = co_n;
+                side = so;
+            }
+            let f = a.len();
+            let lin = |name: &str, inp: &[f64], d_out: usize| -> Vec<f64> {
+                let (w, b) = (
+                    slot(&format!("{name}.weight")),
+                    slot(&format!("{name}.bias")),
+                );
+                (0..d_out)
+                    .map(|j| {
+                        p[b + j]
+                            + (0..inp.len())
+                                .map(|i| inp[i] * p[w + i * d_out + j])
+                                .sum::<f64>()
+                    })
+                    .collect()
+            };
+            let mu = lin("fc_mu", &a, d);
+            let lv = lin("fc_log_var", &a[..f], d);
+            let z: Vec<f64> = (0..d)
+                .map(|j| mu[j] + (0.5 * lv[j]).exp() * eps[s * d + j])
+                .collect();
+            let kl: f64 = -0.5
+                * (0..d)
+                    .map(|j| 1.0 + lv[j] - mu[j] * mu[j] - lv[j].exp())
+                    .sum::<f64>();
+            let [dc, dh, _] = spec.decoder_input_chw;
+            let mut a = lin("dec_fc", &z, dc * dh * dh);
+            let (mut c, mut side) = (dc, dh);
+            let nl = spec.decoder.len();
+            for (i, l) in spec.decoder.iter().enumerate() {
+                let (w, b) = (
+                    slot(&format!("decoder.{i}.weight")),
+                    slot(&format!("decoder.{i}.bias")),
+                );
+                let (k, st, pd) = (l.kernel, l.stride, l.padding);
+                let so = (side - 1) * st + k - 2 * pd;
+                let co_n = l.out_channels;
+                let mut out = vec![0f64; co_n * so * so];
+                for ci in 0..c {
+                    for iy in 0..side {
+                        for ix in 0..side {
+                            for co in 0..co_n {
+                                for ki in 0..k {
+                                    for kj in 0..k {
+                                        let oy = (iy * st + ki) as isize - pd as isize;
+                                        let ox = (ix * st + kj) as isize - pd as isize;
+                                        if oy < 0
+                                            || ox < 0
+                                            || oy as usize >= so
+                                            || ox as usize >= so
+                                        {
+                                            continue;
+                                        }
+                                        out[(co * so + oy as usize) * so + ox as usize] += a
+                                            [(ci * side + iy) * side + ix]
+                                            * p[w + ((ci * co_n + co) * k + ki) * k + kj];
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+                for co in 0..co_n {
+                    for v in &mut out[co * so * so..(co + 1) * so * so] {
+                        *v += p[b + co];
+                        *v = if i + 1 == nl {
+                            1.0 / (1.0 + (-*v).exp())
+                        } else {
+                            v.max(0.0)
+                        };
+                    }
+                }
+                a = out;
+                c = co_n;
+                side = so;
+            }
+            let xs = &x[s * 3 * side0 * side0..(s + 1) * 3 * side0 * side0];
+            let sse: f64 = a
+                .iter()
+                .zip(xs)
+                .map(|(y, x)| (y.clamp(1e-8, 1.0 - 1e-8) - x).powi(2))
+                .sum();
+            total += sse + kl.max(spec.kl_floor_nats as f64);
+        }
+        total / n as f64
+    }
+
+    fn check_gradient(floor: f32) {
+        let net = tiny(floor);
+        let n = 3;
+        let params = rand_vec(net.param_count(), 0.4, 11);
+        let x: Vec<f32> = rand_vec(n * 3 * 64, 0.5, 12)
+            .iter()
+            .map(|v| v + 0.5)
+            .collect();
+        let eps = rand_vec(n * 2, 1.0, 13);
+        let mut grad = vec![0f32; net.param_count()];
+        let mut scratch = VaeScratch::default();
+        let got = net
+            .loss_and_grad(&params, &x, &eps, &mut grad, &mut scratch)
+            .expect("shapes fit");
+        let p64: Vec<f64> = params.iter().map(|&v| v as f64).collect();
+        let x64: Vec<f64> = x.iter().map(|&v| v as f64).collect();
+        let e64: Vec<f64> = eps.iter().map(|&v| v as f64).collect();
+        let want = reference_loss(&net, &p64, &x64, &e64);
+        assert!(
+            (got.total as f64 - want).abs() < 1e-4 * want.abs().max(1.0),
+            "loss {} vs reference {want}",
+            got.total
+        );
+        let h = 1e-6;
+        let mut worst = (0.0f64, 0usize);
+        for i in 0..params.len() {
+            let mut pp = p64.clone();
+            pp[i] += h;
+            let up = reference_loss(&net, &pp, &x64, &e64);
+            pp[i] -= 2.0 * h;
+            let down = reference_loss(&net, &pp, &x64, &e64);
+            let fd = (up - down) / (2.0 * h);
+            let err = (grad[i] as f64 - fd).abs() / fd.abs().max(1e-2);
+            if err > worst.0 {
+                worst = (err, i);
+            }
+        }
+        let slot = net
+            .slots()
+            .iter()
+            .find(|s| (s.offset..s.offset + s.len()).contains(&worst.1))
+            .map(|s| s.name.clone());
+        assert!(
+            worst.0 < 2e-3,
+            "floor {floor}: worst relative gradient error {:.2e} at {} ({slot:?})",
+            worst.0,
+            worst.1
+        );
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences_of_the_definition_with_the_kl_active() {
+        check_gradient(0.0);
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences_below_the_kl_floor() {
+        check_gradient(1e3);
+    }
+
+    #[test]
+    fn splitting_the_batch_across_threads_gives_the_same_gradient() {
+        let net = tiny(0.5);
+        let n = 5;
+        let params = rand_vec(net.param_count(), 0.4, 21);
+        let x: Vec<f32> = rand_vec(n * 3 * 64, 0.5, 22)
+            .iter()
+            .map(|v| v + 0.5)
+            .collect();
+        let eps = rand_vec(n * 2, 1.0, 23);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            pool.install(|| {
+                let mut g = vec![0f32; net.param_count()];
+                let l = net
+                    .loss_and_grad(&params, &x, &eps, &mut g, &mut VaeScratch::default())
+                    .expect("fits");
+                (l, g)
+            })
+        };
+        let (l1, g1) = run(1);
+        let (l2, g2) = run(2);
+        assert!((l1.total - l2.total).abs() < 1e-4);
+        crate::testutil::assert_close("grad", &g1, &g2, 1e-5);
+    }
+
+    /// The paper's CR VAE (84×84, 24-48-96-192-384, d = 32), for timing by hand:
+    /// `cargo test --release -p dropj-kernels -- --ignored --nocapture`.
+    pub fn cr_spec() -> VaeSpec {
+        let l = |out_channels, kernel, stride| ConvLayer {
+            out_channels,
+            kernel,
+            stride,
+            padding: 0,
+        };
+        VaeSpec {
+            input_size_px: 84,
+            z_dim: 32,
+            encoder: vec![
+                l(24, 4, 2),
+                l(48, 4, 2),
+                l(96, 4, 2),
+                l(192, 4, 1),
+                l(384, 4, 1),
+            ],
+            decoder_input_chw: [384, 2, 2],
+            decoder: vec![
+                l(192, 4, 1),
+                l(96, 4, 1),
+                l(48, 5, 2),
+                l(24, 5, 2),
+                l(3, 4, 2),
+            ],
+            kl_floor_nats: 16.0,
+        }
+    }
+
+    #[test]
+    #[ignore = "timing, run by hand"]
+    fn time_cr_step() {
+        let net = VaeNet::new(cr_spec()).expect("cr");
+        let n = 32;
+        let params = rand_vec(net.param_count(), 0.02, 1);
+        let x: Vec<f32> = rand_vec(n * 3 * 84 * 84, 0.5, 2)
+            .iter()
+            .map(|v| v + 0.5)
+            .collect();
+        let eps = rand_vec(n * 32, 1.0, 3);
+        let mut g = vec![0f32; net.param_count()];
+        let mut s = VaeScratch::default();
+        let mut times = Vec::new();
+        for _ in 0..12 {
+            let t = std::time::Instant::now();
+            net.loss_and_grad(&params, &x, &eps, &mut g, &mut s)
+                .expect("fits");
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        times.sort_by(f64::total_cmp);
+        println!(
+            "CR VAE loss+grad, batch 32: median {:.1} ms, min {:.1} ms",
+            times[6], times[0]
+        );
+    }
+
+    #[test]
+    fn wrong_sizes_are_errors_not_panics() {
+        let net = tiny(0.0);
+        let p = vec![0f32; net.param_count()];
+        let mut s = VaeScratch::default();
+        let e = net
+            .loss(&p, &[0.0; 100], &[0.0; 2], &mut s)
+            .expect_err("bad frames");
+        assert!(e.to_string().contains("frames"), "{e}");
+        let e = net
+            .loss(&p, &[0.0; 192], &[0.0; 3], &mut s)
+            .expect_err("bad eps");
+        assert!(e.to_string().contains("eps"), "{e}");
+        let e = net
+            .loss(&p[1..], &[0.0; 192], &[0.0; 2], &mut s)
+            .expect_err("bad params");
+        assert!(e.to_string().contains("params"), "{e}");
+        let bad = VaeSpec {
+            decoder: vec![],
+            ..net.spec().clone()
+        };
+        assert!(VaeNet::new(bad).is_err());
+    }
+}
