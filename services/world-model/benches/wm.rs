@@ -1,6 +1,7 @@
-//! `cargo bench -p dropj-world-model --bench wm`: VAE and MDN-RNN training steps and one 15×15
-//! batched dream rollout on burn's flex CPU backend, side by side with PyTorch for the same
-//! architectures and thread count when torch is importable (the script in
+//! `cargo bench -p dropj-world-model --bench wm`: VAE and MDN-RNN training steps (forward,
+//! backward and the Adam update) on both training engines, `dropj-kernels` (the CPU default)
+//! and burn's flex CPU backend, and one 15×15 batched dream rollout on burn, side by side with
+//! PyTorch for the same architectures and thread count when torch is importable (the script in
 //! `../shared/bench/torch_baseline_bench.py` runs in the same bench run), printed as a
 //! markdown table with ratios. Without torch the PyTorch column shows the figures measured in
 //! `shared/bench/README.md`, labelled as such. Knobs: `WM_BENCH_REPS` (default 10),
@@ -15,7 +16,11 @@ use burn::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
+use dropj_kernels::adam::Adam;
+use dropj_kernels::mdn::{MdnBatch, MdnNet};
+use dropj_kernels::vae::{VaeNet, VaeScratch};
 use dropj_world_model::config::ArchConfig;
+use dropj_world_model::fast::{mdn_params, mdn_spec, vae_params, vae_spec};
 use dropj_world_model::mdn::{LstmState, mdn_loss};
 use dropj_world_model::model::WorldModel;
 
@@ -75,6 +80,74 @@ fn mdn_step_ms(arch: &ArchConfig, reps: usize) -> f64 {
         let g = GradientsParams::from_grads(loss.backward(), &m.mdn);
         m.mdn = opt.step(1e-3, m.mdn.clone(), g);
         let _ = m.mdn.head.weight.val().into_data();
+    })
+}
+
+fn host(t: Tensor<3>) -> Vec<f32> {
+    t.try_into_vec_as::<f32>().expect("host copy")
+}
+
+/// The same step on `dropj-kernels`: loss + gradient + Adam, batch 32, from burn's initial weights.
+fn vae_kernels_ms(arch: &ArchConfig, reps: usize) -> f64 {
+    let dev = Device::flex();
+    let m = WorldModel::new(arch, &dev).expect("model");
+    let net = VaeNet::new(vae_spec(&arch.vae)).expect("net");
+    let mut params = vae_params(&m.vae, &net).expect("params");
+    let mut grad = vec![0f32; params.len()];
+    let mut adam = Adam::new(params.len(), None);
+    let mut scratch = VaeScratch::default();
+    let s = arch.vae.input_size_px;
+    let x = Tensor::<4>::random([32, 3, s, s], Distribution::Default, &dev)
+        .try_into_vec_as::<f32>()
+        .expect("x");
+    let eps = host(Tensor::<3>::random(
+        [1, 32, arch.vae.z_dim],
+        Distribution::Normal(0.0, 1.0),
+        &dev,
+    ));
+    time_ms(reps, 2, || {
+        net.loss_and_grad(&params, &x, &eps, &mut grad, &mut scratch)
+            .expect("fits");
+        adam.step(&mut params, &grad, 1e-4);
+    })
+}
+
+/// The same step on `dropj-kernels`, value clipping 1.0 as the burn row.
+fn mdn_kernels_ms(arch: &ArchConfig, reps: usize) -> f64 {
+    let dev = Device::flex();
+    let m = WorldModel::new(arch, &dev).expect("model");
+    let net = MdnNet::new(mdn_spec(&arch.mdn)).expect("net");
+    let mut params = mdn_params(&m.mdn, &net).expect("params");
+    let mut grad = vec![0f32; params.len()];
+    let mut adam = Adam::new(params.len(), Some(1.0));
+    let d = arch.mdn.z_dim;
+    let z = host(Tensor::<3>::random(
+        [32, 32, d],
+        Distribution::Normal(0.0, 1.0),
+        &dev,
+    ));
+    let a = host(Tensor::<3>::random(
+        [32, 32, 3],
+        Distribution::Default,
+        &dev,
+    ));
+    let y = host(Tensor::<3>::random(
+        [32, 32, d],
+        Distribution::Normal(0.0, 1.0),
+        &dev,
+    ));
+    let mask = vec![1f32; 32 * 32];
+    let batch = MdnBatch {
+        b: 32,
+        t: 32,
+        z: &z,
+        a: &a,
+        target: &y,
+        mask: &mask,
+    };
+    time_ms(reps, 2, || {
+        net.loss_and_grad(&params, &batch, &mut grad).expect("fits");
+        adam.step(&mut params, &grad, 1e-3);
     })
 }
 
@@ -168,43 +241,59 @@ fn main() {
     let quick = ArchConfig::quick();
     eprintln!("timing burn flex ({threads} threads, {reps} reps)…");
     let only = std::env::var("WM_BENCH_ONLY").unwrap_or_default();
-    type Timed<'a> = (&'static str, &'static str, Box<dyn Fn() -> f64 + 'a>);
+    type Engine<'a> = Option<Box<dyn Fn() -> f64 + 'a>>;
+    type Timed<'a> = (
+        &'static str,
+        &'static str,
+        Box<dyn Fn() -> f64 + 'a>,
+        Engine<'a>,
+    );
     let all: Vec<Timed> = vec![
         (
             "VAE 84×84 CR (24-48-96-192-384) train step, batch 32",
             "vae84_train_b32",
             Box::new(|| vae_step_ms(&cr, reps)),
+            Some(Box::new(|| vae_kernels_ms(&cr, reps))),
         ),
         (
             "VAE 64×64 (32-64-128-256) train step, batch 32",
             "vae64_train_b32",
             Box::new(|| vae_step_ms(&v64, reps)),
+            Some(Box::new(|| vae_kernels_ms(&v64, reps))),
         ),
         (
             "VAE 84×84 quick (8-16-32-64-128) train step, batch 32",
             "",
             Box::new(|| vae_step_ms(&quick, reps)),
+            Some(Box::new(|| vae_kernels_ms(&quick, reps))),
         ),
         (
             "MDN-RNN CR (LSTM 256, 5 mix) train step, 32 × 32 steps",
             "mdn_train_b32_T32_fused",
             Box::new(|| mdn_step_ms(&cr, reps)),
+            Some(Box::new(|| mdn_kernels_ms(&cr, reps))),
         ),
         (
             "MDN-RNN quick (LSTM 128) train step, 32 × 32 steps",
             "",
             Box::new(|| mdn_step_ms(&quick, reps)),
+            Some(Box::new(|| mdn_kernels_ms(&quick, reps))),
         ),
         (
             "dream rollout, 15 sequences × 15 steps batched, τ = 0.1 mean (CR)",
             "mpc_replan_batched",
             Box::new(|| rollout_ms(&cr, reps)),
+            None,
         ),
     ];
-    let rows: Vec<(&str, &str, f64)> = all
+    // Engines alternate row by row, so a change in machine load hits both columns alike.
+    let rows: Vec<(&str, &str, f64, Option<f64>)> = all
         .into_iter()
-        .filter(|(name, _, _)| name.contains(only.as_str()))
-        .map(|(name, key, f)| (name, key, f()))
+        .filter(|(name, _, _, _)| name.contains(only.as_str()))
+        .map(|(name, key, f, k)| {
+            let kernels = k.map(|k| k());
+            (name, key, f(), kernels)
+        })
         .collect();
     eprintln!("timing PyTorch…");
     let torch = torch_figures(threads);
@@ -213,9 +302,11 @@ fn main() {
     } else {
         "PyTorch: not run (torch missing); README figures"
     };
-    println!("| figure | burn flex ms | {source} ms | burn / PyTorch |");
-    println!("|---|---|---|---|");
-    for (name, key, ms) in rows {
+    println!(
+        "| figure | dropj-kernels ms | burn flex ms | {source} ms | kernels / PyTorch | burn / PyTorch |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for (name, key, ms, kernels) in rows {
         let t = if key.is_empty() {
             None
         } else if let Some(j) = &torch {
@@ -228,9 +319,17 @@ fn main() {
         } else {
             ""
         };
+        let k = kernels.map_or("—".to_string(), |k| format!("{k:.1}"));
+        let kr = match (kernels, t) {
+            (Some(k), Some(t)) => format!("**{:.2}**", k / t),
+            _ => "—".into(),
+        };
         match t {
-            Some(t) => println!("| {name}{note} | {ms:.1} | {t:.1} | {:.2} |", ms / t),
-            None => println!("| {name} | {ms:.1} | — | — |"),
+            Some(t) => println!(
+                "| {name}{note} | {k} | {ms:.1} | {t:.1} | {kr} | {:.2} |",
+                ms / t
+            ),
+            None => println!("| {name} | {k} | {ms:.1} | — | — | — |"),
         }
     }
 }

@@ -30,6 +30,10 @@ pub const MANIFEST_FILE: &str = "world-model.json";
 pub const VAE_OPTIM_FILE: &str = "optim-vae.bpk";
 /// Adam state of the MDN-RNN (burnpack), for resuming.
 pub const MDN_OPTIM_FILE: &str = "optim-mdn.bpk";
+/// Adam state of the VAE when trained on the CPU kernels (safetensors `m`, `v`, metadata `t`).
+pub const VAE_ADAM_FILE: &str = "adam-vae.safetensors";
+/// Adam state of the MDN-RNN when trained on the CPU kernels.
+pub const MDN_ADAM_FILE: &str = "adam-mdn.safetensors";
 
 /// Checkpoint errors.
 #[derive(Debug, thiserror::Error)]

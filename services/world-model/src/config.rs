@@ -354,7 +354,8 @@ pub struct TrainConfig {
     pub mdn_lr: f64,
     /// MDN-RNN lowest learning rate.
     pub mdn_lr_min: f64,
-    /// MDN-RNN steps between validations.
+    /// MDN-RNN steps between validations (500: with ~8 ms steps on the CPU kernels, 100 let
+    /// the noise of the validation error trigger the plateau schedule after a few hundred steps).
     pub mdn_eval_every: usize,
     /// Upper bound on MDN-RNN steps.
     pub mdn_max_steps: usize,
@@ -387,7 +388,7 @@ impl Default for TrainConfig {
             mdn_seq_len: 32,
             mdn_lr: 1e-3,
             mdn_lr_min: 1e-4,
-            mdn_eval_every: 100,
+            mdn_eval_every: 500,
             mdn_max_steps: 20_000,
             mdn_max_secs: 150.0,
             mdn_clip_value: 1.0,

@@ -123,9 +123,16 @@ pub fn prepare(ep: &EpisodeData, size: usize) -> Result<PreparedEpisode, String>
 
 /// NCHW float tensor in [0, 1] from rgb8 HWC frames of `size`².
 pub fn frames_to_tensor(frames: &[&[u8]], size: usize, device: &Device) -> Tensor<4> {
-    let n = frames.len();
+    let mut v = Vec::new();
+    frames_to_nchw_into(frames, size, &mut v);
+    Tensor::from_data(TensorData::new(v, [frames.len(), 3, size, size]), device)
+}
+
+/// rgb8 HWC frames → NCHW f32 in [0, 1] on the host, into `v` (resized; the kernels' input).
+pub fn frames_to_nchw_into(frames: &[&[u8]], size: usize, v: &mut Vec<f32>) {
     let plane = size * size;
-    let mut v = vec![0f32; n * 3 * plane];
+    v.clear();
+    v.resize(frames.len() * 3 * plane, 0.0);
     for (i, f) in frames.iter().enumerate() {
         let base = i * 3 * plane;
         for (p, px) in f.chunks_exact(3).enumerate().take(plane) {
@@ -134,7 +141,6 @@ pub fn frames_to_tensor(frames: &[&[u8]], size: usize, device: &Device) -> Tenso
             v[base + 2 * plane + p] = px[2] as f32 / 255.0;
         }
     }
-    Tensor::from_data(TensorData::new(v, [n, 3, size, size]), device)
 }
 
 /// rgb8 HWC frames from an NCHW tensor in [0, 1] (values are clamped and rounded).

@@ -13,6 +13,7 @@ pub mod data;
 pub mod dataset_io;
 pub mod dream;
 pub mod eval;
+pub mod fast;
 pub mod mdn;
 pub mod model;
 pub mod service;

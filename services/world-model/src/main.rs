@@ -13,6 +13,7 @@ use dropj_world_model::checkpoint;
 use dropj_world_model::config::{ArchConfig, TrainConfig};
 use dropj_world_model::data::{EpisodeData, synthetic_episodes};
 use dropj_world_model::eval::evaluate;
+use dropj_world_model::fast::Engine;
 use dropj_world_model::train::{TrainOptions, split_data, train};
 
 /// The dropj world model (VAE + MDN-RNN): train, evaluate, draw sheets.
@@ -63,7 +64,8 @@ struct DataArgs {
 struct TrainArgs {
     #[command(flatten)]
     data: DataArgs,
-    /// Architecture preset: quick (CPU default), cr (paper CR), ocr (paper OCR), vae64.
+    /// Architecture: a preset (quick = CPU default, cr = paper CR, ocr = paper OCR, vae64), or
+    /// a TOML / JSON file with the fields of a manifest's `arch`.
     #[arg(long, default_value = "quick")]
     config: String,
     /// TOML file overriding training hyper-parameters (keys of TrainConfig).
@@ -84,6 +86,11 @@ struct TrainArgs {
     /// Use the wgpu GPU backend (build with --features wgpu).
     #[arg(long)]
     gpu: bool,
+    /// Who computes the training gradients: kernels = dropj-kernels' hand-derived CPU passes
+    /// (the same loss and gradients, 3-8x faster than burn on the CPU); burn = burn's autodiff
+    /// on the chosen device; auto = burn with --gpu, kernels otherwise.
+    #[arg(long, value_enum, default_value_t = Engine::Auto)]
+    engine: Engine,
 }
 
 #[derive(Args, Debug)]
@@ -156,14 +163,31 @@ fn main() -> anyhow::Result<()> {
     }
 }
 
-fn run_train(a: TrainArgs) -> anyhow::Result<()> {
-    let arch = ArchConfig::preset(&a.config).with_context(|| {
-        format!(
-            "unknown --config {:?}; presets: {}",
-            a.config,
+/// A preset by name, or an architecture file (TOML, or JSON such as the `arch` of a manifest).
+fn load_arch(config: &str) -> anyhow::Result<ArchConfig> {
+    if let Some(a) = ArchConfig::preset(config) {
+        return Ok(a);
+    }
+    let path = std::path::Path::new(config);
+    if !path.is_file() {
+        anyhow::bail!(
+            "--config {config:?} is neither a preset ({}) nor a file",
             ArchConfig::PRESETS.join(", ")
-        )
-    })?;
+        );
+    }
+    let text = std::fs::read_to_string(path).with_context(|| config.to_string())?;
+    let arch: ArchConfig = if config.ends_with(".json") {
+        serde_json::from_str(&text).with_context(|| config.to_string())?
+    } else {
+        toml::from_str(&text).with_context(|| config.to_string())?
+    };
+    arch.validate()
+        .map_err(|e| anyhow::anyhow!("{config}: invalid architecture: {e}"))?;
+    Ok(arch)
+}
+
+fn run_train(a: TrainArgs) -> anyhow::Result<()> {
+    let arch = load_arch(&a.config)?;
     let mut cfg = match &a.train_config {
         Some(p) => {
             let text = std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
@@ -190,6 +214,7 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         out_dir: a.out.clone(),
         resume: a.resume,
         progress: !a.quiet,
+        engine: a.engine.resolve(a.gpu),
     };
     let out = train(&episodes, &opts, &device)?;
     let m = &out.manifest;

@@ -25,6 +25,7 @@ use crate::checkpoint::{self, Manifest, TrainProgress};
 use crate::config::{ArchConfig, MdnLatents, TrainConfig};
 use crate::data::{EpisodeData, PreparedEpisode, frames_to_tensor, prepare, split_episodes};
 use crate::eval::{LatentEpisode, encode_episodes, latent_error};
+use crate::fast::{Engine, FastError, MdnEngine, VaeEngine};
 use crate::mdn::{LstmState, mdn_loss};
 use crate::model::{ModelError, WorldModel};
 
@@ -43,6 +44,9 @@ pub enum TrainError {
     /// Writing plots or sheets failed.
     #[error("writing pictures: {0}")]
     Pictures(String),
+    /// The CPU kernels refused a shape or a state file.
+    #[error("kernels: {0}")]
+    Fast(#[from] FastError),
     /// Optimiser state could not be saved or loaded.
     #[error("optimiser state {path}: {why}")]
     Optim {
@@ -66,6 +70,9 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Show progress bars.
     pub progress: bool,
+    /// Who computes the gradients: `Kernels` (CPU) or `Burn` (the device's autodiff); `Auto`
+    /// is taken as `Kernels`.
+    pub engine: Engine,
 }
 
 /// The result of a training run.
@@ -246,10 +253,21 @@ pub fn train(
     let mut mdn_optim = AdamConfig::new()
         .with_grad_clipping(Some(GradientClippingConfig::Value(cfg.mdn_clip_value)))
         .init();
-    if opts.resume {
+    let kernels = opts.engine != Engine::Burn;
+    if opts.resume && !kernels {
         vae_optim = load_optim(vae_optim, &vae_optim_path)?;
         mdn_optim = load_optim(mdn_optim, &mdn_optim_path)?;
     }
+    let vae_adam_path = opts.out_dir.join(checkpoint::VAE_ADAM_FILE);
+    let mdn_adam_path = opts.out_dir.join(checkpoint::MDN_ADAM_FILE);
+    tracing::info!(
+        "gradients: {}",
+        if kernels {
+            "dropj-kernels (CPU)"
+        } else {
+            "burn autodiff"
+        }
+    );
     let prior_secs = progress.train_secs;
     let manifest_of =
         |progress: &TrainProgress, metrics: &std::collections::BTreeMap<String, f64>| Manifest {
@@ -289,6 +307,19 @@ pub fn train(
             plateau.best = v;
         }
         let mut best = model.vae.clone();
+        let mut fast = if kernels {
+            let mut e = VaeEngine::new(&arch.vae, &model.vae, cfg.seed)?;
+            if opts.resume {
+                e.load_state(&vae_adam_path)?;
+            }
+            Some(e)
+        } else {
+            None
+        };
+        let save_state = |fast: &Option<VaeEngine>, optim: &ModuleOptimizer| match fast {
+            Some(e) => e.save_state(&vae_adam_path).map_err(TrainError::from),
+            None => save_optim(optim, &vae_optim_path),
+        };
         let pb = bar(opts.progress, cfg.vae_max_steps as u64, "VAE");
         pb.set_position(progress.vae_steps as u64);
         let mut order = train_frames.clone();
@@ -311,23 +342,31 @@ pub fn train(
                 .map(|&(e, k)| data.train[e].frames[k].as_slice())
                 .collect();
             cursor += cfg.vae_batch;
-            let x = frames_to_tensor(&batch, size, &ad);
-            let out = model.vae.forward(x.clone());
-            let loss = model.vae.loss(&out, x);
-            let total = loss.total.clone();
-            let grads = GradientsParams::from_grads(total.backward(), &model.vae);
-            model.vae = vae_optim.step(plateau.lr, model.vae, grads);
+            let l: f32 = match fast.as_mut() {
+                Some(e) => e.step(&batch, plateau.lr)?.total,
+                None => {
+                    let x = frames_to_tensor(&batch, size, &ad);
+                    let out = model.vae.forward(x.clone());
+                    let loss = model.vae.loss(&out, x);
+                    let total = loss.total.clone();
+                    let grads = GradientsParams::from_grads(total.backward(), &model.vae);
+                    model.vae = vae_optim.step(plateau.lr, model.vae, grads);
+                    loss.total.into_scalar()
+                }
+            };
             progress.vae_steps += 1;
             window_imgs += cfg.vae_batch;
             pb.inc(1);
             if progress.vae_steps % 10 == 0 {
-                let l: f32 = loss.total.into_scalar();
                 let rate = window_imgs as f64 / window_t.elapsed().as_secs_f64().max(1e-9);
                 pb.set_message(format!("loss {l:.1} lr {:.0e} {rate:.0} img/s", plateau.lr));
                 window_t = Instant::now();
                 window_imgs = 0;
             }
             if progress.vae_steps % cfg.vae_eval_every == 0 {
+                if let Some(e) = &fast {
+                    e.store(&mut model.vae)?;
+                }
                 let mse = vae_val_mse(&model.valid(), &data.val, size, cfg.vae_val_frames, device)?;
                 progress.vae_val_curve.push((progress.vae_steps, mse));
                 let (improved, stop) = plateau.observe(mse);
@@ -347,7 +386,7 @@ pub fn train(
                 progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
                 metrics.insert("vae_val_mse".into(), plateau.best);
                 checkpoint::save(&opts.out_dir, &model, &manifest_of(&progress, &metrics))?;
-                save_optim(&vae_optim, &vae_optim_path)?;
+                save_state(&fast, &vae_optim)?;
                 if stop {
                     pb.suspend(|| {
                         tracing::info!("VAE: plateau at the lowest learning rate, early stop")
@@ -357,6 +396,9 @@ pub fn train(
             }
         }
         pb.finish_and_clear();
+        if let Some(e) = &fast {
+            e.store(&mut model.vae)?;
+        }
         if plateau.best.is_finite() {
             model.vae = best;
         }
@@ -368,7 +410,7 @@ pub fn train(
         progress.vae_done = true;
         progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
         checkpoint::save(&opts.out_dir, &model, &manifest_of(&progress, &metrics))?;
-        save_optim(&vae_optim, &vae_optim_path)?;
+        save_state(&fast, &vae_optim)?;
     }
 
     // ---------------------------------------------------------------- MDN-RNN
@@ -392,6 +434,19 @@ pub fn train(
             plateau.best = v;
         }
         let mut best = model.mdn.clone();
+        let mut fast = if kernels {
+            let mut e = MdnEngine::new(&arch.mdn, &model.mdn, cfg.mdn_clip_value)?;
+            if opts.resume {
+                e.load_state(&mdn_adam_path)?;
+            }
+            Some(e)
+        } else {
+            None
+        };
+        let save_state = |fast: &Option<MdnEngine>, optim: &ModuleOptimizer| match fast {
+            Some(e) => e.save_state(&mdn_adam_path).map_err(TrainError::from),
+            None => save_optim(optim, &mdn_optim_path),
+        };
         let pb = bar(opts.progress, cfg.mdn_max_steps as u64, "MDN");
         pb.set_position(progress.mdn_steps as u64);
         let usable: Vec<usize> = (0..train_lat.len())
@@ -410,7 +465,7 @@ pub fn train(
             {
                 break;
             }
-            let (z, a, y, mask) = mdn_batch(
+            let hb = mdn_batch(
                 &train_lat,
                 &usable,
                 MdnBatchShape {
@@ -419,20 +474,26 @@ pub fn train(
                     latents: cfg.mdn_latents,
                 },
                 &mut rng,
-                &ad,
             );
             let b = cfg.mdn_batch;
-            let (p, _) = model
-                .mdn
-                .forward_seq(z, a, LstmState::zeros(b, arch.mdn.hidden, &ad));
-            let loss = mdn_loss(&p, y, mask);
-            let grads = GradientsParams::from_grads(loss.backward(), &model.mdn);
-            model.mdn = mdn_optim.step(plateau.lr, model.mdn, grads);
+            let l: f32 = match fast.as_mut() {
+                Some(e) => e.step(&hb.view(), plateau.lr)?,
+                None => {
+                    let (z, a, y, mask) = hb.tensors(&ad);
+                    let (p, _) =
+                        model
+                            .mdn
+                            .forward_seq(z, a, LstmState::zeros(b, arch.mdn.hidden, &ad));
+                    let loss = mdn_loss(&p, y, mask);
+                    let grads = GradientsParams::from_grads(loss.backward(), &model.mdn);
+                    model.mdn = mdn_optim.step(plateau.lr, model.mdn, grads);
+                    loss.into_scalar()
+                }
+            };
             progress.mdn_steps += 1;
             window_seqs += b;
             pb.inc(1);
             if progress.mdn_steps % 10 == 0 {
-                let l: f32 = loss.into_scalar();
                 let rate = window_seqs as f64 * cfg.mdn_seq_len as f64
                     / window_t.elapsed().as_secs_f64().max(1e-9);
                 pb.set_message(format!(
@@ -443,6 +504,9 @@ pub fn train(
                 window_seqs = 0;
             }
             if progress.mdn_steps % cfg.mdn_eval_every == 0 {
+                if let Some(e) = &fast {
+                    e.store(&mut model.mdn)?;
+                }
                 let err = latent_error(&model.valid(), &val_lat, 50, device)?;
                 progress
                     .mdn_val_curve
@@ -464,7 +528,7 @@ pub fn train(
                 progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
                 metrics.insert("mdn_val_latent_mse".into(), plateau.best);
                 checkpoint::save(&opts.out_dir, &model, &manifest_of(&progress, &metrics))?;
-                save_optim(&mdn_optim, &mdn_optim_path)?;
+                save_state(&fast, &mdn_optim)?;
                 if stop {
                     pb.suspend(|| {
                         tracing::info!("MDN-RNN: plateau at the lowest learning rate, early stop")
@@ -474,6 +538,12 @@ pub fn train(
             }
         }
         pb.finish_and_clear();
+        if let Some(e) = &fast {
+            e.store(&mut model.mdn)?;
+            save_state(&fast, &mdn_optim)?;
+        } else {
+            save_optim(&mdn_optim, &mdn_optim_path)?;
+        }
         if plateau.best.is_finite() {
             model.mdn = best;
         }
@@ -491,7 +561,6 @@ pub fn train(
     progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
     let manifest = manifest_of(&progress, &metrics);
     let hash = checkpoint::save(&opts.out_dir, &model, &manifest)?;
-    save_optim(&mdn_optim, &mdn_optim_path)?;
     let mut manifest = manifest;
     manifest.content_hash = hash;
 
@@ -512,16 +581,49 @@ struct MdnBatchShape {
     latents: MdnLatents,
 }
 
-/// One MDN-RNN batch: random windows of `len` transitions; returns inputs z [B, L, d] (sampled
-/// from the posterior or its means, per `latents`), actions [B, L, 3], targets z_{t+1}
-/// [B, L, d] and the mask [B, L].
+/// One MDN-RNN batch on the host, row-major: inputs z [B, L, d], actions [B, L, 3], targets
+/// z_{t+1} [B, L, d], mask [B, L].
+struct HostMdnBatch {
+    b: usize,
+    len: usize,
+    d: usize,
+    zin: Vec<f32>,
+    act: Vec<f32>,
+    zt: Vec<f32>,
+    mask: Vec<f32>,
+}
+
+impl HostMdnBatch {
+    fn view(&self) -> dropj_kernels::mdn::MdnBatch<'_> {
+        dropj_kernels::mdn::MdnBatch {
+            b: self.b,
+            t: self.len,
+            z: &self.zin,
+            a: &self.act,
+            target: &self.zt,
+            mask: &self.mask,
+        }
+    }
+
+    fn tensors(self, device: &Device) -> (Tensor<3>, Tensor<3>, Tensor<3>, Tensor<2>) {
+        let (b, len, d) = (self.b, self.len, self.d);
+        (
+            Tensor::from_data(TensorData::new(self.zin, [b, len, d]), device),
+            Tensor::from_data(TensorData::new(self.act, [b, len, 3]), device),
+            Tensor::from_data(TensorData::new(self.zt, [b, len, d]), device),
+            Tensor::from_data(TensorData::new(self.mask, [b, len]), device),
+        )
+    }
+}
+
+/// One MDN-RNN batch: random windows of `len` transitions; inputs are sampled from the
+/// posterior or taken as its means, per `latents`.
 fn mdn_batch(
     eps: &[LatentEpisode],
     usable: &[usize],
     shape: MdnBatchShape,
     rng: &mut ChaCha8Rng,
-    device: &Device,
-) -> (Tensor<3>, Tensor<3>, Tensor<3>, Tensor<2>) {
+) -> HostMdnBatch {
     let MdnBatchShape {
         batch: b,
         len,
@@ -565,12 +667,15 @@ fn mdn_batch(
             prev = next;
         }
     }
-    (
-        Tensor::from_data(TensorData::new(zin, [b, len, d]), device),
-        Tensor::from_data(TensorData::new(act, [b, len, 3]), device),
-        Tensor::from_data(TensorData::new(zt, [b, len, d]), device),
-        Tensor::from_data(TensorData::new(mask, [b, len]), device),
-    )
+    HostMdnBatch {
+        b,
+        len,
+        d,
+        zin,
+        act,
+        zt,
+        mask,
+    }
 }
 
 #[cfg(test)]

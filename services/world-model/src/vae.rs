@@ -135,6 +135,17 @@ impl Vae {
     pub fn forward(&self, x: Tensor<4>) -> VaeOutput {
         let (mu, log_var) = self.encode(x);
         let eps = Tensor::random(mu.shape(), Distribution::Normal(0.0, 1.0), &mu.device());
+        self.forward_from(mu, log_var, eps)
+    }
+
+    /// [`Vae::forward`] with given standard-normal draws `eps` [N, d] (reproducible passes;
+    /// the kernels' gradients are tested against this).
+    pub fn forward_with_eps(&self, x: Tensor<4>, eps: Tensor<2>) -> VaeOutput {
+        let (mu, log_var) = self.encode(x);
+        self.forward_from(mu, log_var, eps)
+    }
+
+    fn forward_from(&self, mu: Tensor<2>, log_var: Tensor<2>, eps: Tensor<2>) -> VaeOutput {
         let z = mu.clone() + (log_var.clone() * 0.5).exp() * eps;
         VaeOutput {
             recon: self.decode(z),
