@@ -114,6 +114,9 @@ pub struct MdnNet {
     count: usize,
     /// Workspaces of finished slice passes, reused by the next ones.
     work: Mutex<Vec<Work>>,
+    /// Per-slice gradient buffers and the W_hhᵀ copy, kept between calls (fresh megabyte
+    /// allocations cost a page fault per 4 KiB on every step).
+    grads: Mutex<Vec<Vec<f32>>>,
 }
 
 impl Clone for MdnNet {
@@ -123,6 +126,7 @@ impl Clone for MdnNet {
             tensors: self.tensors.clone(),
             count: self.count,
             work: Mutex::new(Vec::new()),
+            grads: Mutex::new(Vec::new()),
         }
     }
 }
@@ -239,6 +243,7 @@ impl MdnNet {
             tensors,
             count: total,
             work: Mutex::new(Vec::new()),
+            grads: Mutex::new(Vec::new()),
         })
     }
 
@@ -282,13 +287,13 @@ impl MdnNet {
         // W_hhᵀ [4m, m] stored as is, so dh_prev = dgates·W_hhᵀ is a plain (N, N) product
         // (gemm is 6× slower on the transposed view with Bs rows).
         let (m, g4) = (self.spec.hidden, 4 * self.spec.hidden);
-        let mut w_hh_t = vec![0f32; g4 * m];
+        let mut w_hh_t = self.take_grad(g4 * m);
         transpose(p.w_hh, m, g4, &mut w_hh_t);
         let ranges = split_ranges(batch.b, rayon::current_num_threads());
         let parts: Vec<(f64, Vec<f32>)> = ranges
             .into_par_iter()
             .map(|rows| {
-                let mut g = vec![0f32; self.count];
+                let mut g = self.take_grad(self.count);
                 let l = crate::with_flush_to_zero(|| {
                     self.slice_pass(&p, batch, rows, inv_count, Some((&mut g, &w_hh_t)))
                 });
@@ -307,14 +312,17 @@ impl MdnNet {
                     for (a, &v) in acc.iter_mut().zip(&g) {
                         *a += v;
                     }
+                    self.put_grad(g);
                 }
             }
         }
+        self.put_grad(w_hh_t);
         let sum = sum.unwrap_or_else(|| vec![0f32; self.count]);
         let head = self.tensors[4].offset;
         let (d, k) = (self.spec.z_dim, self.spec.mixtures);
         grad[..head].copy_from_slice(&sum[..head]);
         unpermute_head(&sum[head..], &mut grad[head..], d, k);
+        self.put_grad(sum);
         Ok(loss as f32)
     }
 
@@ -573,6 +581,27 @@ impl MdnNet {
     }
 
     /// A workspace from the pool (or a new, empty one).
+    /// A zeroed buffer of `len` values from the pool (or a new one).
+    fn take_grad(&self, len: usize) -> Vec<f32> {
+        let mut v = match self.grads.lock() {
+            Ok(mut pool) => match pool.iter().position(|v| v.capacity() >= len) {
+                Some(i) => pool.swap_remove(i),
+                None => pool.pop().unwrap_or_default(),
+            },
+            Err(_) => Vec::new(),
+        };
+        v.clear();
+        v.resize(len, 0.0);
+        v
+    }
+
+    /// Returns a buffer to the pool.
+    fn put_grad(&self, v: Vec<f32>) {
+        if let Ok(mut pool) = self.grads.lock() {
+            pool.push(v);
+        }
+    }
+
     fn take_work(&self) -> Work {
         match self.work.lock() {
             Ok(mut pool) => pool.pop().unwrap_or_default(),

@@ -5,7 +5,8 @@
 //! `../shared/bench/torch_baseline_bench.py` runs in the same bench run), printed as a
 //! markdown table with ratios. Without torch the PyTorch column shows the figures measured in
 //! `shared/bench/README.md`, labelled as such. Knobs: `WM_BENCH_REPS` (default 10),
-//! `DROPJ_TORCH_PYTHON` (interpreter with torch), `WM_BENCH_SKIP_TORCH=1`, `WM_BENCH_ONLY=text`
+//! `DROPJ_TORCH_PYTHON` (interpreter with torch), `WM_BENCH_SKIP_TORCH=1`, `WM_BENCH_THREADS=n`
+//! (both sides; default: all cores), `WM_BENCH_ONLY=text`
 //! (time only the rows whose name contains `text`, e.g. `quick`; for profiling).
 
 use std::path::PathBuf;
@@ -233,9 +234,21 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(10);
-    let threads = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(2);
+    let threads = std::env::var("WM_BENCH_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(2)
+        });
+    // Both engines run on the global rayon pool; PyTorch gets the same thread count.
+    if let Err(e) = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global()
+    {
+        eprintln!("rayon pool already set up: {e}");
+    }
     let cr = ArchConfig::cr();
     let v64 = ArchConfig::vae64();
     let quick = ArchConfig::quick();
@@ -286,7 +299,11 @@ fn main() {
             None,
         ),
     ];
-    // Engines alternate row by row, so a change in machine load hits both columns alike.
+    // PyTorch runs before and after the Rust rows and its figure is the mean of the two runs,
+    // so a slow drift in machine load (this is a shared VM) hits both sides alike; the engines
+    // alternate row by row for the same reason.
+    eprintln!("timing PyTorch (first of two runs)…");
+    let torch_before = torch_figures(threads);
     let rows: Vec<(&str, &str, f64, Option<f64>)> = all
         .into_iter()
         .filter(|(name, _, _, _)| name.contains(only.as_str()))
@@ -295,10 +312,15 @@ fn main() {
             (name, key, f(), kernels)
         })
         .collect();
-    eprintln!("timing PyTorch…");
-    let torch = torch_figures(threads);
+    eprintln!("timing PyTorch (second of two runs)…");
+    let torch_after = if torch_before.is_some() {
+        torch_figures(threads)
+    } else {
+        None
+    };
+    let torch = torch_before.map(|a| (a, torch_after));
     let source = if torch.is_some() {
-        "PyTorch, this run"
+        "PyTorch, this run (mean of runs before and after)"
     } else {
         "PyTorch: not run (torch missing); README figures"
     };
@@ -309,8 +331,18 @@ fn main() {
     for (name, key, ms, kernels) in rows {
         let t = if key.is_empty() {
             None
-        } else if let Some(j) = &torch {
-            j["results"][key]["median_ms"].as_f64()
+        } else if let Some((a, b)) = &torch {
+            let first = a["results"][key]["median_ms"].as_f64();
+            let second = b
+                .as_ref()
+                .and_then(|b| b["results"][key]["median_ms"].as_f64());
+            match (first, second) {
+                (Some(x), Some(y)) => {
+                    eprintln!("PyTorch {key}: {x:.1} ms before, {y:.1} ms after");
+                    Some((x + y) / 2.0)
+                }
+                (x, y) => x.or(y),
+            }
         } else {
             README.iter().find(|(k, _)| *k == key).map(|(_, v)| *v)
         };
