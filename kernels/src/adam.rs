@@ -2,6 +2,8 @@
 //! √v̂, bias-corrected moments, no weight decay), with optional element-wise value clipping of
 //! the gradient first (burn's `GradientClippingConfig::Value`), over one flat parameter vector.
 
+use rayon::prelude::*;
+
 /// Adam state for one flat parameter vector.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Adam {
@@ -48,19 +50,25 @@ impl Adam {
         let c2 = 1.0 - self.beta2.powi(t);
         let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
         let clip = self.clip_value.unwrap_or(f32::INFINITY);
-        for (((p, &g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(self.m.iter_mut())
-            .zip(self.v.iter_mut())
-        {
-            let g = g.clamp(-clip, clip);
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            let mh = *m / c1;
-            let vh = *v / c2;
-            *p -= lr * mh / (vh.sqrt() + eps);
-        }
+        let update = |p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]| {
+            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                let g = g.clamp(-clip, clip);
+                *m = b1 * *m + (1.0 - b1) * g;
+                *v = b2 * *v + (1.0 - b2) * g * g;
+                let mh = *m / c1;
+                let vh = *v / c2;
+                *p -= lr * mh / (vh.sqrt() + eps);
+            }
+        };
+        // Element-wise, so chunks run on the rayon pool: 3.3 M parameters (the CR VAE) take
+        // 2.2–2.5 ms on 2 threads against 3.8–4.7 ms on one (`time_adam_cr_vae_size`).
+        const CHUNK: usize = 1 << 16;
+        params
+            .par_chunks_mut(CHUNK)
+            .zip(grads.par_chunks(CHUNK))
+            .zip(self.m.par_chunks_mut(CHUNK))
+            .zip(self.v.par_chunks_mut(CHUNK))
+            .for_each(|(((p, g), m), v)| update(p, g, m, v));
     }
 }
 
@@ -86,5 +94,25 @@ mod tests {
         a.step(&mut p, &[50.0], 0.1);
         assert!((a.m[0] - 0.1).abs() < 1e-7, "m = (1 − β₁)·clip(g) = 0.1");
         assert!((a.v[0] - 0.001).abs() < 1e-7);
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    #[test]
+    #[ignore = "timing, run by hand"]
+    fn time_adam_cr_vae_size() {
+        let n = 3_340_000;
+        let mut a = super::Adam::new(n, None);
+        let mut p = vec![0.1f32; n];
+        let g = vec![0.01f32; n];
+        let mut t = Vec::new();
+        for _ in 0..15 {
+            let s = std::time::Instant::now();
+            a.step(&mut p, &g, 1e-3);
+            t.push(s.elapsed().as_secs_f64() * 1e3);
+        }
+        t.sort_by(f64::total_cmp);
+        println!("adam step, {n} params: median {:.2} ms", t[7]);
     }
 }

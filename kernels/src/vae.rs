@@ -353,13 +353,18 @@ impl VaeNet {
             })
             .collect();
         if let Some(g) = grad {
+            // Sum of the threads' gradients, in thread order, chunked over the pool.
+            const CHUNK: usize = 1 << 16;
             let used = &scratch.threads[..ranges.len()];
-            g.copy_from_slice(&used[0].grad);
-            for t in &used[1..] {
-                for (a, b) in g.iter_mut().zip(&t.grad) {
-                    *a += b;
+            g.par_chunks_mut(CHUNK).enumerate().for_each(|(i, out)| {
+                let span = i * CHUNK..i * CHUNK + out.len();
+                out.copy_from_slice(&used[0].grad[span.clone()]);
+                for t in &used[1..] {
+                    for (a, b) in out.iter_mut().zip(&t.grad[span.clone()]) {
+                        *a += b;
+                    }
                 }
-            }
+            });
         }
         let tot = sums
             .iter()
