@@ -30,7 +30,7 @@ pub enum Engine {
     /// `dropj-kernels` on the CPU unless a GPU was asked for, burn's autodiff otherwise.
     #[default]
     Auto,
-    /// `dropj-kernels` (CPU, hand-derived gradients; 3–8× faster than burn's CPU backend).
+    /// `dropj-kernels` (CPU, hand-derived gradients; 3–11× faster than burn's CPU backend).
     Kernels,
     /// burn's autodiff on the model's device (the GPU path).
     Burn,
@@ -526,20 +526,33 @@ mod tests {
         g.expect("burn has a gradient").expect("readable")
     }
 
-    /// |a − b| ≤ 2e-3 · max|b| + 1e-6 per tensor, naming the tensor that fails.
+    /// Per tensor: relative L2 error ≤ 1e-3, and every element within 2 % of the tensor's
+    /// largest gradient. (Element-wise alone is too strict: an activation within rounding of
+    /// zero can fall on the other side of a ReLU in one of the two engines and move a few
+    /// first-layer gradients; a wrong factor anywhere moves the L2 error by far more.)
     fn assert_tensor_close(name: &str, ours: &[f32], burn: &[f32]) {
+        assert_eq!(ours.len(), burn.len(), "{name}: lengths");
         let scale = burn.iter().fold(0f32, |m, v| m.max(v.abs()));
+        let (mut diff2, mut norm2) = (0f64, 0f64);
         for (i, (a, b)) in ours.iter().zip(burn).enumerate() {
             assert!(
-                (a - b).abs() <= 2e-3 * scale + 1e-6,
+                (a - b).abs() <= 2e-2 * scale + 1e-6,
                 "{name}[{i}]: kernels {a} vs burn {b} (max |burn| {scale})"
             );
+            diff2 += f64::from(a - b).powi(2);
+            norm2 += f64::from(*b).powi(2);
         }
+        let rel = (diff2 / norm2.max(1e-30)).sqrt();
+        assert!(
+            rel <= 1e-3 || norm2 < 1e-20,
+            "{name}: relative L2 error {rel:.2e}"
+        );
     }
 
     #[test]
     fn kernels_match_burn_on_the_vae() {
         let ad = Device::flex().autodiff();
+        ad.seed(5);
         let arch = ArchConfig::quick();
         let vae = Vae::new(&arch.vae, &ad).expect("vae");
         let (n, s, d) = (3, arch.vae.input_size_px, arch.vae.z_dim);
@@ -573,6 +586,7 @@ mod tests {
     fn kernels_match_burn_on_the_mdn_rnn_with_and_without_residual_means() {
         for residual in [false, true] {
             let ad = Device::flex().autodiff();
+            ad.seed(6);
             let mut cfg = ArchConfig::quick().mdn;
             cfg.hidden = 24;
             cfg.residual = residual;
@@ -625,6 +639,7 @@ mod tests {
         use burn::grad_clipping::GradientClippingConfig;
         use burn::optim::{AdamConfig, GradientsParams};
         let ad = Device::flex().autodiff();
+        ad.seed(7);
         let mut cfg = ArchConfig::quick().mdn;
         cfg.hidden = 24;
         let mut mdn = MdnRnn::new(&cfg, &ad);

@@ -87,7 +87,7 @@ struct TrainArgs {
     #[arg(long)]
     gpu: bool,
     /// Who computes the training gradients: kernels = dropj-kernels' hand-derived CPU passes
-    /// (the same loss and gradients, 3-8x faster than burn on the CPU); burn = burn's autodiff
+    /// (the same loss and gradients, 3-11x faster than burn on the CPU); burn = burn's autodiff
     /// on the chosen device; auto = burn with --gpu, kernels otherwise.
     #[arg(long, value_enum, default_value_t = Engine::Auto)]
     engine: Engine,
@@ -293,4 +293,38 @@ fn run_eval(a: EvalArgs, sheets: bool) -> anyhow::Result<()> {
     );
     println!("VAE reconstruction MSE: {:.5}", r.vae_recon_mse);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn config_is_a_preset_or_an_architecture_file() {
+        assert_eq!(load_arch("cr").expect("preset"), ArchConfig::cr());
+        let dir = std::env::temp_dir().join(format!("dropj-arch-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let mut a = ArchConfig::quick();
+        a.name = "quick-direct".into();
+        a.mdn.residual = false;
+        let json = dir.join("a.json");
+        std::fs::write(&json, serde_json::to_string(&a).expect("json")).expect("write");
+        assert_eq!(
+            load_arch(json.to_str().expect("utf-8")).expect("json file"),
+            a
+        );
+        let toml_path = dir.join("a.toml");
+        std::fs::write(&toml_path, toml::to_string(&a).expect("toml")).expect("write");
+        assert_eq!(
+            load_arch(toml_path.to_str().expect("utf-8")).expect("toml file"),
+            a
+        );
+        a.vae.decoder.pop();
+        std::fs::write(&json, serde_json::to_string(&a).expect("json")).expect("write");
+        let e = load_arch(json.to_str().expect("utf-8")).expect_err("broken decoder");
+        assert!(e.to_string().contains("invalid architecture"), "{e}");
+        let e = load_arch("no-such-preset").expect_err("neither");
+        assert!(e.to_string().contains("neither a preset"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
