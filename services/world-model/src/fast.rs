@@ -120,122 +120,68 @@ enum ParamMut<'a> {
     R4(&'a mut Param<Tensor<4>>),
 }
 
-fn bias_ref<'a>(b: &'a Option<Param<Tensor<1>>>, name: &str) -> Result<ParamRef<'a>, FastError> {
-    b.as_ref()
-        .map(ParamRef::R1)
-        .ok_or_else(|| FastError::Param(format!("{name}: the layer has no bias")))
-}
-
-fn bias_mut<'a>(
-    b: &'a mut Option<Param<Tensor<1>>>,
-    name: &str,
-) -> Result<ParamMut<'a>, FastError> {
-    b.as_mut()
-        .map(ParamMut::R1)
-        .ok_or_else(|| FastError::Param(format!("{name}: the layer has no bias")))
-}
-
-fn vae_param<'a>(vae: &'a Vae, name: &str) -> Result<ParamRef<'a>, FastError> {
-    let missing = || FastError::Param(format!("{name}: not in the VAE"));
-    let parts: Vec<&str> = name.split('.').collect();
-    match parts.as_slice() {
-        [group @ ("encoder" | "decoder"), i, what] => {
-            let i: usize = i.parse().map_err(|_| missing())?;
-            let (w, b) = if *group == "encoder" {
-                let l = vae.encoder.get(i).ok_or_else(missing)?;
-                (&l.weight, &l.bias)
-            } else {
-                let l = vae.decoder.get(i).ok_or_else(missing)?;
-                (&l.weight, &l.bias)
-            };
-            match *what {
-                "weight" => Ok(ParamRef::R4(w)),
-                "bias" => bias_ref(b, name),
+/// The lookups by name, written once for shared and once for unique references: `$r` is
+/// `ParamRef` or `ParamMut`, `$get` / `$opt` the matching `get` / `get_mut` and
+/// `as_ref` / `as_mut`, `$($m)?` the optional `mut`.
+macro_rules! lookups {
+    ($vae_fn:ident, $mdn_fn:ident, $r:ident, $get:ident, $opt:ident $(, $m:tt)?) => {
+        fn $vae_fn<'a>(vae: &'a $($m)? Vae, name: &str) -> Result<$r<'a>, FastError> {
+            let missing = || FastError::Param(format!("{name}: not in the VAE"));
+            let no_bias = || FastError::Param(format!("{name}: the layer has no bias"));
+            let parts: Vec<&str> = name.split('.').collect();
+            match parts.as_slice() {
+                [group @ ("encoder" | "decoder"), i, what] => {
+                    let i: usize = i.parse().map_err(|_| missing())?;
+                    let (w, b) = if *group == "encoder" {
+                        let l = vae.encoder.$get(i).ok_or_else(missing)?;
+                        (& $($m)? l.weight, & $($m)? l.bias)
+                    } else {
+                        let l = vae.decoder.$get(i).ok_or_else(missing)?;
+                        (& $($m)? l.weight, & $($m)? l.bias)
+                    };
+                    match *what {
+                        "weight" => Ok($r::R4(w)),
+                        "bias" => b.$opt().map($r::R1).ok_or_else(no_bias),
+                        _ => Err(missing()),
+                    }
+                }
+                [lin @ ("fc_mu" | "fc_log_var" | "dec_fc"), what] => {
+                    let l = match *lin {
+                        "fc_mu" => & $($m)? vae.fc_mu,
+                        "fc_log_var" => & $($m)? vae.fc_log_var,
+                        _ => & $($m)? vae.dec_fc,
+                    };
+                    match *what {
+                        "weight" => Ok($r::R2(& $($m)? l.weight)),
+                        "bias" => l.bias.$opt().map($r::R1).ok_or_else(no_bias),
+                        _ => Err(missing()),
+                    }
+                }
                 _ => Err(missing()),
             }
         }
-        [lin @ ("fc_mu" | "fc_log_var" | "dec_fc"), what] => {
-            let l = match *lin {
-                "fc_mu" => &vae.fc_mu,
-                "fc_log_var" => &vae.fc_log_var,
-                _ => &vae.dec_fc,
-            };
-            match *what {
-                "weight" => Ok(ParamRef::R2(&l.weight)),
-                "bias" => bias_ref(&l.bias, name),
-                _ => Err(missing()),
-            }
-        }
-        _ => Err(missing()),
-    }
-}
 
-fn vae_param_mut<'a>(vae: &'a mut Vae, name: &str) -> Result<ParamMut<'a>, FastError> {
-    let missing = || FastError::Param(format!("{name}: not in the VAE"));
-    let parts: Vec<&str> = name.split('.').collect();
-    match parts.as_slice() {
-        [group @ ("encoder" | "decoder"), i, what] => {
-            let i: usize = i.parse().map_err(|_| missing())?;
-            let (w, b) = if *group == "encoder" {
-                let l = vae.encoder.get_mut(i).ok_or_else(missing)?;
-                (&mut l.weight, &mut l.bias)
-            } else {
-                let l = vae.decoder.get_mut(i).ok_or_else(missing)?;
-                (&mut l.weight, &mut l.bias)
+        fn $mdn_fn<'a>(mdn: &'a $($m)? MdnRnn, name: &str) -> Result<$r<'a>, FastError> {
+            let missing = || FastError::Param(format!("{name}: not in the MDN-RNN"));
+            let no_bias = || FastError::Param(format!("{name}: the layer has no bias"));
+            let (lin, what) = name.split_once('.').ok_or_else(missing)?;
+            let l = match lin {
+                "lstm_ih" => & $($m)? mdn.lstm_ih,
+                "lstm_hh" => & $($m)? mdn.lstm_hh,
+                "head" => & $($m)? mdn.head,
+                _ => return Err(missing()),
             };
-            match *what {
-                "weight" => Ok(ParamMut::R4(w)),
-                "bias" => bias_mut(b, name),
+            match what {
+                "weight" => Ok($r::R2(& $($m)? l.weight)),
+                "bias" => l.bias.$opt().map($r::R1).ok_or_else(no_bias),
                 _ => Err(missing()),
             }
         }
-        [lin @ ("fc_mu" | "fc_log_var" | "dec_fc"), what] => {
-            let l = match *lin {
-                "fc_mu" => &mut vae.fc_mu,
-                "fc_log_var" => &mut vae.fc_log_var,
-                _ => &mut vae.dec_fc,
-            };
-            match *what {
-                "weight" => Ok(ParamMut::R2(&mut l.weight)),
-                "bias" => bias_mut(&mut l.bias, name),
-                _ => Err(missing()),
-            }
-        }
-        _ => Err(missing()),
-    }
-}
-
-fn mdn_param<'a>(mdn: &'a MdnRnn, name: &str) -> Result<ParamRef<'a>, FastError> {
-    let missing = || FastError::Param(format!("{name}: not in the MDN-RNN"));
-    let (lin, what) = name.split_once('.').ok_or_else(missing)?;
-    let l = match lin {
-        "lstm_ih" => &mdn.lstm_ih,
-        "lstm_hh" => &mdn.lstm_hh,
-        "head" => &mdn.head,
-        _ => return Err(missing()),
     };
-    match what {
-        "weight" => Ok(ParamRef::R2(&l.weight)),
-        "bias" => bias_ref(&l.bias, name),
-        _ => Err(missing()),
-    }
 }
 
-fn mdn_param_mut<'a>(mdn: &'a mut MdnRnn, name: &str) -> Result<ParamMut<'a>, FastError> {
-    let missing = || FastError::Param(format!("{name}: not in the MDN-RNN"));
-    let (lin, what) = name.split_once('.').ok_or_else(missing)?;
-    let l = match lin {
-        "lstm_ih" => &mut mdn.lstm_ih,
-        "lstm_hh" => &mut mdn.lstm_hh,
-        "head" => &mut mdn.head,
-        _ => return Err(missing()),
-    };
-    match what {
-        "weight" => Ok(ParamMut::R2(&mut l.weight)),
-        "bias" => bias_mut(&mut l.bias, name),
-        _ => Err(missing()),
-    }
-}
+lookups!(vae_param, mdn_param, ParamRef, get, as_ref);
+lookups!(vae_param_mut, mdn_param_mut, ParamMut, get_mut, as_mut, mut);
 
 /// Copies one parameter to `out`, checking burn's shape against the kernels' slot.
 fn read_param(
@@ -351,6 +297,15 @@ fn save_adam(adam: &Adam, path: &Path) -> Result<(), FastError> {
     std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
 }
 
+/// [`load_adam`] when `path` exists; a missing file leaves fresh state (a first run, or a
+/// checkpoint trained with the burn engine).
+fn load_adam_if_present(adam: &mut Adam, path: &Path) -> Result<(), FastError> {
+    if path.exists() {
+        load_adam(adam, path)?;
+    }
+    Ok(())
+}
+
 fn load_adam(adam: &mut Adam, path: &Path) -> Result<(), FastError> {
     let err = |why: String| FastError::State {
         path: path.display().to_string(),
@@ -451,10 +406,7 @@ impl VaeEngine {
 
     /// Loads the Adam state written by [`VaeEngine::save_state`], if the file exists.
     pub fn load_state(&mut self, path: &Path) -> Result<(), FastError> {
-        if path.exists() {
-            load_adam(&mut self.adam, path)?;
-        }
-        Ok(())
+        load_adam_if_present(&mut self.adam, path)
     }
 }
 
@@ -503,10 +455,7 @@ impl MdnEngine {
 
     /// Loads the Adam state written by [`MdnEngine::save_state`], if the file exists.
     pub fn load_state(&mut self, path: &Path) -> Result<(), FastError> {
-        if path.exists() {
-            load_adam(&mut self.adam, path)?;
-        }
-        Ok(())
+        load_adam_if_present(&mut self.adam, path)
     }
 }
 
