@@ -167,13 +167,46 @@ fn hex(b: &[u8]) -> String {
 
 /// Writes weights and manifest into `dir` (created if needed); returns the content hash.
 /// The manifest's `content_hash` is overwritten with the hash of the written weights.
+///
+/// Crash-safe: both files are written in full under `.tmp` names, then the weights and then
+/// the manifest are renamed into place. A process killed between the two renames leaves new
+/// weights next to the old manifest and the new one still in `world-model.json.tmp`; the next
+/// [`read_manifest`] or [`load`] finishes that rename when the pending manifest's hash matches
+/// the weights, so a training run killed at any moment resumes from its last checkpoint.
 pub fn save(
     dir: &Path,
     model: &WorldModel,
     manifest: &Manifest,
 ) -> Result<String, CheckpointError> {
-    fs::create_dir_all(dir).map_err(io(dir))?;
+    let staged = stage(dir, model, manifest)?;
     let weights = dir.join(WEIGHTS_FILE);
+    fs::rename(&staged.weights_tmp, &weights).map_err(io(&weights))?;
+    let mpath = dir.join(MANIFEST_FILE);
+    if let Err(e) = fs::rename(&staged.manifest_tmp, &mpath) {
+        // A reader of this directory (`info`, a loading service) may have finished the rename
+        // for us between our two renames; that is success, anything else is not.
+        let done = e.kind() == std::io::ErrorKind::NotFound
+            && read_manifest(dir).is_ok_and(|m| m.content_hash == staged.hash);
+        if !done {
+            return Err(io(&mpath)(e));
+        }
+    }
+    Ok(staged.hash)
+}
+
+/// A checkpoint written under temporary names, not yet renamed into place.
+struct Staged {
+    weights_tmp: PathBuf,
+    manifest_tmp: PathBuf,
+    hash: String,
+}
+
+fn manifest_tmp(dir: &Path) -> PathBuf {
+    dir.join(format!("{MANIFEST_FILE}.tmp"))
+}
+
+fn stage(dir: &Path, model: &WorldModel, manifest: &Manifest) -> Result<Staged, CheckpointError> {
+    fs::create_dir_all(dir).map_err(io(dir))?;
     let tmp = dir.join(format!("{WEIGHTS_FILE}.tmp"));
     let mut store = SafetensorsStore::from_file(&tmp)
         .metadata("format", FORMAT)
@@ -185,8 +218,7 @@ pub fn save(
             path: tmp.clone(),
             why: e.to_string(),
         })?;
-    fs::rename(&tmp, &weights).map_err(io(&weights))?;
-    let hash = file_hash(&weights)?;
+    let hash = file_hash(&tmp)?;
     let mut m = manifest.clone();
     m.content_hash = hash.clone();
     m.format = FORMAT.into();
@@ -195,13 +227,43 @@ pub fn save(
         path: dir.join(MANIFEST_FILE),
         why: e.to_string(),
     })?;
-    let mpath = dir.join(MANIFEST_FILE);
-    fs::write(&mpath, text).map_err(io(&mpath))?;
-    Ok(hash)
+    let mtmp = manifest_tmp(dir);
+    fs::write(&mtmp, text).map_err(io(&mtmp))?;
+    Ok(Staged {
+        weights_tmp: tmp,
+        manifest_tmp: mtmp,
+        hash,
+    })
+}
+
+/// Finishes a [`save`] that was killed between its two renames (see there); otherwise does
+/// nothing. A pending manifest that does not describe the weights in place is left alone.
+fn finish_interrupted_save(dir: &Path) -> Result<(), CheckpointError> {
+    let mtmp = manifest_tmp(dir);
+    let weights = dir.join(WEIGHTS_FILE);
+    if !mtmp.exists() || !weights.exists() {
+        return Ok(());
+    }
+    let Ok(text) = fs::read_to_string(&mtmp) else {
+        return Ok(());
+    };
+    let pending = serde_json::from_str::<serde_json::Value>(&text)
+        .ok()
+        .and_then(|v| v.get("content_hash")?.as_str().map(str::to_string));
+    if pending.is_some_and(|h| h == file_hash(&weights).unwrap_or_default()) {
+        let mpath = dir.join(MANIFEST_FILE);
+        fs::rename(&mtmp, &mpath).map_err(io(&mpath))?;
+        tracing::warn!(
+            "{}: finished a checkpoint save that was interrupted",
+            dir.display()
+        );
+    }
+    Ok(())
 }
 
 /// Reads and checks the manifest of the checkpoint in `dir`.
 pub fn read_manifest(dir: &Path) -> Result<Manifest, CheckpointError> {
+    finish_interrupted_save(dir)?;
     let mpath = dir.join(MANIFEST_FILE);
     let text = fs::read_to_string(&mpath).map_err(io(&mpath))?;
     let value: serde_json::Value =
@@ -326,6 +388,34 @@ mod tests {
             load(&dir, None, &device),
             Err(CheckpointError::Hash { .. })
         ));
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_save_killed_between_its_renames_is_finished_by_the_next_load() {
+        let device = Device::flex();
+        let dir = std::env::temp_dir().join(format!("wm-ckpt-crash-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        let arch = tiny();
+        let first = WorldModel::new(&arch, &device).expect("model");
+        let h1 = save(&dir, &first, &manifest(&arch)).expect("save");
+        // the next save gets as far as renaming its weights, then the process dies
+        let second = WorldModel::new(&arch, &device).expect("model");
+        let staged = stage(&dir, &second, &manifest(&arch)).expect("stage");
+        fs::rename(&staged.weights_tmp, dir.join(WEIGHTS_FILE)).expect("rename");
+        assert_ne!(staged.hash, h1);
+        let (loaded, m) = load(&dir, Some(&arch), &device).expect("recovered");
+        assert_eq!(m.content_hash, staged.hash);
+        assert!(!manifest_tmp(&dir).exists());
+        assert_eq!(
+            loaded.mdn.head.weight.val().into_data(),
+            second.mdn.head.weight.val().into_data()
+        );
+        // killed before any rename: the old checkpoint stays as it was
+        let third = WorldModel::new(&arch, &device).expect("model");
+        let _ = stage(&dir, &third, &manifest(&arch)).expect("stage");
+        let (_, m) = load(&dir, Some(&arch), &device).expect("old one intact");
+        assert_eq!(m.content_hash, staged.hash);
         let _ = fs::remove_dir_all(&dir);
     }
 }

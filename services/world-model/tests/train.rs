@@ -81,3 +81,97 @@ fn burn_engine_still_trains() {
     assert!(dir.join(checkpoint::VAE_OPTIM_FILE).exists());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The Adam step count recorded in a kernels Adam state file.
+fn adam_steps(path: &std::path::Path) -> u64 {
+    let bytes = std::fs::read(path).expect("adam state");
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).expect("safetensors");
+    meta.metadata()
+        .as_ref()
+        .and_then(|m| m.get("t"))
+        .and_then(|t| t.parse().ok())
+        .expect("t")
+}
+
+#[test]
+fn a_training_process_killed_mid_run_resumes_from_its_last_checkpoint() {
+    let dir = tmp("killed");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let exe = env!("CARGO_BIN_EXE_dropj-world-model");
+    let schedule = |vae_max_steps: usize| {
+        format!(
+            "vae_batch = 8\nvae_eval_every = 5\nvae_max_steps = {vae_max_steps}\nvae_max_secs = 600.0\n\
+             vae_val_frames = 16\nmdn_batch = 4\nmdn_seq_len = 8\nmdn_eval_every = 10\n\
+             mdn_max_steps = 20\nval_fraction = 0.25\n"
+        )
+    };
+    let long = dir.join("long.toml");
+    std::fs::write(&long, schedule(1_000_000)).expect("toml");
+    let args = |cfg: &std::path::Path| {
+        let mut c = std::process::Command::new(exe);
+        c.args([
+            "train",
+            "--synthetic",
+            "4",
+            "--synthetic-steps",
+            "60",
+            "--quiet",
+        ])
+        .arg("--out")
+        .arg(dir.join("run"))
+        .arg("--train-config")
+        .arg(cfg);
+        c
+    };
+    let mut child = dropj_tests::Kill(args(&long).spawn().expect("spawn train"));
+    let manifest = dir.join("run").join(checkpoint::MANIFEST_FILE);
+    let t0 = std::time::Instant::now();
+    let steps_at_kill = loop {
+        if let Ok(m) = checkpoint::read_manifest(&dir.join("run"))
+            && m.progress.vae_steps >= 15
+        {
+            break m.progress.vae_steps;
+        }
+        assert!(
+            t0.elapsed().as_secs() < 120,
+            "no checkpoint with 15 VAE steps after 120 s ({})",
+            manifest.display()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    child.0.kill().expect("SIGKILL");
+    let _ = child.0.wait();
+    // whatever the kill interrupted, the checkpoint on disk loads and knows its steps
+    let m = checkpoint::read_manifest(&dir.join("run")).expect("manifest after kill");
+    assert!(m.progress.vae_steps >= steps_at_kill && !m.progress.vae_done);
+    let before = m.progress.vae_steps;
+    let adam_before = adam_steps(&dir.join("run").join(checkpoint::VAE_ADAM_FILE));
+    assert!(adam_before >= 5, "Adam state saved with the checkpoints");
+
+    let short = dir.join("short.toml");
+    std::fs::write(&short, schedule(before + 10)).expect("toml");
+    let out = args(&short).arg("--resume").output().expect("resume");
+    assert!(
+        out.status.success(),
+        "resume failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let m = checkpoint::read_manifest(&dir.join("run")).expect("manifest");
+    assert_eq!(
+        m.progress.vae_steps,
+        before + 10,
+        "continued, not restarted"
+    );
+    assert!(m.progress.vae_done && m.progress.mdn_done);
+    assert_eq!(m.progress.mdn_steps, 20);
+    assert!(
+        m.progress.vae_val_curve.iter().any(|p| p.0 <= before),
+        "the killed run's validations are kept"
+    );
+    assert_eq!(
+        adam_steps(&dir.join("run").join(checkpoint::VAE_ADAM_FILE)),
+        adam_before + 10,
+        "Adam moments continued from the saved state"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
