@@ -110,6 +110,7 @@ impl Geom {
         } else {
             0
         };
+        let lo = lo.min(self.wo);
         let hi = hi.max(lo);
         let ix0 = (lo * self.s + kj).saturating_sub(self.p);
         (lo, hi, ix0)
@@ -246,6 +247,9 @@ mod tests {
             (6, 6, 5, 1, 2),
             (11, 11, 5, 2, 0),
             (5, 5, 4, 3, 2),
+            (1, 1, 5, 1, 2),
+            (2, 2, 7, 1, 3),
+            (3, 1, 3, 2, 1),
         ] {
             let g = Geom::new(2, h, w, k, s, p).expect("geometry");
             let n = 3;

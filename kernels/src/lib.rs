@@ -53,49 +53,23 @@ impl Slot {
     }
 }
 
-/// Runs `f` with subnormal floats flushed to zero on this thread (x86-64 MXCSR FTZ and DAZ),
-/// restoring the previous mode afterwards.
+/// Below this, a gradient element is set to zero by [`flush_tiny`].
+pub const TINY: f32 = 1e-30;
+
+/// Zeroes every element with |v| < [`TINY`] (1e-30), in place.
 ///
-/// Why: a trained MDN-RNN's mixture responsibilities and saturated gates underflow into
-/// subnormals, and every FMA that touches one takes a microcode assist: measured here, a quick
+/// Why: a trained MDN-RNN's mixture responsibilities underflow towards subnormal floats, and
+/// every FMA that reads or writes a subnormal takes a microcode assist: measured here, a quick
 /// MDN-RNN step went from 10 ms on fresh weights to 100 ms a few hundred steps into training.
-/// Values below 1.2e-38 do not change any loss or update that f32 can represent otherwise.
-pub fn with_flush_to_zero<R>(f: impl FnOnce() -> R) -> R {
-    let saved = ftz::enable();
-    let r = f();
-    ftz::restore(saved);
-    r
-}
-
-#[cfg(target_arch = "x86_64")]
-#[allow(unsafe_code, deprecated)]
-mod ftz {
-    use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
-    /// FTZ (bit 15) | DAZ (bit 6).
-    const FLUSH: u32 = 0x8040;
-
-    pub fn enable() -> u32 {
-        // SAFETY: reading and writing MXCSR only changes how this thread rounds subnormal
-        // results and operands; no memory is touched. The caller restores the saved value.
-        unsafe {
-            let saved = _mm_getcsr();
-            _mm_setcsr(saved | FLUSH);
-            saved
+/// Flushing the gradients that feed the matrix products keeps their operands normal; a gradient
+/// of 1e-30 moves no Adam update (ε = 1e-5 dwarfs it). Done in plain code, not through the
+/// MXCSR flush-to-zero mode, whose use Rust's documentation calls undefined behaviour.
+pub fn flush_tiny(v: &mut [f32]) {
+    for x in v {
+        if x.abs() < TINY {
+            *x = 0.0;
         }
     }
-
-    pub fn restore(saved: u32) {
-        // SAFETY: as above; `saved` came from `_mm_getcsr` on this thread.
-        unsafe { _mm_setcsr(saved) }
-    }
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-mod ftz {
-    pub fn enable() -> u32 {
-        0
-    }
-    pub fn restore(_: u32) {}
 }
 
 /// Splits `n` items into at most `parts` contiguous ranges of near-equal length (none empty).
@@ -145,16 +119,18 @@ mod tests {
     use super::*;
 
     #[test]
-    fn flush_to_zero_applies_inside_and_is_restored_after() {
-        let tiny = std::hint::black_box(f32::MIN_POSITIVE);
-        let half = std::hint::black_box(0.5f32);
-        let outside = tiny * half;
-        assert!(outside > 0.0, "subnormal results exist by default");
-        let inside = with_flush_to_zero(|| std::hint::black_box(tiny) * std::hint::black_box(half));
-        if cfg!(target_arch = "x86_64") {
-            assert_eq!(inside, 0.0);
-        }
-        assert_eq!(tiny * half, outside, "mode restored");
+    fn flush_tiny_zeroes_only_what_is_below_the_threshold() {
+        let mut v = vec![
+            1e-31,
+            -1e-31,
+            1e-29,
+            -2.0,
+            0.0,
+            f32::MIN_POSITIVE / 4.0,
+            3e-30,
+        ];
+        flush_tiny(&mut v);
+        assert_eq!(v, vec![0.0, 0.0, 1e-29, -2.0, 0.0, 0.0, 3e-30]);
     }
 
     #[test]

@@ -26,9 +26,10 @@ pub fn matmul(
     c: &mut [f32],
     accumulate: bool,
 ) {
-    assert!(a.len() >= m * k, "matmul: A has {} < {m}×{k}", a.len());
-    assert!(b.len() >= k * n, "matmul: B has {} < {k}×{n}", b.len());
-    assert!(c.len() >= m * n, "matmul: C has {} < {m}×{n}", c.len());
+    let fits = |len: usize, r: usize, c: usize| r.checked_mul(c).is_some_and(|need| len >= need);
+    assert!(fits(a.len(), m, k), "matmul: A has {} < {m}×{k}", a.len());
+    assert!(fits(b.len(), k, n), "matmul: B has {} < {k}×{n}", b.len());
+    assert!(fits(c.len(), m, n), "matmul: C has {} < {m}×{n}", c.len());
     if m == 0 || n == 0 {
         return;
     }

@@ -294,9 +294,7 @@ impl MdnNet {
             .into_par_iter()
             .map(|rows| {
                 let mut g = self.take_grad(self.count);
-                let l = crate::with_flush_to_zero(|| {
-                    self.slice_pass(&p, batch, rows, inv_count, Some((&mut g, &w_hh_t)))
-                });
+                let l = self.slice_pass(&p, batch, rows, inv_count, Some((&mut g, &w_hh_t)));
                 (l, g)
             })
             .collect();
@@ -333,9 +331,7 @@ impl MdnNet {
         let ranges = split_ranges(batch.b, rayon::current_num_threads());
         let parts: Vec<f64> = ranges
             .into_par_iter()
-            .map(|rows| {
-                crate::with_flush_to_zero(|| self.slice_pass(&p, batch, rows, inv_count, None))
-            })
+            .map(|rows| self.slice_pass(&p, batch, rows, inv_count, None))
             .collect();
         Ok(parts.iter().sum::<f64>() as f32)
     }
@@ -539,6 +535,9 @@ impl MdnNet {
         let (gb_hh, rest) = rest.split_at_mut(g4);
         let (gw_head, gb_head) = rest.split_at_mut(m * hw);
 
+        // Responsibilities of far-off components underflow towards subnormals, and every
+        // product that touches one is slow; gradients this small move no Adam update.
+        crate::flush_tiny(raw);
         // Head: dW_head = Hᵀ·dRaw, db_head = Σ rows, dH = dRaw·W_headᵀ.
         matmul(m, hw, n, h_out, Op::T, raw, Op::N, gw_head, false);
         col_sums(raw, hw, gb_head);
@@ -565,6 +564,8 @@ impl MdnNet {
                     );
                 }
             }
+            crate::flush_tiny(gt);
+            crate::flush_tiny(&mut dc[..]);
             if t > 0 {
                 let dh_prev = &mut dh[(t - 1) * blk..t * blk];
                 matmul(bs, m, g4, gt, Op::N, w_hh_t, Op::N, dh_prev, true);
@@ -888,7 +889,13 @@ fn col_sums(a: &[f32], cols: usize, out: &mut [f32]) {
     }
 }
 
-/// eˣ to about 2 ulp for x in [−87, 88] (clamped outside), branch-free so loops over it
+/// Lower clamp of [`exp_fast`]'s argument: e⁻⁶⁰ ≈ 8.8e-27. Mixture weights, responsibilities
+/// and their products with the loss factors then stay normal floats (near e⁻⁸⁷ they reached
+/// subnormals, and every FMA on a subnormal takes a microcode assist: a trained model's steps
+/// were 10× slower); a term of e⁻⁶⁰ next to the leading term 1 changes no f32 sum.
+const EXP_FLOOR: f32 = -60.0;
+
+/// eˣ to about 2 ulp for x in [−60, 88] (clamped outside), branch-free so loops over it
 /// vectorise (Cephes' expf: 2ⁿ · e^r with |r| ≤ ½ ln 2 and a degree-7 polynomial).
 #[inline(always)]
 fn exp_fast(x: f32) -> f32 {
@@ -896,7 +903,7 @@ fn exp_fast(x: f32) -> f32 {
     const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³: adding it rounds to an integer
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
-    let x = x.clamp(-87.0, 88.0);
+    let x = x.clamp(EXP_FLOOR, 88.0);
     let t = x * LOG2E + MAGIC;
     let nf = t - MAGIC;
     let ni = (t.to_bits() as i32).wrapping_sub(0x4B40_0000);
@@ -1376,7 +1383,7 @@ mod tests {
             let x = -100.0 + i as f32 * 1e-3;
             let x64 = f64::from(x);
             let e = x64.exp();
-            if (-87.0..=88.0).contains(&x) {
+            if (EXP_FLOOR..=88.0).contains(&x) {
                 let rel = (f64::from(exp_fast(x)) - e).abs() / e;
                 worst[0] = worst[0].max(rel);
             }
@@ -1388,7 +1395,11 @@ mod tests {
         assert!(worst[1] < 2e-7, "sigmoid abs {}", worst[1]);
         assert!(worst[2] < 3e-7, "tanh abs {}", worst[2]);
         // Outside the range the argument is clamped: finite, no NaN, saturating ends.
-        assert_eq!(exp_fast(-1000.0), exp_fast(-87.0));
+        assert_eq!(exp_fast(-1000.0), exp_fast(EXP_FLOOR));
+        assert!(
+            exp_fast(-1000.0) > 1e-27,
+            "the floor keeps products far from subnormal"
+        );
         assert!(exp_fast(1000.0).is_finite());
         assert_eq!(tanh_fast(-50.0), -1.0);
         assert_eq!(tanh_fast(50.0), 1.0);

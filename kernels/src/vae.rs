@@ -145,6 +145,22 @@ impl VaeNet {
     /// Lays out the parameters of `spec`, or names the layer that does not fit.
     pub fn new(spec: VaeSpec) -> Result<VaeNet, KernelError> {
         let shape = |m: String| KernelError::Shape(m);
+        if spec.encoder.is_empty() || spec.decoder.is_empty() || spec.z_dim == 0 {
+            return Err(shape(format!(
+                "the kernels need at least one encoder and one decoder layer and d ≥ 1 \
+                 (got {} encoder, {} decoder layers, d = {}); train this architecture with \
+                 --engine burn",
+                spec.encoder.len(),
+                spec.decoder.len(),
+                spec.z_dim
+            )));
+        }
+        if spec.input_size_px == 0 || spec.input_size_px > 4096 {
+            return Err(shape(format!(
+                "input size {} px is outside 1..=4096",
+                spec.input_size_px
+            )));
+        }
         let mut slots = Vec::new();
         let mut off = 0;
         let mut push = |name: String, shape: Vec<usize>| {
@@ -340,16 +356,14 @@ impl VaeNet {
             .par_iter()
             .zip(scratch.threads.par_iter_mut())
             .map(|(r, bufs)| {
-                crate::with_flush_to_zero(|| {
-                    self.slice(
-                        params,
-                        &x[r.start * img..r.end * img],
-                        &eps[r.start * d..r.end * d],
-                        inv_n,
-                        want_grad,
-                        bufs,
-                    )
-                })
+                self.slice(
+                    params,
+                    &x[r.start * img..r.end * img],
+                    &eps[r.start * d..r.end * d],
+                    inv_n,
+                    want_grad,
+                    bufs,
+                )
             })
             .collect();
         if let Some(g) = grad {

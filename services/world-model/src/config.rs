@@ -80,6 +80,9 @@ pub struct ArchConfig {
 
 /// Output spatial size of a convolution.
 pub fn conv_out(size: usize, c: &ConvSpec) -> Option<usize> {
+    if c.stride == 0 || c.kernel == 0 {
+        return None;
+    }
     (size + 2 * c.padding)
         .checked_sub(c.kernel)
         .map(|v| v / c.stride + 1)
@@ -87,6 +90,9 @@ pub fn conv_out(size: usize, c: &ConvSpec) -> Option<usize> {
 
 /// Output spatial size of a transposed convolution.
 pub fn deconv_out(size: usize, c: &ConvSpec) -> Option<usize> {
+    if size == 0 || c.stride == 0 || c.kernel == 0 {
+        return None;
+    }
     ((size - 1) * c.stride + c.kernel).checked_sub(2 * c.padding)
 }
 
@@ -263,6 +269,30 @@ impl ArchConfig {
 
     /// Checks internal consistency (VAE shapes, matching latent sizes).
     pub fn validate(&self) -> Result<(), String> {
+        let v = &self.vae;
+        if v.encoder.is_empty() || v.decoder.is_empty() {
+            return Err("the VAE needs at least one encoder and one decoder layer".into());
+        }
+        if v.z_dim == 0 || v.input_size_px == 0 {
+            return Err("z_dim and input_size_px must be at least 1".into());
+        }
+        if let Some((i, _)) = v
+            .encoder
+            .iter()
+            .chain(&v.decoder)
+            .enumerate()
+            .find(|(_, c)| c.stride == 0 || c.kernel == 0 || c.out_channels == 0)
+        {
+            return Err(format!(
+                "layer {i} (encoder layers first, then decoder): stride, kernel and channels must be at least 1"
+            ));
+        }
+        if self.mdn.action_dim != 3 {
+            return Err(format!(
+                "mdn.action_dim is {}, but the car's actions are (steer, gas, brake): 3",
+                self.mdn.action_dim
+            ));
+        }
         self.vae.validate()?;
         if self.vae.z_dim != self.mdn.z_dim {
             return Err(format!(

@@ -30,7 +30,7 @@ pub enum Engine {
     /// `dropj-kernels` on the CPU unless a GPU was asked for, burn's autodiff otherwise.
     #[default]
     Auto,
-    /// `dropj-kernels` (CPU, hand-derived gradients; 3–11× faster than burn's CPU backend).
+    /// `dropj-kernels` (CPU, hand-derived gradients; 2.9–11× faster than burn's CPU backend).
     Kernels,
     /// burn's autodiff on the model's device (the GPU path).
     Burn,
@@ -297,11 +297,26 @@ fn save_adam(adam: &Adam, path: &Path) -> Result<(), FastError> {
     std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
 }
 
-/// [`load_adam`] when `path` exists; a missing file leaves fresh state (a first run, or a
-/// checkpoint trained with the burn engine).
-fn load_adam_if_present(adam: &mut Adam, path: &Path) -> Result<(), FastError> {
-    if path.exists() {
-        load_adam(adam, path)?;
+/// [`load_adam`] when `path` exists and its step count is the checkpoint's `steps`; otherwise
+/// the state stays fresh, with a warning saying why (the stage was trained with the burn
+/// engine, or the process was killed between saving the weights and the moments).
+fn load_adam_if_present(adam: &mut Adam, path: &Path, steps: usize) -> Result<(), FastError> {
+    if !path.exists() {
+        tracing::warn!(
+            "{}: no kernels Adam state (trained with --engine burn?); fresh moments",
+            path.display()
+        );
+        return Ok(());
+    }
+    let fresh = adam.clone();
+    load_adam(adam, path)?;
+    if adam.t != steps as u64 {
+        tracing::warn!(
+            "{}: Adam state is from step {}, the checkpoint from step {steps}; fresh moments",
+            path.display(),
+            adam.t
+        );
+        *adam = fresh;
     }
     Ok(())
 }
@@ -404,9 +419,10 @@ impl VaeEngine {
         save_adam(&self.adam, path)
     }
 
-    /// Loads the Adam state written by [`VaeEngine::save_state`], if the file exists.
-    pub fn load_state(&mut self, path: &Path) -> Result<(), FastError> {
-        load_adam_if_present(&mut self.adam, path)
+    /// Loads the Adam state written by [`VaeEngine::save_state`] if it belongs to a checkpoint at
+    /// `steps` optimiser steps (otherwise keeps fresh state and warns).
+    pub fn load_state(&mut self, path: &Path, steps: usize) -> Result<(), FastError> {
+        load_adam_if_present(&mut self.adam, path, steps)
     }
 }
 
@@ -453,9 +469,10 @@ impl MdnEngine {
         save_adam(&self.adam, path)
     }
 
-    /// Loads the Adam state written by [`MdnEngine::save_state`], if the file exists.
-    pub fn load_state(&mut self, path: &Path) -> Result<(), FastError> {
-        load_adam_if_present(&mut self.adam, path)
+    /// Loads the Adam state written by [`MdnEngine::save_state`] if it belongs to a checkpoint at
+    /// `steps` optimiser steps (otherwise keeps fresh state and warns).
+    pub fn load_state(&mut self, path: &Path, steps: usize) -> Result<(), FastError> {
+        load_adam_if_present(&mut self.adam, path, steps)
     }
 }
 

@@ -65,7 +65,8 @@ struct TrainArgs {
     #[command(flatten)]
     data: DataArgs,
     /// Architecture: a preset (quick = CPU default, cr = paper CR, ocr = paper OCR, vae64), or
-    /// a TOML / JSON file with the fields of a manifest's `arch`.
+    /// a file: TOML or JSON with the fields of a manifest's `arch`, or a checkpoint's
+    /// world-model.json itself (its architecture is taken).
     #[arg(long, default_value = "quick")]
     config: String,
     /// TOML file overriding training hyper-parameters (keys of TrainConfig).
@@ -87,7 +88,7 @@ struct TrainArgs {
     #[arg(long)]
     gpu: bool,
     /// Who computes the training gradients: kernels = dropj-kernels' hand-derived CPU passes
-    /// (the same loss and gradients, 3-11x faster than burn on the CPU); burn = burn's autodiff
+    /// (the same loss and gradients, 2.9-11x faster than burn on the CPU); burn = burn's autodiff
     /// on the chosen device; auto = burn with --gpu, kernels otherwise.
     #[arg(long, value_enum, default_value_t = Engine::Auto)]
     engine: Engine,
@@ -177,7 +178,14 @@ fn load_arch(config: &str) -> anyhow::Result<ArchConfig> {
     }
     let text = std::fs::read_to_string(path).with_context(|| config.to_string())?;
     let arch: ArchConfig = if config.ends_with(".json") {
-        serde_json::from_str(&text).with_context(|| config.to_string())?
+        let v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| config.to_string())?;
+        // a checkpoint manifest (`world-model.json`): take its architecture
+        let v = match v.get("format").and_then(|f| f.as_str()) {
+            Some(checkpoint::FORMAT) => v.get("arch").cloned().unwrap_or(serde_json::Value::Null),
+            _ => v,
+        };
+        serde_json::from_value(v).with_context(|| config.to_string())?
     } else {
         toml::from_str(&text).with_context(|| config.to_string())?
     };
@@ -216,6 +224,12 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         progress: !a.quiet,
         engine: a.engine.resolve(a.gpu),
     };
+    if a.gpu && opts.engine == Engine::Kernels {
+        tracing::warn!(
+            "--engine kernels computes the gradients on the CPU; --gpu only runs validation and \
+             sheets on the GPU (use --engine burn or auto to train there)"
+        );
+    }
     let out = train(&episodes, &opts, &device)?;
     let m = &out.manifest;
     println!(
@@ -317,6 +331,13 @@ mod tests {
         std::fs::write(&toml_path, toml::to_string(&a).expect("toml")).expect("write");
         assert_eq!(
             load_arch(toml_path.to_str().expect("utf-8")).expect("toml file"),
+            a
+        );
+        let manifest = dir.join("world-model.json");
+        let m = checkpoint::Manifest::new(a.clone(), TrainConfig::default());
+        std::fs::write(&manifest, serde_json::to_string(&m).expect("json")).expect("write");
+        assert_eq!(
+            load_arch(manifest.to_str().expect("utf-8")).expect("manifest"),
             a
         );
         a.vae.decoder.pop();

@@ -229,24 +229,26 @@ pub fn train(
     device.seed(cfg.seed);
     ad.seed(cfg.seed);
 
-    let (mut model, mut progress, mut metrics) =
-        if opts.resume && opts.out_dir.join(checkpoint::MANIFEST_FILE).exists() {
-            let (m, man) = checkpoint::load(&opts.out_dir, Some(arch), &ad)?;
-            tracing::info!(
-                vae_steps = man.progress.vae_steps,
-                mdn_steps = man.progress.mdn_steps,
-                "resuming from {}",
-                opts.out_dir.display()
-            );
-            (m, man.progress, man.metrics)
-        } else {
-            let p = TrainProgress {
-                vae_lr: cfg.vae_lr,
-                mdn_lr: cfg.mdn_lr,
-                ..TrainProgress::default()
-            };
-            (WorldModel::new(arch, &ad)?, p, Default::default())
+    // Optimiser state is only taken from a checkpoint this run resumes (never from stray files
+    // of an earlier run in the same directory).
+    let resumed = opts.resume && opts.out_dir.join(checkpoint::MANIFEST_FILE).exists();
+    let (mut model, mut progress, mut metrics) = if resumed {
+        let (m, man) = checkpoint::load(&opts.out_dir, Some(arch), &ad)?;
+        tracing::info!(
+            vae_steps = man.progress.vae_steps,
+            mdn_steps = man.progress.mdn_steps,
+            "resuming from {}",
+            opts.out_dir.display()
+        );
+        (m, man.progress, man.metrics)
+    } else {
+        let p = TrainProgress {
+            vae_lr: cfg.vae_lr,
+            mdn_lr: cfg.mdn_lr,
+            ..TrainProgress::default()
         };
+        (WorldModel::new(arch, &ad)?, p, Default::default())
+    };
     let vae_optim_path = opts.out_dir.join(checkpoint::VAE_OPTIM_FILE);
     let mdn_optim_path = opts.out_dir.join(checkpoint::MDN_OPTIM_FILE);
     let mut vae_optim = AdamConfig::new().init();
@@ -254,7 +256,7 @@ pub fn train(
         .with_grad_clipping(Some(GradientClippingConfig::Value(cfg.mdn_clip_value)))
         .init();
     let kernels = opts.engine != Engine::Burn;
-    if opts.resume && !kernels {
+    if resumed && !kernels {
         vae_optim = load_optim(vae_optim, &vae_optim_path)?;
         mdn_optim = load_optim(mdn_optim, &mdn_optim_path)?;
     }
@@ -309,8 +311,8 @@ pub fn train(
         let mut best = model.vae.clone();
         let mut fast = if kernels {
             let mut e = VaeEngine::new(&arch.vae, &model.vae, cfg.seed)?;
-            if opts.resume {
-                e.load_state(&vae_adam_path)?;
+            if resumed && progress.vae_steps > 0 {
+                e.load_state(&vae_adam_path, progress.vae_steps)?;
             }
             Some(e)
         } else {
@@ -436,8 +438,8 @@ pub fn train(
         let mut best = model.mdn.clone();
         let mut fast = if kernels {
             let mut e = MdnEngine::new(&arch.mdn, &model.mdn, cfg.mdn_clip_value)?;
-            if opts.resume {
-                e.load_state(&mdn_adam_path)?;
+            if resumed && progress.mdn_steps > 0 {
+                e.load_state(&mdn_adam_path, progress.mdn_steps)?;
             }
             Some(e)
         } else {

@@ -168,10 +168,13 @@ fn a_training_process_killed_mid_run_resumes_from_its_last_checkpoint() {
         m.progress.vae_val_curve.iter().any(|p| p.0 <= before),
         "the killed run's validations are kept"
     );
-    assert_eq!(
-        adam_steps(&dir.join("run").join(checkpoint::VAE_ADAM_FILE)),
-        adam_before + 10,
-        "Adam moments continued from the saved state"
-    );
+    // The moments continue when they were saved with the checkpoint the run resumed (the
+    // usual case); a kill between the two files leaves older moments, which are not used.
+    let adam_after = adam_steps(&dir.join("run").join(checkpoint::VAE_ADAM_FILE));
+    if adam_before == before as u64 {
+        assert_eq!(adam_after, adam_before + 10, "Adam moments continued");
+    } else {
+        assert_eq!(adam_after, 10, "stale moments replaced by fresh ones");
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
