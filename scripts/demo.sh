@@ -21,7 +21,7 @@ echo "== 2. collect a small Car Racing dataset with the scripted driver (MCAP, R
 "$BIN/dropj" collect --env cr --episodes "${DEMO_EPISODES:-30}" --out "$OUT/data/cr"
 "$BIN/dropj" bag info "$OUT"/data/cr/*.mcap
 
-# The quick config's own budgets train a usable model in about 7 minutes on 2 cores
+# The quick config's own budgets train a usable model in 7-8 minutes on 2 cores
 # (services/world-model/README.md); DEMO_MINUTES=M caps the whole training at M minutes.
 BUDGET=${DEMO_MINUTES:+$DEMO_MINUTES minutes}
 echo "== 3. train the quick world model on it (CPU; budget: ${BUDGET:-the quick config budgets})"

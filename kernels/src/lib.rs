@@ -58,9 +58,11 @@ pub const TINY: f32 = 1e-30;
 
 /// Zeroes every element with |v| < [`TINY`] (1e-30), in place.
 ///
-/// Why: a trained MDN-RNN's mixture responsibilities underflow towards subnormal floats, and
-/// every FMA that reads or writes a subnormal takes a microcode assist: measured here, a quick
-/// MDN-RNN step went from 10 ms on fresh weights to 100 ms a few hundred steps into training.
+/// Why: a trained MDN-RNN's mixture responsibilities, and a trained VAE's output gradient on
+/// confidently black pixels (∝ y² for y → 0), underflow towards subnormal floats, and every FMA
+/// that reads or writes a subnormal takes a microcode assist: measured here, a quick MDN-RNN
+/// step went from 10 ms on fresh weights to 100 ms a few hundred steps into training, and late
+/// VAE steps were ≈ 30 % slower.
 /// Flushing the gradients that feed the matrix products keeps their operands normal; a gradient
 /// of 1e-30 moves no Adam update (ε = 1e-5 dwarfs it). Done in plain code, not through the
 /// MXCSR flush-to-zero mode, whose use Rust's documentation calls undefined behaviour.

@@ -540,6 +540,9 @@ impl VaeNet {
 
         // ---- backward. Every buffer has one size for the life of the scratch (one per layer),
         // so after the first step nothing is allocated or zero-filled needlessly.
+        // A confident black pixel has d(loss)/d(pre-sigmoid) ∝ y² ≈ 0: flush what would be
+        // subnormal before it enters the products (see `crate::flush_tiny`).
+        crate::flush_tiny(&mut b.da);
         reuse(&mut b.grad, self.n_params);
         let grad = &mut b.grad;
         // dec_d[i]: d(pre-activation) of dec_acts[i]; dec_d[nd] came from the loss (da).
@@ -587,6 +590,7 @@ impl VaeNet {
             if l > 0 {
                 relu_mask(dx, &b.dec_acts[l]);
             }
+            crate::flush_tiny(dx);
         }
         std::mem::swap(&mut b.dec_d[nd], &mut b.da);
         // dec_d[0] = d(dec_fc output) in CNHW → rows

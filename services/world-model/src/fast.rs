@@ -30,7 +30,7 @@ pub enum Engine {
     /// `dropj-kernels` on the CPU unless a GPU was asked for, burn's autodiff otherwise.
     #[default]
     Auto,
-    /// `dropj-kernels` (CPU, hand-derived gradients; 2.9–11× faster than burn's CPU backend).
+    /// `dropj-kernels` (CPU, hand-derived gradients; 2.6–9× faster than burn's CPU backend).
     Kernels,
     /// burn's autodiff on the model's device (the GPU path).
     Burn,

@@ -88,7 +88,7 @@ struct TrainArgs {
     #[arg(long)]
     gpu: bool,
     /// Who computes the training gradients: kernels = dropj-kernels' hand-derived CPU passes
-    /// (the same loss and gradients, 2.9-11x faster than burn on the CPU); burn = burn's autodiff
+    /// (the same loss and gradients, 2.6-9x faster than burn on the CPU); burn = burn's autodiff
     /// on the chosen device; auto = burn with --gpu, kernels otherwise.
     #[arg(long, value_enum, default_value_t = Engine::Auto)]
     engine: Engine,
