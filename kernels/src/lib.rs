@@ -29,8 +29,9 @@ pub enum KernelError {
     Shape(String),
 }
 
-/// Where one named parameter tensor sits in the flat parameter vector (burn's layouts:
-/// conv `[C_out, C_in, k, k]`, transposed conv `[C_in, C_out, k, k]`, linear `[d_in, d_out]`).
+/// Where one named parameter tensor sits in the flat parameter (and gradient) vector, in
+/// burn's layouts: conv `[C_out, C_in, k, k]`, transposed conv `[C_in, C_out, k, k]`, linear
+/// `[d_in, d_out]`, bias `[d_out]`. Both networks describe their parameters with it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Slot {
     /// burn's parameter path, e.g. `encoder.0.weight`.
@@ -50,6 +51,11 @@ impl Slot {
     /// True for a zero-sized tensor.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// Its index range in the flat vector.
+    pub fn range(&self) -> std::ops::Range<usize> {
+        self.offset..self.offset + self.len()
     }
 }
 

@@ -59,33 +59,7 @@ pub struct MdnSpec {
     pub residual: bool,
 }
 
-/// Where one parameter tensor lies in the flat parameter (and gradient) vector.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ParamTensor {
-    /// burn's name of the tensor, one of [`PARAM_NAMES`].
-    pub name: &'static str,
-    /// Index of its first element.
-    pub offset: usize,
-    /// Its shape in burn: `[d_in, d_out]` for a weight, `[d_out]` for a bias.
-    pub shape: Vec<usize>,
-}
-
-impl ParamTensor {
-    /// Number of elements.
-    pub fn len(&self) -> usize {
-        self.shape.iter().product()
-    }
-
-    /// True when the tensor holds no elements.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    /// Its index range in the flat vector.
-    pub fn range(&self) -> Range<usize> {
-        self.offset..self.offset + self.len()
-    }
-}
+pub use crate::Slot;
 
 /// One training batch, all row-major f32.
 #[derive(Debug, Clone, Copy)]
@@ -110,7 +84,7 @@ pub struct MdnBatch<'a> {
 /// m = 256); a clone starts with none.
 pub struct MdnNet {
     spec: MdnSpec,
-    tensors: Vec<ParamTensor>,
+    tensors: Vec<Slot>,
     count: usize,
     /// Workspaces of finished slice passes, reused by the next ones.
     work: Mutex<Vec<Work>>,
@@ -229,8 +203,8 @@ impl MdnNet {
         let mut offset = 0;
         let mut tensors = Vec::with_capacity(6);
         for (name, shape) in PARAM_NAMES.into_iter().zip(shapes) {
-            let t = ParamTensor {
-                name,
+            let t = Slot {
+                name: name.to_string(),
                 offset,
                 shape,
             };
@@ -258,12 +232,12 @@ impl MdnNet {
     }
 
     /// The six parameter tensors, in order (see [`PARAM_NAMES`]).
-    pub fn tensors(&self) -> &[ParamTensor] {
+    pub fn slots(&self) -> &[Slot] {
         &self.tensors
     }
 
     /// The parameter tensor called `name` (e.g. `"lstm_hh.weight"`), if there is one.
-    pub fn tensor(&self, name: &str) -> Option<&ParamTensor> {
+    pub fn tensor(&self, name: &str) -> Option<&Slot> {
         self.tensors.iter().find(|t| t.name == name)
     }
 
@@ -1119,10 +1093,10 @@ mod tests {
             let num = numeric_grad(spec, &params, (b, t), &data);
             let (err, at) = worst_rel_error(&grad, &num);
             let name = net
-                .tensors()
+                .slots()
                 .iter()
                 .find(|p| p.range().contains(&at))
-                .map_or("?", |p| p.name);
+                .map_or("?", |p| p.name.as_str());
             assert!(
                 err < 1e-3,
                 "residual {residual}: grad[{at}] ({name}) {} vs numeric {} (rel {err:e})",
@@ -1130,7 +1104,7 @@ mod tests {
                 num[at]
             );
             // Every tensor's gradient is really exercised (not identically zero).
-            for p in net.tensors() {
+            for p in net.slots() {
                 assert!(
                     grad[p.range()].iter().any(|v| v.abs() > 1e-4),
                     "{} gradient is all zero",
@@ -1302,9 +1276,9 @@ mod tests {
             residual: false,
         })?;
         let shapes: Vec<(&str, Vec<usize>)> = net
-            .tensors()
+            .slots()
             .iter()
-            .map(|p| (p.name, p.shape.clone()))
+            .map(|p| (p.name.as_str(), p.shape.clone()))
             .collect();
         assert_eq!(
             shapes,
@@ -1318,7 +1292,7 @@ mod tests {
             ]
         );
         let mut next = 0;
-        for p in net.tensors() {
+        for p in net.slots() {
             assert_eq!(p.offset, next, "{} offset", p.name);
             next += p.len();
         }

@@ -989,7 +989,7 @@ mod tests {
         let slot = net
             .slots()
             .iter()
-            .find(|s| (s.offset..s.offset + s.len()).contains(&worst.1))
+            .find(|s| s.range().contains(&worst.1))
             .map(|s| s.name.clone());
         assert!(
             worst.0 < 2e-3,

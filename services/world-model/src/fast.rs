@@ -229,12 +229,7 @@ pub fn vae_params(vae: &Vae, net: &VaeNet) -> Result<Vec<f32>, FastError> {
     let mut flat = vec![0f32; net.param_count()];
     for s in net.slots() {
         let p = vae_param(vae, &s.name)?;
-        read_param(
-            p,
-            &s.name,
-            &s.shape,
-            &mut flat[s.offset..s.offset + s.len()],
-        )?;
+        read_param(p, &s.name, &s.shape, &mut flat[s.range()])?;
     }
     Ok(flat)
 }
@@ -242,10 +237,7 @@ pub fn vae_params(vae: &Vae, net: &VaeNet) -> Result<Vec<f32>, FastError> {
 /// Writes flat parameters (in `net`'s order) into `vae`, keeping parameter ids.
 pub fn set_vae_params(vae: &mut Vae, net: &VaeNet, flat: &[f32]) -> Result<(), FastError> {
     for s in net.slots() {
-        write_param(
-            vae_param_mut(vae, &s.name)?,
-            &flat[s.offset..s.offset + s.len()],
-        );
+        write_param(vae_param_mut(vae, &s.name)?, &flat[s.range()]);
     }
     Ok(())
 }
@@ -253,17 +245,17 @@ pub fn set_vae_params(vae: &mut Vae, net: &VaeNet, flat: &[f32]) -> Result<(), F
 /// Flat parameters of `mdn` in `net`'s order.
 pub fn mdn_params(mdn: &MdnRnn, net: &MdnNet) -> Result<Vec<f32>, FastError> {
     let mut flat = vec![0f32; net.param_count()];
-    for s in net.tensors() {
-        let p = mdn_param(mdn, s.name)?;
-        read_param(p, s.name, &s.shape, &mut flat[s.range()])?;
+    for s in net.slots() {
+        let p = mdn_param(mdn, &s.name)?;
+        read_param(p, &s.name, &s.shape, &mut flat[s.range()])?;
     }
     Ok(flat)
 }
 
 /// Writes flat parameters (in `net`'s order) into `mdn`, keeping parameter ids.
 pub fn set_mdn_params(mdn: &mut MdnRnn, net: &MdnNet, flat: &[f32]) -> Result<(), FastError> {
-    for s in net.tensors() {
-        write_param(mdn_param_mut(mdn, s.name)?, &flat[s.range()]);
+    for s in net.slots() {
+        write_param(mdn_param_mut(mdn, &s.name)?, &flat[s.range()]);
     }
     Ok(())
 }
@@ -544,7 +536,7 @@ mod tests {
         );
         for slot in net.slots() {
             let want = grad_of(vae_param(&vae, &slot.name).expect("param"), &grads);
-            assert_tensor_close(&slot.name, &g[slot.offset..slot.offset + slot.len()], &want);
+            assert_tensor_close(&slot.name, &g[slot.range()], &want);
         }
     }
 
@@ -593,9 +585,9 @@ mod tests {
                 (ours - burn_loss).abs() < 1e-4 * burn_loss.abs().max(1.0),
                 "residual {residual}: loss kernels {ours} vs burn {burn_loss}"
             );
-            for slot in net.tensors() {
-                let want = grad_of(mdn_param(&mdn, slot.name).expect("param"), &grads);
-                assert_tensor_close(slot.name, &g[slot.range()], &want);
+            for slot in net.slots() {
+                let want = grad_of(mdn_param(&mdn, &slot.name).expect("param"), &grads);
+                assert_tensor_close(&slot.name, &g[slot.range()], &want);
             }
         }
     }
