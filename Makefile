@@ -3,7 +3,7 @@ SHELL := /bin/bash
 CARGO ?= cargo
 PY ?= python3
 
-.PHONY: help build demo test fmt fmt-check clippy test-only bench bench-deps py-deps golden clean
+.PHONY: help build demo test test-deps fmt fmt-check clippy test-only bench bench-deps py-deps golden hakari clean
 
 help: ## list targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s $$'\t'
@@ -16,7 +16,10 @@ demo: ## set up and run the main job on embedded defaults (no router, nothing to
 	$(CARGO) build --workspace --all-targets
 	bash scripts/demo.sh
 
-test: fmt-check clippy test-only ## fmt check, clippy -D warnings, and every test
+test: test-deps fmt-check clippy test-only ## installs the test tools, fmt check, clippy -D warnings, and every test
+
+test-deps: ## install (or name) the Python packages and browser the interop tests need
+	bash scripts/test-deps.sh
 
 fmt-check:
 	$(CARGO) fmt --all -- --check
@@ -46,6 +49,10 @@ py-deps: ## Python packages the interop tests use (rosbags, mcap, eclipse-zenoh)
 
 golden: ## regenerate golden CDR bytes with rosbags
 	$(PY) protocol/tests/golden/make_golden.py
+
+hakari: ## regenerate hack/ (the workspace-hack crate) after changing dependencies or features
+	command -v cargo-hakari >/dev/null || $(CARGO) install cargo-hakari --locked
+	$(CARGO) hakari generate && $(CARGO) hakari manage-deps -y
 
 clean:
 	$(CARGO) clean

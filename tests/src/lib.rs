@@ -46,3 +46,14 @@ pub fn workspace_root() -> PathBuf {
         .expect("root")
         .to_path_buf()
 }
+
+/// For a test whose external tool (a browser, a Python package) is missing: on a laptop it
+/// prints why and returns, so the caller can skip; under `CI=true` it fails the test, so a green
+/// CI always means the test ran. `install` says how to get the tool.
+pub fn skip_unless_ci(test: &str, missing: &str, install: &str) {
+    let message = format!("{test}: {missing} is missing (install: {install})");
+    if std::env::var("CI").as_deref() == Ok("true") {
+        panic!("{message}; under CI=true this test must run");
+    }
+    eprintln!("SKIPPED {message}");
+}

@@ -1,37 +1,8 @@
-//! Cheap insurance that the docs stay true: every crate folder appears in ARCHITECTURE.md's
-//! codemap, and the README's first lines give the two newcomer commands that `.ci/run` uses.
+//! Cheap insurance that the newcomer's path stays true: the README's first lines give the two
+//! commands (`make demo`, `make test`) and `.ci/run` calls that same test command. The codemap and
+//! the other layout rules are checked by `tidy.rs`, which reads the workspace members.
 
 use dropj_tests::workspace_root;
-
-#[test]
-fn architecture_codemap_lists_every_crate_folder() {
-    let root = workspace_root();
-    let arch = std::fs::read_to_string(root.join("ARCHITECTURE.md")).expect("ARCHITECTURE.md");
-    let mut missing = Vec::new();
-    let mut dirs = vec![
-        "protocol".to_string(),
-        "bus".into(),
-        "env".into(),
-        "dataset".into(),
-    ];
-    for entry in std::fs::read_dir(root.join("services"))
-        .expect("services/")
-        .flatten()
-    {
-        if entry.path().join("Cargo.toml").is_file() {
-            dirs.push(format!("services/{}", entry.file_name().to_string_lossy()));
-        }
-    }
-    for d in dirs {
-        if !arch.contains(&format!("`{d}/`")) {
-            missing.push(d);
-        }
-    }
-    assert!(
-        missing.is_empty(),
-        "ARCHITECTURE.md's codemap does not mention {missing:?}"
-    );
-}
 
 #[test]
 fn readme_starts_with_demo_and_test_commands_and_ci_runs_the_test_command() {

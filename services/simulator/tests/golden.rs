@@ -1,5 +1,5 @@
 //! Golden tests against gymnasium CarRacing-v3 (Box2D) traces in `tests/data/` (made by
-//! `/work/shared/reference/traces/gen_traces.py`): the flat-road/grass car traces, the seed-0
+//! `tests/data/gen_traces.py`, with gymnasium 1.x and Box2D): the flat-road/grass car traces, the seed-0
 //! full traces on gymnasium's own track, and track statistics over 300 seeds.
 
 use dropj_env::Env;

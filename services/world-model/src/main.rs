@@ -141,15 +141,11 @@ fn load_recordings(paths: &[PathBuf]) -> anyhow::Result<Vec<EpisodeData>> {
     )
 }
 
-fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    let cli = Cli::parse();
+fn main() -> std::process::ExitCode {
+    dropj_app::main_sync("dropj-world-model", || run(Cli::parse()))
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Train(a) => run_train(a),
         Cmd::Eval(a) => run_eval(a, false),
