@@ -61,7 +61,7 @@ impl Adam {
             }
         };
         // Element-wise, so chunks run on the rayon pool: 3.3 M parameters (the CR VAE) take
-        // 2.2–2.5 ms on 2 threads against 3.8–4.7 ms on one (`time_adam_cr_vae_size`).
+        // 2.2–2.5 ms on 2 threads against 3.8–4.7 ms on one (`cargo bench -p dropj-kernels --bench kernels`).
         const CHUNK: usize = 1 << 16;
         params
             .par_chunks_mut(CHUNK)
@@ -94,25 +94,5 @@ mod tests {
         a.step(&mut p, &[50.0], 0.1);
         assert!((a.m[0] - 0.1).abs() < 1e-7, "m = (1 − β₁)·clip(g) = 0.1");
         assert!((a.v[0] - 0.001).abs() < 1e-7);
-    }
-}
-
-#[cfg(test)]
-mod timing {
-    #[test]
-    #[ignore = "timing, run by hand"]
-    fn time_adam_cr_vae_size() {
-        let n = 3_340_000;
-        let mut a = super::Adam::new(n, None);
-        let mut p = vec![0.1f32; n];
-        let g = vec![0.01f32; n];
-        let mut t = Vec::new();
-        for _ in 0..15 {
-            let s = std::time::Instant::now();
-            a.step(&mut p, &g, 1e-3);
-            t.push(s.elapsed().as_secs_f64() * 1e3);
-        }
-        t.sort_by(f64::total_cmp);
-        println!("adam step, {n} params: median {:.2} ms", t[7]);
     }
 }

@@ -1038,64 +1038,6 @@ mod tests {
         crate::testutil::assert_close("grad", &g1, &g2, 1e-5);
     }
 
-    /// The paper's CR VAE (84×84, 24-48-96-192-384, d = 32), for timing by hand:
-    /// `cargo test --release -p dropj-kernels -- --ignored --nocapture`.
-    pub fn cr_spec() -> VaeSpec {
-        let l = |out_channels, kernel, stride| ConvLayer {
-            out_channels,
-            kernel,
-            stride,
-            padding: 0,
-        };
-        VaeSpec {
-            input_size_px: 84,
-            z_dim: 32,
-            encoder: vec![
-                l(24, 4, 2),
-                l(48, 4, 2),
-                l(96, 4, 2),
-                l(192, 4, 1),
-                l(384, 4, 1),
-            ],
-            decoder_input_chw: [384, 2, 2],
-            decoder: vec![
-                l(192, 4, 1),
-                l(96, 4, 1),
-                l(48, 5, 2),
-                l(24, 5, 2),
-                l(3, 4, 2),
-            ],
-            kl_floor_nats: 16.0,
-        }
-    }
-
-    #[test]
-    #[ignore = "timing, run by hand"]
-    fn time_cr_step() {
-        let net = VaeNet::new(cr_spec()).expect("cr");
-        let n = 32;
-        let params = rand_vec(net.param_count(), 0.02, 1);
-        let x: Vec<f32> = rand_vec(n * 3 * 84 * 84, 0.5, 2)
-            .iter()
-            .map(|v| v + 0.5)
-            .collect();
-        let eps = rand_vec(n * 32, 1.0, 3);
-        let mut g = vec![0f32; net.param_count()];
-        let mut s = VaeScratch::default();
-        let mut times = Vec::new();
-        for _ in 0..12 {
-            let t = std::time::Instant::now();
-            net.loss_and_grad(&params, &x, &eps, &mut g, &mut s)
-                .expect("fits");
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-        times.sort_by(f64::total_cmp);
-        println!(
-            "CR VAE loss+grad, batch 32: median {:.1} ms, min {:.1} ms",
-            times[6], times[0]
-        );
-    }
-
     #[test]
     fn wrong_sizes_are_errors_not_panics() {
         let net = tiny(0.0);

@@ -1,5 +1,7 @@
-"""Steps per second of gymnasium CarRacing-v3 with state_pixels frames (the reference figure
-for benches/env_steps.rs). Usage: python3 gym_steps.py [steps]. Needs gymnasium + box2d + pygame."""
+"""Steps per second of gymnasium CarRacing-v3 with state_pixels frames: the reference that
+`cargo bench -p dropj-simulator --bench env_steps` runs and divides by, with the bench's action
+pattern. Usage: python3 scripts/reference/gym_car_racing.py [steps]. Needs gymnasium + box2d +
+pygame (`make bench-deps`). Prints one line: `... N steps/s, reset M ms`."""
 import os, sys, time
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
