@@ -146,7 +146,7 @@ mod tests {
             ExitCode::SUCCESS
         );
         assert_eq!(
-            main_sync("t", || Err(std::io::Error::other("no"))),
+            main_sync("t", || Err::<(), _>(std::io::Error::other("no"))),
             ExitCode::FAILURE
         );
         assert_eq!(
