@@ -3,9 +3,10 @@
 //! metrics, training progress) and, for resuming, the two Adam states in burnpack files.
 //!
 //! The content hash is the SHA-256 of the safetensors file; loading recomputes it and refuses
-//! a file that does not match its manifest. Loading into a requested architecture that differs
-//! from the checkpoint's is refused with a message naming the first differing field. Training
-//! itself lives in `train.rs`.
+//! a file that does not match its manifest, and weights that hold NaN or ±∞ (a diverged run's
+//! weights hash as well as any others) are refused naming the tensor. Loading into a requested
+//! architecture that differs from the checkpoint's is refused with a message naming the first
+//! differing field. Training itself lives in `train.rs`.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -85,6 +86,23 @@ pub enum CheckpointError {
         /// The cause.
         why: String,
     },
+    /// A weight tensor holds NaN or an infinity (the hash only proves the file is unchanged).
+    #[error(
+        "{path}: tensor {tensor} holds {count} non-finite value(s) (first: {first} at index \
+         {index}); the run that wrote it diverged: retrain or resume from an earlier checkpoint"
+    )]
+    NonFinite {
+        /// The weights file.
+        path: PathBuf,
+        /// The tensor's name in the file, e.g. `vae.encoder.0.weight`.
+        tensor: String,
+        /// How many of its values are not finite.
+        count: usize,
+        /// The first non-finite value (`NaN`, `inf` or `-inf`).
+        first: f64,
+        /// Its flat index in the tensor.
+        index: usize,
+    },
     /// The architecture in the manifest cannot be built.
     #[error("invalid architecture in checkpoint: {0}")]
     Model(String),
@@ -159,6 +177,56 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
 pub fn file_hash(path: &Path) -> Result<String, CheckpointError> {
     let bytes = fs::read(path).map_err(io(path))?;
     Ok(hex(&Sha256::digest(&bytes)))
+}
+
+/// Refuses safetensors bytes (the weights file at `path`) with a floating-point tensor that
+/// holds NaN or ±∞, naming the first such tensor (in name order).
+pub fn check_finite(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    use safetensors::Dtype;
+    let st =
+        safetensors::SafeTensors::deserialize(bytes).map_err(|e| CheckpointError::Tensors {
+            path: path.to_path_buf(),
+            why: e.to_string(),
+        })?;
+    let mut names = st.names();
+    names.sort();
+    for name in names {
+        let view = st.tensor(name).map_err(|e| CheckpointError::Tensors {
+            path: path.to_path_buf(),
+            why: format!("{name}: {e}"),
+        })?;
+        let data = view.data();
+        let values: Box<dyn Iterator<Item = f64>> = match view.dtype() {
+            Dtype::F32 => Box::new(
+                data.chunks_exact(4)
+                    .map(|b| f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]]))),
+            ),
+            Dtype::F64 => Box::new(
+                data.chunks_exact(8)
+                    .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])),
+            ),
+            // integers cannot be non-finite; checkpoints hold no other float types
+            _ => continue,
+        };
+        let mut first = None;
+        let mut count = 0usize;
+        for (i, v) in values.enumerate() {
+            if !v.is_finite() {
+                count += 1;
+                first.get_or_insert((i, v));
+            }
+        }
+        if let Some((index, first)) = first {
+            return Err(CheckpointError::NonFinite {
+                path: path.to_path_buf(),
+                tensor: name.to_string(),
+                count,
+                first,
+                index,
+            });
+        }
+    }
+    Ok(())
 }
 
 fn hex(b: &[u8]) -> String {
@@ -280,8 +348,13 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, CheckpointError> {
         )));
     }
     if version != Some(u64::from(FORMAT_VERSION)) {
+        let found = match version {
+            Some(v) => format!("format version {v} is not supported"),
+            None => "`format_version` is missing or not a number".to_string(),
+        };
         return Err(CheckpointError::Version(format!(
-            "{}: format version {version:?} is not supported (this build reads {FORMAT_VERSION})",
+            "{}: {found} (this build reads version {FORMAT_VERSION}; a newer checkpoint needs \
+             a newer dropj-world-model)",
             mpath.display()
         )));
     }
@@ -308,7 +381,8 @@ pub fn load(
         });
     }
     let weights = dir.join(WEIGHTS_FILE);
-    let actual = file_hash(&weights)?;
+    let bytes = fs::read(&weights).map_err(io(&weights))?;
+    let actual = hex(&Sha256::digest(&bytes));
     if actual != manifest.content_hash {
         return Err(CheckpointError::Hash {
             path: weights,
@@ -316,6 +390,8 @@ pub fn load(
             actual,
         });
     }
+    check_finite(&weights, &bytes)?;
+    drop(bytes);
     let mut model = WorldModel::new(&manifest.arch, device)
         .map_err(|e| CheckpointError::Model(e.to_string()))?;
     let mut store = SafetensorsStore::from_file(&weights);
@@ -329,11 +405,19 @@ pub fn load(
         return Err(CheckpointError::Tensors {
             path: weights,
             why: format!(
-                "{} errors, {} missing tensors (first: {:?} {:?})",
+                "{} errors, {} missing tensors{}{}",
                 result.errors.len(),
                 result.missing.len(),
-                result.errors.first(),
-                result.missing.first()
+                result
+                    .errors
+                    .first()
+                    .map(|e| format!("; first error: {e}"))
+                    .unwrap_or_default(),
+                result
+                    .missing
+                    .first()
+                    .map(|(path, _)| format!("; first missing: {path}"))
+                    .unwrap_or_default()
             ),
         });
     }
@@ -388,6 +472,74 @@ mod tests {
             load(&dir, None, &device),
             Err(CheckpointError::Hash { .. })
         ));
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn weights_with_nan_are_refused_naming_the_tensor_although_the_hash_matches() {
+        let device = Device::flex();
+        let dir = std::env::temp_dir().join(format!("wm-ckpt-nan-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        let arch = tiny();
+        let mut model = WorldModel::new(&arch, &device).expect("model");
+        let w = model.mdn.head.weight.clone();
+        model.mdn.head.weight = w.map(|t| {
+            let (shape, device) = (t.shape(), t.device());
+            let mut v: Vec<f32> = t.try_into_vec_as::<f32>().expect("read");
+            v[3] = f32::NAN;
+            v[7] = f32::INFINITY;
+            Tensor::from_data(TensorData::new(v, shape), &device)
+        });
+        // `save` writes the hash of what it wrote: the hash check alone would pass
+        save(&dir, &model, &manifest(&arch)).expect("save");
+        let err = load(&dir, None, &device).expect_err("NaN weights must be refused");
+        match &err {
+            CheckpointError::NonFinite {
+                tensor,
+                count,
+                index,
+                first,
+                ..
+            } => {
+                assert_eq!(tensor, "mdn.head.weight");
+                assert_eq!((*count, *index), (2, 3));
+                assert!(first.is_nan());
+            }
+            other => panic!("expected NonFinite, got {other}"),
+        }
+        let msg = err.to_string();
+        assert!(
+            msg.contains("tensor mdn.head.weight holds 2 non-finite"),
+            "{msg}"
+        );
+        // the same weights made finite again load
+        let fine = WorldModel::new(&arch, &device).expect("model");
+        save(&dir, &fine, &manifest(&arch)).expect("save");
+        load(&dir, None, &device).expect("finite weights load");
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_unknown_format_version_is_reported_without_debug_formatting() {
+        let device = Device::flex();
+        let dir = std::env::temp_dir().join(format!("wm-ckpt-ver-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        let arch = tiny();
+        let model = WorldModel::new(&arch, &device).expect("model");
+        save(&dir, &model, &manifest(&arch)).expect("save");
+        let mpath = dir.join(MANIFEST_FILE);
+        let text = fs::read_to_string(&mpath).expect("read");
+        let mut v: serde_json::Value = serde_json::from_str(&text).expect("json");
+        v["format_version"] = serde_json::json!(2);
+        fs::write(&mpath, v.to_string()).expect("write");
+        let msg = read_manifest(&dir).expect_err("version 2").to_string();
+        assert!(msg.contains("format version 2 is not supported"), "{msg}");
+        assert!(!msg.contains("Some("), "{msg}");
+        v.as_object_mut().expect("object").remove("format_version");
+        fs::write(&mpath, v.to_string()).expect("write");
+        let msg = read_manifest(&dir).expect_err("no version").to_string();
+        assert!(msg.contains("`format_version` is missing"), "{msg}");
+        assert!(!msg.contains("None"), "{msg}");
         let _ = fs::remove_dir_all(&dir);
     }
 
