@@ -247,9 +247,7 @@ pub fn sample_mixture(
     out
 }
 
-/// One N(0, 1) draw (Box–Muller), so the crate needs no `rand_distr`.
+/// One N(0, 1) draw (`rand_distr`'s ziggurat; deterministic for a seeded `rng`).
 pub fn standard_normal(rng: &mut impl Rng) -> f32 {
-    let u1: f32 = rng.random::<f32>().max(f32::MIN_POSITIVE);
-    let u2: f32 = rng.random::<f32>();
-    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+    rng.sample(rand_distr::StandardNormal)
 }
