@@ -1,13 +1,14 @@
 //! `cargo bench -p dropj-world-model --bench wm`: VAE and MDN-RNN training steps (forward,
 //! backward and the Adam update) on both training engines, `dropj-kernels` (the CPU default)
 //! and burn's flex CPU backend, and one 15×15 batched dream rollout on burn, side by side with
-//! PyTorch for the same architectures and thread count when torch is importable (the script in
-//! `../shared/bench/torch_baseline_bench.py` runs in the same bench run), printed as a
-//! markdown table with ratios. Without torch the PyTorch column shows the figures measured in
-//! `shared/bench/README.md`, labelled as such. Knobs: `WM_BENCH_REPS` (default 10),
-//! `DROPJ_TORCH_PYTHON` (interpreter with torch), `WM_BENCH_SKIP_TORCH=1`, `WM_BENCH_THREADS=n`
-//! (both sides; default: all cores), `WM_BENCH_ONLY=text`
-//! (time only the rows whose name contains `text`, e.g. `quick`; for profiling).
+//! PyTorch for the same architectures and thread count, printed as a markdown table with
+//! ratios. The PyTorch reference is the repository's `scripts/reference/torch_world_model.py`,
+//! run in the same bench run with `.venv-torch/bin/python` (`make bench-deps` installs it; or
+//! `DROPJ_TORCH_PYTHON`). When it cannot run, its column says "not measured" and the table is
+//! followed by the reason; no stored figure stands in for it. Knobs: `WM_BENCH_REPS` (default
+//! 10), `WM_BENCH_SKIP_TORCH=1`, `WM_BENCH_THREADS=n` (both sides; default: all cores),
+//! `WM_BENCH_ONLY=text` (time only the rows whose name contains `text`, e.g. `quick`; for
+//! profiling).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -176,38 +177,38 @@ fn rollout_ms(arch: &ArchConfig, reps: usize) -> f64 {
     })
 }
 
-/// (key, figure on 2 threads from shared/bench/README.md)
-const README: &[(&str, f64)] = &[
-    ("vae84_train_b32", 119.8),
-    ("vae64_train_b32", 102.9),
-    ("mdn_train_b32_T32_fused", 21.4),
-    ("mpc_replan_batched", 7.2),
-];
-
-fn torch_figures(threads: usize) -> Option<serde_json::Value> {
+/// Runs the PyTorch reference script; the figures as its JSON, or why they were not measured.
+fn torch_figures(threads: usize) -> Result<serde_json::Value, String> {
     if std::env::var("WM_BENCH_SKIP_TORCH").is_ok() {
-        return None;
+        return Err("WM_BENCH_SKIP_TORCH is set".into());
     }
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let script = root.join("../shared/bench/torch_baseline_bench.py");
-    let script = if script.exists() {
-        script
-    } else {
-        root.join("shared/bench/torch_baseline_bench.py")
+    let script = root.join("scripts/reference/torch_world_model.py");
+    let python = match std::env::var("DROPJ_TORCH_PYTHON") {
+        Ok(p) => PathBuf::from(p),
+        Err(_) => root.join(".venv-torch/bin/python"),
     };
-    let mut candidates: Vec<String> = std::env::var("DROPJ_TORCH_PYTHON").into_iter().collect();
-    candidates.push(root.join(".venv-torch/bin/python").display().to_string());
-    candidates.push(root.join("../.venv-torch/bin/python").display().to_string());
-    candidates.push("python3".into());
-    let python = candidates.into_iter().find(|p| {
-        Command::new(p)
-            .args(["-c", "import torch"])
-            .output()
-            .map(|o| o.status.success())
-            .unwrap_or(false)
-    })?;
+    let check = Command::new(&python)
+        .args(["-c", "import torch, numpy"])
+        .output()
+        .map_err(|e| {
+            format!(
+                "cannot run {} ({e}): install the reference with `make bench-deps`",
+                python.display()
+            )
+        })?;
+    if !check.status.success() {
+        return Err(format!(
+            "{} cannot import torch and numpy ({}): `make bench-deps` installs them",
+            python.display(),
+            String::from_utf8_lossy(&check.stderr)
+                .lines()
+                .last()
+                .unwrap_or("no message")
+        ));
+    }
     let json = std::env::temp_dir().join(format!("wm-torch-{}.json", std::process::id()));
-    let status = Command::new(&python)
+    let out = Command::new(&python)
         .arg(&script)
         .args([
             "--threads",
@@ -221,12 +222,23 @@ fn torch_figures(threads: usize) -> Option<serde_json::Value> {
             "--json",
         ])
         .arg(&json)
-        .status()
-        .ok()?;
-    if !status.success() {
-        return None;
+        .stdout(std::process::Stdio::null())
+        .output()
+        .map_err(|e| format!("cannot run {}: {e}", script.display()))?;
+    if !out.status.success() {
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let tail: Vec<&str> = stderr.lines().rev().take(3).collect();
+        return Err(format!(
+            "{} failed ({}): {}",
+            script.display(),
+            out.status,
+            tail.into_iter().rev().collect::<Vec<_>>().join(" / ")
+        ));
     }
-    serde_json::from_str(&std::fs::read_to_string(&json).ok()?).ok()
+    let text = std::fs::read_to_string(&json)
+        .map_err(|e| format!("{}: no results ({e})", json.display()))?;
+    let _ = std::fs::remove_file(&json);
+    serde_json::from_str(&text).map_err(|e| format!("{}: not JSON ({e})", json.display()))
 }
 
 fn main() {
@@ -312,56 +324,64 @@ fn main() {
             (name, key, f(), kernels)
         })
         .collect();
-    eprintln!("timing PyTorch (second of two runs)…");
-    let torch_after = if torch_before.is_some() {
-        torch_figures(threads)
-    } else {
-        None
-    };
-    let torch = torch_before.map(|a| (a, torch_after));
-    let source = if torch.is_some() {
-        "PyTorch, this run (mean of runs before and after)"
-    } else {
-        "PyTorch: not run (torch missing); README figures"
+    let torch = torch_before.map(|a| {
+        eprintln!("timing PyTorch (second of two runs)…");
+        let after = torch_figures(threads)
+            .map_err(|why| eprintln!("PyTorch second run: {why}; the first run stands alone"))
+            .ok();
+        (a, after)
+    });
+    let source = match &torch {
+        Ok(_) => "PyTorch, this run (mean of runs before and after)",
+        Err(_) => "PyTorch",
     };
     println!(
         "| figure | dropj-kernels ms | burn flex ms | {source} ms | kernels / PyTorch | burn / PyTorch |"
     );
     println!("|---|---|---|---|---|---|");
     for (name, key, ms, kernels) in rows {
-        let t = if key.is_empty() {
-            None
-        } else if let Some((a, b)) = &torch {
-            let first = a["results"][key]["median_ms"].as_f64();
-            let second = b
-                .as_ref()
-                .and_then(|b| b["results"][key]["median_ms"].as_f64());
-            match (first, second) {
-                (Some(x), Some(y)) => {
-                    eprintln!("PyTorch {key}: {x:.1} ms before, {y:.1} ms after");
-                    Some((x + y) / 2.0)
-                }
-                (x, y) => x.or(y),
+        let k = kernels.map_or("—".to_string(), |k| format!("{k:.1}"));
+        let (a, b) = match &torch {
+            Err(_) if !key.is_empty() => {
+                println!("| {name} | {k} | {ms:.1} | not measured | — | — |");
+                continue;
             }
-        } else {
-            README.iter().find(|(k, _)| *k == key).map(|(_, v)| *v)
+            Ok(t) if !key.is_empty() => t,
+            _ => {
+                println!("| {name} | {k} | {ms:.1} | — | — | — |");
+                continue;
+            }
+        };
+        let first = a["results"][key]["median_ms"].as_f64();
+        let second = b
+            .as_ref()
+            .and_then(|b| b["results"][key]["median_ms"].as_f64());
+        let t = match (first, second) {
+            (Some(x), Some(y)) => {
+                eprintln!("PyTorch {key}: {x:.1} ms before, {y:.1} ms after");
+                Some((x + y) / 2.0)
+            }
+            (x, y) => x.or(y),
+        };
+        let Some(t) = t else {
+            println!(
+                "| {name} | {k} | {ms:.1} | not measured (no `{key}` in its output) | — | — |"
+            );
+            continue;
         };
         let note = if key == "mpc_replan_batched" {
             " (PyTorch figure includes reward scoring)"
         } else {
             ""
         };
-        let k = kernels.map_or("—".to_string(), |k| format!("{k:.1}"));
-        let kr = match (kernels, t) {
-            (Some(k), Some(t)) => format!("**{:.2}**", k / t),
-            _ => "—".into(),
-        };
-        match t {
-            Some(t) => println!(
-                "| {name}{note} | {k} | {ms:.1} | {t:.1} | {kr} | {:.2} |",
-                ms / t
-            ),
-            None => println!("| {name} | {k} | {ms:.1} | — | — | — |"),
-        }
+        let kr = kernels.map_or("—".to_string(), |k| format!("**{:.2}**", k / t));
+        println!(
+            "| {name}{note} | {k} | {ms:.1} | {t:.1} | {kr} | {:.2} |",
+            ms / t
+        );
+    }
+    if let Err(why) = &torch {
+        println!();
+        println!("PyTorch not measured: {why}.");
     }
 }
