@@ -1,8 +1,13 @@
 //! `SimConfig`: every tunable of the car envs, with units and defaults, loadable from TOML.
 //! The defaults are the paper's environments; the obstacle env's hidden assists of the original
-//! are here as explicit options, all off by default.
+//! are here as explicit options, all off by default. [`SimConfig::validate`] refuses values
+//! outside the range the envs work in (a negative `dt_secs` gave NaN speeds, `0` froze the car,
+//! a huge chuckhole count hung `reset`), naming the field, the value and the allowed range;
+//! [`SimConfig::from_toml`] and `CarEnv::reset` both run it.
 
 use serde::{Deserialize, Serialize};
+use std::fmt::Display;
+use std::ops::RangeInclusive;
 
 /// Which environment.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
@@ -102,9 +107,155 @@ impl SimConfig {
             ..Default::default()
         }
     }
-    /// Parses TOML.
-    pub fn from_toml(text: &str) -> Result<SimConfig, toml::de::Error> {
-        toml::from_str(text)
+    /// Parses TOML and checks the ranges ([`SimConfig::validate`]).
+    pub fn from_toml(text: &str) -> Result<SimConfig, ConfigError> {
+        let cfg: SimConfig = toml::from_str(text)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Every field outside its allowed range, all of them at once (not only the first).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let mut p = Problems::default();
+        p.check(
+            "max_episode_steps",
+            self.max_episode_steps,
+            LIMITS.max_episode_steps,
+        );
+        p.check("dt_secs", self.dt_secs, LIMITS.dt_secs);
+        p.check(
+            "solver_iterations",
+            self.solver_iterations,
+            LIMITS.solver_iterations,
+        );
+        p.check("tile_reward", self.tile_reward, LIMITS.reward);
+        p.check("off_road_reward", self.off_road_reward, LIMITS.reward);
+        let c = &self.chuckholes;
+        p.check("chuckholes.count", c.count, LIMITS.chuckhole_count);
+        p.check("chuckholes.radius", c.radius, LIMITS.chuckhole_radius);
+        p.check("chuckholes.slowdown", c.slowdown, LIMITS.factor);
+        p.check(
+            "chuckholes.exclude_first_tiles",
+            c.exclude_first_tiles,
+            LIMITS.tiles,
+        );
+        p.check(
+            "chuckholes.exclude_last_tiles",
+            c.exclude_last_tiles,
+            LIMITS.tiles,
+        );
+        p.check("chuckholes.min_tile_gap", c.min_tile_gap, LIMITS.tiles);
+        p.check("chuckholes.forward_offset", c.forward_offset, LIMITS.offset);
+        p.check("chuckholes.max_draws", c.max_draws, LIMITS.max_draws);
+        p.check(
+            "chuckholes.passed_distance",
+            c.passed_distance,
+            LIMITS.distance,
+        );
+        let n = &self.npcs;
+        p.check("npcs.count", n.count, LIMITS.npc_count);
+        p.check("npcs.target_speed", n.target_speed, LIMITS.speed);
+        p.check("npcs.agent_near_tiles", n.agent_near_tiles, LIMITS.tiles);
+        p.check("npcs.blocked_tiles", n.blocked_tiles, LIMITS.tiles);
+        p.check("npcs.passed_distance", n.passed_distance, LIMITS.distance);
+        if p.0.is_empty() {
+            Ok(())
+        } else {
+            Err(ConfigError::OutOfRange(p.0))
+        }
+    }
+}
+
+/// A field of a [`SimConfig`] outside its allowed range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field} = {value} is out of range (allowed: {allowed})")]
+pub struct RangeError {
+    /// The field's path in the TOML file, e.g. `chuckholes.count`.
+    pub field: &'static str,
+    /// The value given.
+    pub value: String,
+    /// The allowed range, with its unit.
+    pub allowed: String,
+}
+
+/// Why a [`SimConfig`] was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// Not TOML, an unknown field or a value of the wrong type.
+    #[error("{0}")]
+    Parse(#[from] toml::de::Error),
+    /// One or more fields outside their ranges (every one is listed).
+    #[error("{}", .0.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))]
+    OutOfRange(Vec<RangeError>),
+}
+
+/// An allowed range and its unit, for the message.
+struct Limit<T> {
+    range: RangeInclusive<T>,
+    unit: &'static str,
+}
+
+const fn limit<T>(lo: T, hi: T, unit: &'static str) -> Limit<T> {
+    Limit {
+        range: RangeInclusive::new(lo, hi),
+        unit,
+    }
+}
+
+/// The ranges [`SimConfig::validate`] allows. Wide enough for every experiment we know of,
+/// narrow enough that physics stays finite and `reset` stays fast (placement draws at most
+/// `chuckholes.count × chuckholes.max_draws` tiles; every NPC is a rigid body).
+struct Limits {
+    max_episode_steps: Limit<u32>,
+    dt_secs: Limit<f32>,
+    solver_iterations: Limit<usize>,
+    reward: Limit<f32>,
+    chuckhole_count: Limit<usize>,
+    chuckhole_radius: Limit<f32>,
+    factor: Limit<f32>,
+    tiles: Limit<usize>,
+    offset: Limit<f32>,
+    max_draws: Limit<usize>,
+    distance: Limit<f32>,
+    npc_count: Limit<usize>,
+    speed: Limit<f32>,
+}
+
+const LIMITS: Limits = Limits {
+    max_episode_steps: limit(1, 10_000_000, "steps"),
+    dt_secs: limit(0.001, 0.1, "s"),
+    solver_iterations: limit(1, 100, ""),
+    reward: limit(-1e6, 1e6, ""),
+    chuckhole_count: limit(0, 1000, ""),
+    chuckhole_radius: limit(0.01, 20.0, "world units"),
+    factor: limit(0.0, 1.0, ""),
+    tiles: limit(0, 1000, "tiles"),
+    offset: limit(-20.0, 20.0, "world units"),
+    max_draws: limit(1, 10_000, ""),
+    distance: limit(0.0, 1000.0, "world units"),
+    npc_count: limit(0, 50, ""),
+    speed: limit(0.0, 100.0, "units/s"),
+};
+
+/// The problems found so far.
+#[derive(Default)]
+struct Problems(Vec<RangeError>);
+
+impl Problems {
+    /// Records `field` when `value` is outside `limit` (NaN is outside every range).
+    fn check<T: PartialOrd + Display>(&mut self, field: &'static str, value: T, limit: Limit<T>) {
+        if !limit.range.contains(&value) {
+            let unit = if limit.unit.is_empty() {
+                String::new()
+            } else {
+                format!(" {}", limit.unit)
+            };
+            self.0.push(RangeError {
+                field,
+                value: value.to_string(),
+                allowed: format!("{} to {}{unit}", limit.range.start(), limit.range.end()),
+            });
+        }
     }
 }
 
@@ -219,5 +370,75 @@ mod tests {
         assert!(partial.assists.recover && !partial.assists.initial_acc);
         assert_eq!(partial.max_episode_steps, 1000);
         assert!(SimConfig::from_toml("bogus = 1").is_err());
+    }
+
+    #[test]
+    fn defaults_of_every_kind_are_in_range() {
+        for kind in [EnvKind::Cr, EnvKind::OcrChuck, EnvKind::OcrCars] {
+            assert_eq!(SimConfig::for_kind(kind).validate(), Ok(()));
+        }
+    }
+
+    /// The refusal of one TOML text, as the person reads it.
+    fn refusal(text: &str) -> String {
+        match SimConfig::from_toml(text) {
+            Ok(c) => panic!("{text:?} was accepted: {c:?}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn out_of_range_values_are_refused_with_field_value_and_range() {
+        assert_eq!(
+            refusal("dt_secs = -1.0"),
+            "dt_secs = -1 is out of range (allowed: 0.001 to 0.1 s)"
+        );
+        assert_eq!(
+            refusal("dt_secs = 0.0"),
+            "dt_secs = 0 is out of range (allowed: 0.001 to 0.1 s)"
+        );
+        assert_eq!(
+            refusal("dt_secs = nan"),
+            "dt_secs = NaN is out of range (allowed: 0.001 to 0.1 s)"
+        );
+        assert_eq!(
+            refusal("[chuckholes]\ncount = 100000000"),
+            "chuckholes.count = 100000000 is out of range (allowed: 0 to 1000)"
+        );
+        assert_eq!(
+            refusal("max_episode_steps = 0"),
+            "max_episode_steps = 0 is out of range (allowed: 1 to 10000000 steps)"
+        );
+        assert!(refusal("[npcs]\ncount = 1000").starts_with("npcs.count = 1000 "));
+        assert!(refusal("[chuckholes]\nslowdown = 1.5").starts_with("chuckholes.slowdown = 1.5 "));
+        assert!(refusal("tile_reward = inf").starts_with("tile_reward = inf "));
+    }
+
+    #[test]
+    fn every_problem_is_listed_not_only_the_first() {
+        let err = SimConfig::from_toml("dt_secs = 0.0\nsolver_iterations = 0\n[npcs]\ncount = 99")
+            .expect_err("three problems");
+        let ConfigError::OutOfRange(problems) = &err else {
+            panic!("not a range error: {err}");
+        };
+        let fields: Vec<_> = problems.iter().map(|p| p.field).collect();
+        assert_eq!(fields, ["dt_secs", "solver_iterations", "npcs.count"]);
+        assert_eq!(err.to_string().matches("out of range").count(), 3);
+    }
+
+    #[test]
+    fn the_edges_of_each_range_are_allowed() {
+        let mut c = SimConfig {
+            dt_secs: 0.1,
+            max_episode_steps: 1,
+            ..SimConfig::default()
+        };
+        c.chuckholes.count = 1000;
+        c.chuckholes.slowdown = 0.0;
+        c.npcs.count = 50;
+        assert_eq!(c.validate(), Ok(()));
+        c.dt_secs = 0.001;
+        c.chuckholes.slowdown = 1.0;
+        assert_eq!(c.validate(), Ok(()));
     }
 }

@@ -325,6 +325,9 @@ impl CarEnv {
 
     fn build_episode(&self, seed: u64) -> Result<EnvState, EnvError> {
         let cfg = &self.cfg;
+        // A config built in code has not been through `from_toml`: refuse it here, before a
+        // negative dt or a huge chuckhole count reaches the physics.
+        cfg.validate().map_err(setup_err)?;
         let track = match &self.fixed_track {
             Some(t) => t.clone(),
             None => Arc::new(Track::generate(seed).map_err(|e: TrackError| setup_err(e))?),

@@ -309,3 +309,42 @@ fn cr_frames_show_road_and_the_zoom_in() {
         "car at {mx},{my}"
     );
 }
+
+#[test]
+fn reset_refuses_a_config_out_of_range_built_in_code() {
+    for (cfg, field) in [
+        (
+            SimConfig {
+                dt_secs: -1.0,
+                ..SimConfig::default()
+            },
+            "dt_secs = -1",
+        ),
+        (
+            SimConfig {
+                dt_secs: 0.0,
+                ..SimConfig::default()
+            },
+            "dt_secs = 0",
+        ),
+        (
+            {
+                let mut c = SimConfig::for_kind(EnvKind::OcrChuck);
+                c.chuckholes.count = 100_000_000;
+                c
+            },
+            "chuckholes.count = 100000000",
+        ),
+    ] {
+        let mut env = CarEnv::new(cfg);
+        let err = env
+            .reset(Some(0))
+            .expect_err("an out-of-range config must be refused");
+        let text = err.to_string();
+        assert!(text.contains(field) && text.contains("allowed"), "{text}");
+        assert!(
+            env.step(&GAS).is_err(),
+            "no episode may start from a refused config"
+        );
+    }
+}
