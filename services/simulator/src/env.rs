@@ -449,50 +449,103 @@ impl CarEnv {
         Some(canvas.to_frame())
     }
 
-    /// The physics part of one step; `action` is `None` for the reset step.
+    /// The physics part of one step; `action` is `None` for the reset step. The steps run in
+    /// the original's order, each a method of [`EnvState`] below.
     fn advance(&mut self, action: Option<&CarAction>) -> StepInfo {
-        let cfg = self.cfg.clone();
+        let cfg = &self.cfg;
         let Some(s) = self.state.as_mut() else {
             return StepInfo::default();
         };
         let dt = cfg.dt_secs as f64;
-        let n = s.track.n_tiles();
         // 1. Commands: NPCs, then the agent (with optional assists).
-        let mut commands = vec![Command::default(); s.cars.len()];
-        for j in 1..s.cars.len() {
-            let hs = s.cars[j].hull_state(&s.phys);
-            let (ti, _) = s.track.nearest_point(hs.x as f64, hs.y as f64);
-            s.car_tile[j] = ti;
-        }
-        if s.cars.len() > 1 {
-            let (ti, _) = {
-                let hs = s.cars[0].hull_state(&s.phys);
-                s.track.nearest_point(hs.x as f64, hs.y as f64)
+        let mut commands = s.npc_commands(cfg);
+        let mut applied = action.copied().unwrap_or_default();
+        let mut gas_calls = 1;
+        if let Some(a) = action {
+            let (cmd, calls) = s.agent_command(cfg, a);
+            applied = CarAction {
+                steer: -cmd.steer_target as f32,
+                gas: cmd.gas as f32,
+                brake: cmd.brake as f32,
             };
-            s.car_tile[0] = ti;
+            commands[0] = cmd;
+            gas_calls = calls;
+        }
+        s.apply_commands(&commands, action.is_some(), gas_calls);
+        // 2. car.step with the surfaces known from the last contact update.
+        s.step_cars(cfg, dt);
+        // 3. Chuckhole slowdown (hull only), then contact events on the current poses.
+        s.slow_down_in_chuckholes(cfg);
+        let prev_visited = s.tile_visited_count;
+        let mut info = StepInfo {
+            step: s.step,
+            ..Default::default()
+        };
+        s.update_tile_contacts();
+        s.update_chuckhole_contacts(cfg, &mut info);
+        // 4. Physics.
+        s.step_physics(dt);
+        // 5. NPC hits (hull–hull contacts), passes, reward.
+        let hs = s.cars[0].hull_state(&s.phys);
+        s.count_npc_hits_and_passes(cfg, &hs, &mut info);
+        s.count_chuckhole_passes(cfg, &hs, &mut info);
+        info.out_of_playfield = hs.x.abs() as f64 > PLAYFIELD || hs.y.abs() as f64 > PLAYFIELD;
+        info.off_road = s.off_road;
+        info.new_tiles = s.tile_visited_count - prev_visited;
+        info.tiles_visited = s.tile_visited_count;
+        info.tiles_total = s.track.n_tiles() as u32;
+        info.x = hs.x;
+        info.y = hs.y;
+        info.heading_rad = hs.angle_rad;
+        info.speed_mps = hs.speed();
+        info.applied = applied;
+        s.metrics.tiles_visited = s.tile_visited_count;
+        info
+    }
+}
+
+/// The steps of [`CarEnv::advance`], in the order it runs them.
+impl EnvState {
+    /// Step 1a: the nearest tile of every car (of the agent only when there are NPCs), then the
+    /// NPCs' commands (`follow_tile_policy` when they move, a full brake when they wait).
+    /// Index 0, the agent's, is left at the default.
+    fn npc_commands(&mut self, cfg: &SimConfig) -> Vec<Command> {
+        let n = self.track.n_tiles();
+        let mut commands = vec![Command::default(); self.cars.len()];
+        for j in 1..self.cars.len() {
+            let hs = self.cars[j].hull_state(&self.phys);
+            let (ti, _) = self.track.nearest_point(hs.x as f64, hs.y as f64);
+            self.car_tile[j] = ti;
+        }
+        if self.cars.len() > 1 {
+            let (ti, _) = {
+                let hs = self.cars[0].hull_state(&self.phys);
+                self.track.nearest_point(hs.x as f64, hs.y as f64)
+            };
+            self.car_tile[0] = ti;
         }
         for (j, command) in commands.iter_mut().enumerate().skip(1) {
-            let t = s.car_tile[j];
-            let d_agent = ahead(t, s.car_tile[0], n).min(ahead(s.car_tile[0], t, n));
+            let t = self.car_tile[j];
+            let d_agent = ahead(t, self.car_tile[0], n).min(ahead(self.car_tile[0], t, n));
             let mut moves = d_agent <= cfg.npcs.agent_near_tiles;
             let mut blocked = false;
-            for k in 1..s.cars.len() {
+            for k in 1..self.cars.len() {
                 if k == j {
                     continue;
                 }
-                let behind = ahead(s.car_tile[k], t, n);
-                if (1..=s.tile_step).contains(&behind) {
+                let behind = ahead(self.car_tile[k], t, n);
+                if (1..=self.tile_step).contains(&behind) {
                     moves = true;
                 }
-                let front = ahead(t, s.car_tile[k], n);
+                let front = ahead(t, self.car_tile[k], n);
                 if (1..=cfg.npcs.blocked_tiles).contains(&front) {
                     blocked = true;
                 }
             }
             *command = if moves && !blocked {
-                let hs = s.cars[j].hull_state(&s.phys);
+                let hs = self.cars[j].hull_state(&self.phys);
                 follow_tile_policy(
-                    &s.track,
+                    &self.track,
                     t,
                     hs.angle_rad as f64,
                     hs.speed() as f64,
@@ -506,79 +559,82 @@ impl CarEnv {
                 }
             };
         }
-        let mut applied = action.copied().unwrap_or_default();
+        commands
+    }
+
+    /// Step 1b: the agent's command from `a` after the assists that are on (`initial_acc`,
+    /// `recover`, `control_speed`), and how many times its gas is applied (2 under
+    /// `control_speed` below 40 units/s, else 1).
+    fn agent_command(&mut self, cfg: &SimConfig, a: &CarAction) -> (Command, usize) {
         let mut gas_calls = 1;
-        if let Some(a) = action {
-            let hs = s.cars[0].hull_state(&s.phys);
-            let mut cmd = Command {
-                steer_target: -(a.steer as f64),
-                gas: a.gas as f64,
-                brake: a.brake as f64,
+        let hs = self.cars[0].hull_state(&self.phys);
+        let mut cmd = Command {
+            steer_target: -(a.steer as f64),
+            gas: a.gas as f64,
+            brake: a.brake as f64,
+        };
+        if cfg.assists.initial_acc && self.step < 50 {
+            cmd = Command {
+                steer_target: 0.0,
+                gas: 0.3,
+                brake: 0.0,
             };
-            if cfg.assists.initial_acc && s.step < 50 {
-                cmd = Command {
-                    steer_target: 0.0,
-                    gas: 0.3,
-                    brake: 0.0,
+        }
+        if cfg.assists.recover {
+            let (ti, d2) = self.track.nearest_point(hs.x as f64, hs.y as f64);
+            let far = d2.sqrt() > 8.0;
+            if far && !self.recover.active {
+                self.recover = Recover {
+                    active: true,
+                    phase2: false,
+                    steer_sign_sum: 0,
+                };
+            } else if !far {
+                self.recover = Recover::default();
+            }
+            if self.recover.active {
+                let beta = self.track.points[ti].beta_rad;
+                let diff = wrap_angle(beta - hs.angle_rad as f64);
+                if !self.recover.phase2 && diff.abs() < 0.05 {
+                    self.recover.phase2 = true;
+                }
+                cmd = if !self.recover.phase2 {
+                    let mut c = follow_tile_policy(
+                        &self.track,
+                        ti,
+                        hs.angle_rad as f64,
+                        hs.speed() as f64,
+                        50.0,
+                    );
+                    if hs.speed() > 30.0 {
+                        c.brake = 1.0;
+                    }
+                    self.recover.steer_sign_sum += c.steer_target.signum() as i32;
+                    c
+                } else {
+                    let side = self.recover.steer_sign_sum.signum() as f64;
+                    Command {
+                        steer_target: 0.05 * side,
+                        gas: 0.2,
+                        brake: 0.0,
+                    }
                 };
             }
-            if cfg.assists.recover {
-                let (ti, d2) = s.track.nearest_point(hs.x as f64, hs.y as f64);
-                let far = d2.sqrt() > 8.0;
-                if far && !s.recover.active {
-                    s.recover = Recover {
-                        active: true,
-                        phase2: false,
-                        steer_sign_sum: 0,
-                    };
-                } else if !far {
-                    s.recover = Recover::default();
-                }
-                if s.recover.active {
-                    let beta = s.track.points[ti].beta_rad;
-                    let diff = wrap_angle(beta - hs.angle_rad as f64);
-                    if !s.recover.phase2 && diff.abs() < 0.05 {
-                        s.recover.phase2 = true;
-                    }
-                    cmd = if !s.recover.phase2 {
-                        let mut c = follow_tile_policy(
-                            &s.track,
-                            ti,
-                            hs.angle_rad as f64,
-                            hs.speed() as f64,
-                            50.0,
-                        );
-                        if hs.speed() > 30.0 {
-                            c.brake = 1.0;
-                        }
-                        s.recover.steer_sign_sum += c.steer_target.signum() as i32;
-                        c
-                    } else {
-                        let side = s.recover.steer_sign_sum.signum() as f64;
-                        Command {
-                            steer_target: 0.05 * side,
-                            gas: 0.2,
-                            brake: 0.0,
-                        }
-                    };
-                }
-            }
-            if cfg.assists.control_speed {
-                if hs.speed() > 40.0 {
-                    cmd.gas = 0.0;
-                } else {
-                    gas_calls = 2;
-                }
-            }
-            applied = CarAction {
-                steer: -cmd.steer_target as f32,
-                gas: cmd.gas as f32,
-                brake: cmd.brake as f32,
-            };
-            commands[0] = cmd;
         }
-        let has_agent_cmd = action.is_some();
-        for (j, car) in s.cars.iter_mut().enumerate() {
+        if cfg.assists.control_speed {
+            if hs.speed() > 40.0 {
+                cmd.gas = 0.0;
+            } else {
+                gas_calls = 2;
+            }
+        }
+        (cmd, gas_calls)
+    }
+
+    /// Step 1c: steer, gas (`gas_calls` times for the agent) and brake every car; the agent
+    /// keeps its wheels' state when it has no command (the reset step).
+    fn apply_commands(&mut self, commands: &[Command], has_agent_cmd: bool, gas_calls: usize) {
+        for (j, car) in self.cars.iter_mut().enumerate() {
             if j == 0 && !has_agent_cmd {
                 continue;
             }
@@ -589,10 +645,14 @@ impl CarEnv {
             }
             car.brake(c.brake);
         }
-        // 2. car.step with the surfaces known from the last contact update.
-        for (j, car) in s.cars.iter_mut().enumerate() {
+    }
+
+    /// Step 2: `car.step` of every car with the friction limit of each wheel's surface (the
+    /// agent's from the last contact update; NPCs' by the grass quirk or a tile query).
+    fn step_cars(&mut self, cfg: &SimConfig, dt: f64) {
+        for (j, car) in self.cars.iter_mut().enumerate() {
             let limits = if j == 0 {
-                s.wheel_tiles.each_ref().map(|t| {
+                self.wheel_tiles.each_ref().map(|t| {
                     if t.is_empty() {
                         GRASS_FRICTION_LIMIT
                     } else {
@@ -604,149 +664,161 @@ impl CarEnv {
             } else {
                 let mut l = [GRASS_FRICTION_LIMIT; 4];
                 for (i, li) in l.iter_mut().enumerate() {
-                    let q = car.wheel_quad(&s.phys, i);
-                    s.track.for_each_tile_touching(&q, |_| *li = FRICTION_LIMIT);
+                    let q = car.wheel_quad(&self.phys, i);
+                    self.track
+                        .for_each_tile_touching(&q, |_| *li = FRICTION_LIMIT);
                 }
                 l
             };
-            car.step(&mut s.phys, dt, limits);
+            car.step(&mut self.phys, dt, limits);
         }
-        // 3. Chuckhole slowdown (hull only), then contact events on the current poses.
-        for (j, car) in s.cars.iter().enumerate() {
-            if s.chuck_contacts[j] > 0 {
-                car.scale_hull_velocity(&mut s.phys, cfg.chuckholes.slowdown);
+    }
+
+    /// Step 3a: a car with a wheel in a chuckhole (as of the last contact update) loses speed.
+    fn slow_down_in_chuckholes(&mut self, cfg: &SimConfig) {
+        for (j, car) in self.cars.iter().enumerate() {
+            if self.chuck_contacts[j] > 0 {
+                car.scale_hull_velocity(&mut self.phys, cfg.chuckholes.slowdown);
             }
         }
-        let prev_visited = s.tile_visited_count;
-        let mut info = StepInfo {
-            step: s.step,
-            ..Default::default()
-        };
-        {
-            let agent = &s.cars[0];
-            let mut began = false;
-            let mut ended_empty = false;
+    }
+
+    /// Step 3b: the tiles under each agent wheel, newly visited tiles, and the event-driven
+    /// off-road flag (a wheel that begins a tile contact clears it, then a wheel whose last tile
+    /// ended sets it).
+    fn update_tile_contacts(&mut self) {
+        let agent = &self.cars[0];
+        let mut began = false;
+        let mut ended_empty = false;
+        for i in 0..4 {
+            let q = agent.wheel_quad(&self.phys, i);
+            let mut now: Vec<u16> = Vec::with_capacity(4);
+            self.track
+                .for_each_tile_touching(&q, |t| now.push(t as u16));
+            now.sort_unstable();
+            let old = &self.wheel_tiles[i];
+            for &t in &now {
+                if !old.contains(&t) {
+                    began = true;
+                    if !self.tile_visited[t as usize] {
+                        self.tile_visited[t as usize] = true;
+                        self.tile_visited_count += 1;
+                    }
+                }
+            }
+            if now.is_empty() && !old.is_empty() {
+                ended_empty = true;
+            }
+            self.wheel_tiles[i] = now;
+        }
+        if began {
+            self.off_road = false;
+        }
+        if ended_empty {
+            self.off_road = true;
+        }
+    }
+
+    /// Step 3c: chuckhole contact counts per car (for the next step's slowdown) and the agent's
+    /// first touches (`info.chuck`, `chuck_touched`).
+    fn update_chuckhole_contacts(&mut self, cfg: &SimConfig, info: &mut StepInfo) {
+        if self.chuckholes.is_empty() {
+            return;
+        }
+        let r = cfg.chuckholes.radius;
+        // Every wheel corner lies within WHEEL_REACH of the hull origin: chuckholes
+        // farther than that plus the radius cannot touch a wheel (same result, fewer tests).
+        let wheel_reach = (crate::car::WHEELPOS
+            .iter()
+            .map(|w| (w[0] * crate::car::SIZE).hypot(w[1] * crate::car::SIZE))
+            .fold(0.0, f64::max)
+            + crate::car::WHEEL_W.hypot(crate::car::WHEEL_R)) as f32
+            + 0.1;
+        for (j, car) in self.cars.iter().enumerate() {
+            let mut count = 0;
+            let h = car.hull_state(&self.phys);
+            let near: Vec<usize> = self
+                .chuckholes
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| (c[0] - h.x).hypot(c[1] - h.y) <= wheel_reach + r)
+                .map(|(ci, _)| ci)
+                .collect();
             for i in 0..4 {
-                let q = agent.wheel_quad(&s.phys, i);
-                let mut now: Vec<u16> = Vec::with_capacity(4);
-                s.track.for_each_tile_touching(&q, |t| now.push(t as u16));
-                now.sort_unstable();
-                let old = &s.wheel_tiles[i];
-                for &t in &now {
-                    if !old.contains(&t) {
-                        began = true;
-                        if !s.tile_visited[t as usize] {
-                            s.tile_visited[t as usize] = true;
-                            s.tile_visited_count += 1;
-                        }
+                let q = car.wheel_quad(&self.phys, i);
+                let mut under: Vec<u16> = Vec::new();
+                for &ci in &near {
+                    let c = &self.chuckholes[ci];
+                    if circle_quad_overlap(*c, r, &q) {
+                        count += 1;
+                        under.push(ci as u16);
                     }
                 }
-                if now.is_empty() && !old.is_empty() {
-                    ended_empty = true;
-                }
-                s.wheel_tiles[i] = now;
-            }
-            if began {
-                s.off_road = false;
-            }
-            if ended_empty {
-                s.off_road = true;
-            }
-            // Chuckholes: contact counts per car, first touches by the agent.
-            if !s.chuckholes.is_empty() {
-                let r = cfg.chuckholes.radius;
-                // Every wheel corner lies within WHEEL_REACH of the hull origin: chuckholes
-                // farther than that plus the radius cannot touch a wheel (same result, fewer tests).
-                let wheel_reach = (crate::car::WHEELPOS
-                    .iter()
-                    .map(|w| (w[0] * crate::car::SIZE).hypot(w[1] * crate::car::SIZE))
-                    .fold(0.0, f64::max)
-                    + crate::car::WHEEL_W.hypot(crate::car::WHEEL_R))
-                    as f32
-                    + 0.1;
-                for (j, car) in s.cars.iter().enumerate() {
-                    let mut count = 0;
-                    let h = car.hull_state(&s.phys);
-                    let near: Vec<usize> = s
-                        .chuckholes
-                        .iter()
-                        .enumerate()
-                        .filter(|(_, c)| (c[0] - h.x).hypot(c[1] - h.y) <= wheel_reach + r)
-                        .map(|(ci, _)| ci)
-                        .collect();
-                    for i in 0..4 {
-                        let q = car.wheel_quad(&s.phys, i);
-                        let mut under: Vec<u16> = Vec::new();
-                        for &ci in &near {
-                            let c = &s.chuckholes[ci];
-                            if circle_quad_overlap(*c, r, &q) {
-                                count += 1;
-                                under.push(ci as u16);
-                            }
-                        }
-                        if j == 0 {
-                            for &ci in &under {
-                                if !s.agent_chuck[i].contains(&ci) && !s.chuck_visited[ci as usize]
-                                {
-                                    s.chuck_visited[ci as usize] = true;
-                                    info.chuck = true;
-                                    s.metrics.chuck_touched += 1;
-                                }
-                            }
-                            s.agent_chuck[i] = under;
+                if j == 0 {
+                    for &ci in &under {
+                        if !self.agent_chuck[i].contains(&ci) && !self.chuck_visited[ci as usize] {
+                            self.chuck_visited[ci as usize] = true;
+                            info.chuck = true;
+                            self.metrics.chuck_touched += 1;
                         }
                     }
-                    s.chuck_contacts[j] = count;
+                    self.agent_chuck[i] = under;
+                }
+            }
+            self.chuck_contacts[j] = count;
+        }
+    }
+
+    /// Step 4: one physics step, Box2D's speed cap, the clock.
+    fn step_physics(&mut self, dt: f64) {
+        self.phys.step();
+        for car in &self.cars {
+            car.cap_speed(&mut self.phys);
+        }
+        self.t_secs += dt;
+    }
+
+    /// Step 5a: the agent's first hull contact with each NPC, and NPCs newly within the passed
+    /// distance of the agent's hull `hs`.
+    fn count_npc_hits_and_passes(
+        &mut self,
+        cfg: &SimConfig,
+        hs: &crate::car::HullState,
+        info: &mut StepInfo,
+    ) {
+        for j in 1..self.cars.len() {
+            if !self.car_hit[j] && hulls_touch(&self.phys, &self.cars[0], &self.cars[j]) {
+                self.car_hit[j] = true;
+                info.car = true;
+                self.metrics.cars_hit += 1;
+            }
+            if !self.car_passed[j] {
+                let o = self.cars[j].hull_state(&self.phys);
+                if (o.x - hs.x).hypot(o.y - hs.y) < cfg.npcs.passed_distance {
+                    self.car_passed[j] = true;
+                    info.car_passed += 1;
+                    self.metrics.cars_passed += 1;
                 }
             }
         }
-        // 4. Physics.
-        s.phys.step();
-        for car in &s.cars {
-            car.cap_speed(&mut s.phys);
-        }
-        s.t_secs += dt;
-        // 5. NPC hits (hull–hull contacts), passes, reward.
-        let hs = s.cars[0].hull_state(&s.phys);
-        if s.cars.len() > 1 {
-            for j in 1..s.cars.len() {
-                if !s.car_hit[j] && hulls_touch(&s.phys, &s.cars[0], &s.cars[j]) {
-                    s.car_hit[j] = true;
-                    info.car = true;
-                    s.metrics.cars_hit += 1;
-                }
-                if !s.car_passed[j] {
-                    let o = s.cars[j].hull_state(&s.phys);
-                    if (o.x - hs.x).hypot(o.y - hs.y) < cfg.npcs.passed_distance {
-                        s.car_passed[j] = true;
-                        info.car_passed += 1;
-                        s.metrics.cars_passed += 1;
-                    }
-                }
-            }
-        }
-        for (ci, c) in s.chuckholes.iter().enumerate() {
-            if !s.chuck_passed[ci]
+    }
+
+    /// Step 5b: chuckholes newly within the passed distance of the agent's hull `hs`.
+    fn count_chuckhole_passes(
+        &mut self,
+        cfg: &SimConfig,
+        hs: &crate::car::HullState,
+        info: &mut StepInfo,
+    ) {
+        for (ci, c) in self.chuckholes.iter().enumerate() {
+            if !self.chuck_passed[ci]
                 && (c[0] - hs.x).hypot(c[1] - hs.y) < cfg.chuckholes.passed_distance
             {
-                s.chuck_passed[ci] = true;
+                self.chuck_passed[ci] = true;
                 info.chuck_passed += 1;
-                s.metrics.chuck_passed += 1;
+                self.metrics.chuck_passed += 1;
             }
         }
-        let oob = hs.x.abs() as f64 > PLAYFIELD || hs.y.abs() as f64 > PLAYFIELD;
-        info.out_of_playfield = oob;
-        info.off_road = s.off_road;
-        info.new_tiles = s.tile_visited_count - prev_visited;
-        info.tiles_visited = s.tile_visited_count;
-        info.tiles_total = n as u32;
-        info.x = hs.x;
-        info.y = hs.y;
-        info.heading_rad = hs.angle_rad;
-        info.speed_mps = hs.speed();
-        info.applied = applied;
-        s.metrics.tiles_visited = s.tile_visited_count;
-        info
     }
 }
 
