@@ -258,6 +258,12 @@ impl Canvas for SkiaCanvas {
             .fill(tiny_skia::Color::from_rgba8(rgb[0], rgb[1], rgb[2], 255));
     }
     fn fill_convex(&mut self, pts: &[[f32; 2]], rgb: [u8; 3]) {
+        // Scenes hold polygons with no area (an indicator bar at 0, a wheel stripe turned edge
+        // on): they cover no pixel, and tiny-skia would log a warning for each (several a frame:
+        // `play` logged ~480 lines a second).
+        if is_degenerate(pts) {
+            return;
+        }
         let mut pb = tiny_skia::PathBuilder::new();
         let Some(first) = pts.first() else { return };
         pb.move_to(first[0], first[1]);
@@ -277,6 +283,21 @@ impl Canvas for SkiaCanvas {
             None,
         );
     }
+}
+
+/// True when the bounds of `pts` have no width or no height by tiny-skia's measure
+/// (`is_nearly_zero`, 1/4096 px), the paths its `fill_path` refuses with a warning.
+fn is_degenerate(pts: &[[f32; 2]]) -> bool {
+    const NEARLY_ZERO: f32 = 1.0 / 4096.0;
+    let (mut x0, mut x1, mut y0, mut y1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
+    for p in pts {
+        x0 = x0.min(p[0]);
+        x1 = x1.max(p[0]);
+        y0 = y0.min(p[1]);
+        y1 = y1.max(p[1]);
+    }
+    // No points leave the bounds inverted, NaN fails the comparison: degenerate too.
+    !(x1 - x0 > NEARLY_ZERO && y1 - y0 > NEARLY_ZERO)
 }
 
 /// The reference camera.
