@@ -102,25 +102,7 @@ fn sim_config(env: &str, path: Option<&PathBuf>) -> anyhow::Result<SimConfig> {
 }
 
 fn main() -> std::process::ExitCode {
-    dropj_bus::init_tracing();
-    let cli = Cli::parse();
-    let rt = match tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-    {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("error: cannot start the runtime: {e}");
-            return std::process::ExitCode::FAILURE;
-        }
-    };
-    match rt.block_on(run(cli)) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
-    }
+    dropj_bus::app::main_async("dropj-simulator", run(Cli::parse()))
 }
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
@@ -166,13 +148,18 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 })
             })
             .await??;
+            let per_topic: Vec<String> = summary
+                .topic_counts
+                .iter()
+                .map(|(topic, n)| format!("{n} on {topic}"))
+                .collect();
             println!(
-                "wrote {} ({} messages, {:.1} MB, {:.1} s simulated): {:?}",
+                "wrote {} ({} messages, {:.1} MB, {:.1} s simulated): {}",
                 summary.path.display(),
                 summary.message_count,
                 summary.size_bytes as f64 / 1e6,
                 (summary.end_ns - summary.start_ns) as f64 / 1e9,
-                summary.topic_counts
+                per_topic.join(", ")
             );
             Ok(())
         }

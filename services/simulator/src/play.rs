@@ -6,7 +6,9 @@
 use crate::config::SimConfig;
 use crate::env::CarEnv;
 use crate::keyboard::{Key, Keyboard};
+use crate::record::end_reason_str;
 use dropj_env::Env;
+use dropj_protocol::msg::CarAction;
 use std::io::{BufRead, BufReader, Write};
 use std::net::{TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -33,9 +35,14 @@ pub struct PlayState {
     pub keyboard: Keyboard,
     /// The latest PNG of the large view.
     pub png: Vec<u8>,
-    /// `/status`: `step N return R tiles T episodes E speed_mps V action …` (space-separated
-    /// name value pairs, for people and for tests).
+    /// `/status`: `step N return R tiles T episodes E speed_mps V steer S gas G brake B`
+    /// (space-separated name value pairs, for people and for tests).
     pub status: String,
+}
+
+/// An action as people read it (and as `name value` pairs): `steer -1.00 gas 1.00 brake 0.00`.
+pub fn action_text(a: &CarAction) -> String {
+    format!("steer {:.2} gas {:.2} brake {:.2}", a.steer, a.gas, a.brake)
 }
 
 /// Runs the env loop in a thread; returns the shared state and a stop flag.
@@ -69,8 +76,8 @@ pub fn start_sim(
                     tracing::info!(
                         return_ = m.episode_return,
                         grass_rate = m.grass_rate(),
-                        "episode {episodes} ended: {:?}",
-                        step.end
+                        "episode {episodes} ended: {}",
+                        end_reason_str(step.end).replace('_', " ")
                     );
                     if let Err(e) = env.reset(None) {
                         tracing::error!("reset failed: {e}");
@@ -89,8 +96,11 @@ pub fn start_sim(
             if let Ok(mut s) = st.lock() {
                 s.png = png;
                 s.status = format!(
-                    "step {} return {} tiles {} episodes {episodes} speed_mps {speed_mps:.3} action {:?}",
-                    m.steps, m.episode_return, m.tiles_visited, action
+                    "step {} return {} tiles {} episodes {episodes} speed_mps {speed_mps:.3} {}",
+                    m.steps,
+                    m.episode_return,
+                    m.tiles_visited,
+                    action_text(&action)
                 );
             }
             next += period;
@@ -152,7 +162,7 @@ pub fn handle(mut stream: TcpStream, state: &Mutex<PlayState>) -> std::io::Resul
                     } else {
                         s.keyboard.release(key);
                     }
-                    format!("{:?}", s.keyboard.action)
+                    action_text(&s.keyboard.action)
                 }
                 Err(_) => String::new(),
             };
@@ -217,13 +227,33 @@ mod tests {
                 || String::from_utf8_lossy(&body).contains("Arrow")
         );
         let (_, body) = get(addr, "/key?k=ArrowUp&d=1");
-        assert!(String::from_utf8_lossy(&body).contains("gas: 1.0"));
+        assert_eq!(
+            String::from_utf8_lossy(&body),
+            "steer 0.00 gas 1.00 brake 0.00"
+        );
         let (_, body) = get(addr, "/key?k=ArrowLeft&d=1");
-        assert!(String::from_utf8_lossy(&body).contains("steer: -1.0"));
-        std::thread::sleep(Duration::from_millis(300));
-        let (h, png) = get(addr, "/frame.png");
-        assert!(h.contains("image/png"));
+        assert_eq!(
+            String::from_utf8_lossy(&body),
+            "steer -1.00 gas 1.00 brake 0.00"
+        );
+        // The sim thread publishes a frame and a status line within a few 20-ms ticks.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let png = loop {
+            let (h, png) = get(addr, "/frame.png");
+            assert!(h.contains("image/png"));
+            if png.len() > 8 {
+                break png;
+            }
+            assert!(Instant::now() < deadline, "no frame within 10 s");
+            std::thread::sleep(Duration::from_millis(20));
+        };
         assert_eq!(&png[1..4], b"PNG");
+        let (_, status) = get(addr, "/status");
+        let status = String::from_utf8_lossy(&status);
+        assert!(
+            status.starts_with("step ") && !status.contains('{') && !status.contains(':'),
+            "status is not name value pairs: {status}"
+        );
         let (h, _) = get(addr, "/key?k=Space&d=1");
         assert!(h.starts_with("HTTP/1.1 400"));
         stop.store(true, Ordering::Relaxed);
