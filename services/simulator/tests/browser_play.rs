@@ -1,104 +1,34 @@
 //! Keyboard play in headless Chromium: starts `dropj-simulator play` on a free loopback port and
-//! chromedriver, opens the page over the W3C WebDriver protocol (plain HTTP + JSON from std, no
-//! client library), checks that the live view shows changing frames, holds ArrowUp through the
-//! page for two seconds and checks on the play server's `/status` that the car gained speed and
-//! the keys reached the env, then ends the browser session and both processes (drop guards,
-//! also when an assertion fails).
+//! chromedriver, opens the page through the `fantoccini` WebDriver client, waits for the live
+//! view to show frames, holds ArrowUp in the page until the play server's `/status` shows the
+//! key reached the env (gas 1.00) and the car drove (speed > 5 units/s) while the view kept
+//! changing, releases it and waits for gas 0.00. Every wait polls its observable fact against a
+//! deadline; nothing sleeps in place of "it happened". The browser session is closed on every
+//! outcome and both processes are ended by drop guards.
 //!
 //! Needs `/usr/bin/chromium` and `/usr/bin/chromedriver` (Debian packages `chromium`,
 //! `chromium-driver`; `DROPJ_CHROMIUM` / `DROPJ_CHROMEDRIVER` override the paths). When either
-//! is missing the test prints why and returns. It does not test the page's looks.
+//! is missing the test fails under `CI=true` and skips with the reason otherwise. It does not
+//! test the page's looks.
 
-use dropj_tests::{Kill, free_port};
+use anyhow::{Context, bail, ensure};
+use dropj_tests::{Kill, free_port, skip_unless_ci};
+use fantoccini::actions::{InputSource, KeyAction, KeyActions};
+use fantoccini::key::Key;
+use fantoccini::{Client, ClientBuilder};
+use hyper_util::client::legacy::connect::HttpConnector;
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// Deletes the WebDriver session (closes Chromium) when dropped.
-struct Session {
-    driver: String,
-    id: String,
-}
-impl Drop for Session {
-    fn drop(&mut self) {
-        let _ = http(
-            &self.driver,
-            "DELETE",
-            &format!("/session/{}", self.id),
-            None,
-        );
-    }
-}
+/// How long any one awaited fact may take.
+const DEADLINE: Duration = Duration::from_secs(20);
+/// Between two looks at a fact that has not happened yet.
+const POLL: Duration = Duration::from_millis(100);
 
-/// One HTTP/1.1 request with `Connection: close`; returns (status code, body).
-fn http(
-    addr: &str,
-    method: &str,
-    path: &str,
-    body: Option<&Value>,
-) -> std::io::Result<(u16, Vec<u8>)> {
-    let mut s = TcpStream::connect(addr)?;
-    s.set_read_timeout(Some(Duration::from_secs(30)))?;
-    let body = body.map(|b| b.to_string()).unwrap_or_default();
-    let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json; charset=utf-8\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    );
-    s.write_all(req.as_bytes())?;
-    // chromedriver keeps the connection open: read the header, then Content-Length bytes
-    // (or chunks, or to the end when neither is given).
-    let mut r = BufReader::new(s);
-    let mut head = String::new();
-    loop {
-        let mut l = String::new();
-        if r.read_line(&mut l)? == 0 || l == "\r\n" {
-            break;
-        }
-        head.push_str(&l);
-    }
-    let code = head
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    let lower = head.to_ascii_lowercase();
-    let length = lower
-        .lines()
-        .find_map(|l| l.strip_prefix("content-length:"))
-        .and_then(|v| v.trim().parse::<usize>().ok());
-    let mut payload = Vec::new();
-    if let Some(n) = length {
-        payload.resize(n, 0);
-        r.read_exact(&mut payload)?;
-    } else if lower.contains("transfer-encoding: chunked") {
-        loop {
-            let mut l = String::new();
-            r.read_line(&mut l)?;
-            let n = usize::from_str_radix(l.trim(), 16).unwrap_or(0);
-            if n == 0 {
-                break;
-            }
-            let mut chunk = vec![0u8; n + 2];
-            r.read_exact(&mut chunk)?;
-            payload.extend_from_slice(&chunk[..n]);
-        }
-    } else {
-        r.read_to_end(&mut payload)?;
-    }
-    Ok((code, payload))
-}
-
-/// A WebDriver command; returns the `value` of the reply.
-fn wd(driver: &str, method: &str, path: &str, body: Option<Value>) -> Value {
-    let (code, bytes) = http(driver, method, path, body.as_ref()).expect("webdriver request");
-    let v: Value = serde_json::from_slice(&bytes).expect("webdriver json");
-    assert_eq!(code, 200, "{method} {path}: {v}");
-    v["value"].clone()
-}
-
-/// Draws the live `<img>` onto a canvas and returns (width, hash of its pixels).
+/// Draws the live `<img>` onto a canvas and returns [width, hash of its pixels].
 const FRAME_HASH_JS: &str = "const v=document.getElementById('v');\
  if(!v.complete||!v.naturalWidth) return [0,0];\
  const c=document.createElement('canvas'); c.width=v.naturalWidth; c.height=v.naturalHeight;\
@@ -106,59 +36,163 @@ const FRAME_HASH_JS: &str = "const v=document.getElementById('v');\
  const d=g.getImageData(0,0,c.width,c.height).data; let h=0;\
  for(let i=0;i<d.length;i+=5){h=(Math.imul(h,31)+d[i])|0;} return [c.width,h];";
 
-fn frame_hash(driver: &str, sid: &str) -> (i64, i64) {
-    let v = wd(
-        driver,
-        "POST",
-        &format!("/session/{sid}/execute/sync"),
-        Some(json!({"script": FRAME_HASH_JS, "args": []})),
+/// The path of a tool, or `None` (after `skip_unless_ci`) when it is not installed.
+fn tool(var: &str, default: &str) -> Option<String> {
+    let path = std::env::var(var).unwrap_or_else(|_| default.into());
+    if std::path::Path::new(&path).exists() {
+        return Some(path);
+    }
+    skip_unless_ci(
+        "browser_play",
+        &format!("{path} (or set {var})"),
+        "apt-get install -y chromium chromium-driver",
     );
-    (v[0].as_i64().unwrap_or(0), v[1].as_i64().unwrap_or(0))
+    None
 }
 
-/// `name value` pairs of the play server's `/status` line.
-fn status(play: &str) -> Vec<(String, String)> {
-    let text = status_text(play);
-    let words: Vec<&str> = text.split_whitespace().collect();
-    words
-        .chunks(2)
-        .filter(|c| c.len() == 2)
-        .map(|c| (c[0].to_string(), c[1].to_string()))
-        .collect()
+/// `GET /status` of the play server (it answers and closes the connection).
+fn status_text(play: &str) -> anyhow::Result<String> {
+    let mut s = TcpStream::connect(play).with_context(|| format!("connecting to {play}"))?;
+    s.set_read_timeout(Some(Duration::from_secs(5)))?;
+    write!(
+        s,
+        "GET /status HTTP/1.1\r\nHost: {play}\r\nConnection: close\r\n\r\n"
+    )?;
+    let mut reply = String::new();
+    s.read_to_string(&mut reply)?;
+    let (head, body) = reply
+        .split_once("\r\n\r\n")
+        .with_context(|| format!("no HTTP header end in {reply:?}"))?;
+    ensure!(head.starts_with("HTTP/1.1 200"), "GET /status: {head}");
+    Ok(body.to_string())
 }
 
-/// The play server's `/status` line (it closes right after answering: retried on a reset).
-fn status_text(play: &str) -> String {
-    let mut last = None;
-    for _ in 0..5 {
-        match http(play, "GET", "/status", None) {
-            Ok((_, body)) => return String::from_utf8_lossy(&body).to_string(),
-            Err(e) => last = Some(e),
-        }
-        std::thread::sleep(Duration::from_millis(50));
+/// One `/status` line as `name value` pairs.
+#[derive(Debug)]
+struct Status(Vec<(String, String)>);
+
+impl Status {
+    fn get(play: &str) -> anyhow::Result<Status> {
+        let text = status_text(play)?;
+        let words: Vec<&str> = text.split_whitespace().collect();
+        Ok(Status(
+            words
+                .chunks_exact(2)
+                .map(|c| (c[0].to_string(), c[1].to_string()))
+                .collect(),
+        ))
     }
-    panic!("GET /status: {last:?}");
-}
-
-fn status_num(play: &str, name: &str) -> f64 {
-    status(play)
-        .iter()
-        .find(|(k, _)| k == name)
-        .and_then(|(_, v)| v.parse().ok())
-        .unwrap_or(f64::NAN)
-}
-
-#[test]
-fn arrow_up_in_headless_chromium_drives_the_car() {
-    let chromium = std::env::var("DROPJ_CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
-    let chromedriver =
-        std::env::var("DROPJ_CHROMEDRIVER").unwrap_or_else(|_| "/usr/bin/chromedriver".into());
-    for p in [&chromium, &chromedriver] {
-        if !std::path::Path::new(p).exists() {
-            println!("SKIPPED: {p} not found (apt-get install -y chromium chromium-driver)");
-            return;
-        }
+    fn num(&self, name: &str) -> anyhow::Result<f64> {
+        let (_, v) = self
+            .0
+            .iter()
+            .find(|(k, _)| k == name)
+            .with_context(|| format!("no `{name}` in /status {:?}", self.0))?;
+        v.parse()
+            .with_context(|| format!("`{name} {v}` in /status is not a number"))
     }
+}
+
+/// (width, pixel hash) of the frame the page shows now; width 0 before the first frame.
+async fn frame_hash(client: &Client) -> anyhow::Result<(i64, i64)> {
+    let v: Value = client.execute(FRAME_HASH_JS, Vec::new()).await?;
+    Ok((v[0].as_i64().unwrap_or(0), v[1].as_i64().unwrap_or(0)))
+}
+
+/// Presses (`down`) or releases ArrowUp in the page.
+async fn arrow_up(client: &Client, down: bool) -> anyhow::Result<()> {
+    let value = char::from(Key::Up);
+    let action = if down {
+        KeyAction::Down { value }
+    } else {
+        KeyAction::Up { value }
+    };
+    client
+        .perform_actions(KeyActions::new("keyboard".into()).then(action))
+        .await?;
+    Ok(())
+}
+
+/// What the test checks, in the open browser session; an `Err` fails it after the session is
+/// closed.
+async fn drive(client: &Client, url: &str, play: &str) -> anyhow::Result<()> {
+    client.goto(url).await?;
+
+    // The live view: a 512-px image that keeps loading.
+    let t0 = Instant::now();
+    let first = loop {
+        let h = frame_hash(client).await?;
+        if h.0 > 0 {
+            break h;
+        }
+        ensure!(
+            t0.elapsed() < DEADLINE,
+            "the page showed no frame in {DEADLINE:?}"
+        );
+        tokio::time::sleep(POLL).await;
+    };
+    ensure!(first.0 == 512, "view width {} (expected 512)", first.0);
+    let before = Status::get(play)?;
+    let (speed0, step0) = (before.num("speed_mps")?, before.num("step")?);
+
+    // Hold ArrowUp until the env has the gas, the car drives and the view has changed.
+    arrow_up(client, true).await?;
+    let mut hashes = vec![first.1];
+    let t0 = Instant::now();
+    let held = loop {
+        let h = frame_hash(client).await?.1;
+        if hashes.last() != Some(&h) {
+            hashes.push(h);
+        }
+        let s = Status::get(play)?;
+        let (gas, speed, step) = (s.num("gas")?, s.num("speed_mps")?, s.num("step")?);
+        if gas == 1.0 && speed > 5.0 && speed > speed0 && step > step0 && hashes.len() >= 4 {
+            break s;
+        }
+        if t0.elapsed() > DEADLINE {
+            bail!(
+                "after {DEADLINE:?} with ArrowUp held: gas {gas}, speed {speed0} -> {speed} \
+                 units/s, step {step0} -> {step}, {} distinct frames (want gas 1, speed > 5, \
+                 stepping, >= 4 frames)",
+                hashes.len()
+            );
+        }
+        tokio::time::sleep(POLL).await;
+    };
+    let held_after = t0.elapsed();
+
+    // Releasing the key takes the gas off again.
+    arrow_up(client, false).await?;
+    let t1 = Instant::now();
+    loop {
+        let gas = Status::get(play)?.num("gas")?;
+        if gas == 0.0 {
+            break;
+        }
+        ensure!(
+            t1.elapsed() < DEADLINE,
+            "gas still {gas} {DEADLINE:?} after ArrowUp was released"
+        );
+        tokio::time::sleep(POLL).await;
+    }
+    println!(
+        "browser play: speed {speed0:.2} -> {:.2} units/s and {} distinct frames after {held_after:.1?} \
+         of ArrowUp; /status then: {:?}",
+        held.num("speed_mps")?,
+        hashes.len(),
+        held.0
+    );
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn arrow_up_in_headless_chromium_drives_the_car() {
+    let Some(chromium) = tool("DROPJ_CHROMIUM", "/usr/bin/chromium") else {
+        return;
+    };
+    let Some(chromedriver) = tool("DROPJ_CHROMEDRIVER", "/usr/bin/chromedriver") else {
+        return;
+    };
     // The play server on a free loopback port (it prints the address it bound).
     let mut sim = Kill(
         Command::new(env!("CARGO_BIN_EXE_dropj-simulator"))
@@ -188,7 +222,6 @@ fn arrow_up_in_headless_chromium_drives_the_car() {
     let play = url.trim_start_matches("http://").to_string();
 
     let port = free_port();
-    let driver = format!("127.0.0.1:{port}");
     let _chromedriver = Kill(
         Command::new(&chromedriver)
             .arg(format!("--port={port}"))
@@ -198,91 +231,37 @@ fn arrow_up_in_headless_chromium_drives_the_car() {
             .expect("start chromedriver"),
     );
     let t0 = Instant::now();
-    while http(&driver, "GET", "/status", None).is_err() {
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
         assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "chromedriver did not start"
+            t0.elapsed() < DEADLINE,
+            "chromedriver did not listen in {DEADLINE:?}"
         );
-        std::thread::sleep(Duration::from_millis(100));
+        tokio::time::sleep(POLL).await;
     }
-    let caps = json!({"capabilities": {"alwaysMatch": {
+    let profile = tempfile::tempdir().expect("a fresh Chromium profile folder");
+    let caps = json!({
         "browserName": "chrome",
         "goog:chromeOptions": {
             "binary": chromium,
-            "args": ["--headless=new", "--no-sandbox", "--disable-gpu",
-                     "--disable-dev-shm-usage", "--disable-breakpad",
-                     "--disable-crash-reporter", "--window-size=800,700"]
+            "args": ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                     "--no-first-run", "--disable-background-networking",
+                     "--disable-component-update", "--disable-sync",
+                     "--disable-dev-shm-usage", "--window-size=800,700",
+                     format!("--user-data-dir={}", profile.path().display())]
         }
-    }}});
-    let v = wd(&driver, "POST", "/session", Some(caps));
-    let sid = v["sessionId"].as_str().expect("session id").to_string();
-    let session = Session {
-        driver: driver.clone(),
-        id: sid.clone(),
+    });
+    let serde_json::Value::Object(caps) = caps else {
+        unreachable!("a JSON object literal")
     };
-    wd(
-        &driver,
-        "POST",
-        &format!("/session/{sid}/url"),
-        Some(json!({ "url": url })),
-    );
-
-    // The live view: a 512-px image that keeps loading.
-    let t0 = Instant::now();
-    let first = loop {
-        let h = frame_hash(&driver, &sid);
-        if h.0 > 0 {
-            break h;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "the page never showed a frame"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    assert_eq!(first.0, 512, "view width");
-    let speed0 = status_num(&play, "speed_mps");
-    let step0 = status_num(&play, "step");
-
-    // Hold ArrowUp (WebDriver key U+E013) in the page for two seconds.
-    let key = |kind: &str| {
-        wd(
-            &driver,
-            "POST",
-            &format!("/session/{sid}/actions"),
-            Some(json!({"actions": [{"type": "key", "id": "keyboard",
-                "actions": [{"type": kind, "value": "\u{E013}"}]}]})),
-        )
-    };
-    key("keyDown");
-    let mut hashes = vec![first.1];
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(2) {
-        std::thread::sleep(Duration::from_millis(250));
-        hashes.push(frame_hash(&driver, &sid).1);
+    let client = ClientBuilder::new(HttpConnector::new())
+        .capabilities(caps)
+        .connect(&format!("http://127.0.0.1:{port}"))
+        .await
+        .expect("a WebDriver session in headless Chromium");
+    let outcome = drive(&client, &url, &play).await;
+    let closed = client.close().await;
+    if let Err(e) = outcome {
+        panic!("{e:#}");
     }
-    let speed = status_num(&play, "speed_mps");
-    let step = status_num(&play, "step");
-    let held_status = status_text(&play);
-    key("keyUp");
-    let samples = hashes.len();
-    hashes.dedup();
-    println!(
-        "browser play: speed {speed0:.2} -> {speed:.2} units/s, steps {step0} -> {step}, {} distinct frames in {samples} samples; {held_status}",
-        hashes.len()
-    );
-    assert!(step > step0, "the env stopped stepping ({step0} -> {step})");
-    assert!(
-        hashes.len() >= 4,
-        "the live view barely changed: {hashes:?}"
-    );
-    assert!(
-        speed > 5.0 && speed > speed0,
-        "ArrowUp did not drive the car: speed {speed0} -> {speed}"
-    );
-    assert!(
-        held_status.contains("gas: 1.0"),
-        "the env's action while ArrowUp was held: {held_status}"
-    );
-    drop(session);
+    closed.expect("closing the browser session");
 }

@@ -1,7 +1,9 @@
 //! Runs `examples/lockstep_client.py` (eclipse-zenoh) against a `dropj-simulator serve` process
-//! on loopback. Skipped, with the reason printed, when python3 or its `zenoh` module is missing.
+//! on loopback, the pair the README documents (`serve --listen` where the client connects). When
+//! python3 or its `zenoh` module is missing it fails under `CI=true` and skips with the reason
+//! otherwise.
 
-use dropj_tests::{Kill, free_port};
+use dropj_tests::{Kill, free_port, skip_unless_ci};
 use std::process::{Command, Stdio};
 
 #[test]
@@ -13,7 +15,11 @@ fn python_drives_the_lockstep_simulator() {
         .map(|s| s.success())
         .unwrap_or(false);
     if !ok {
-        println!("SKIPPED: python3 with the eclipse-zenoh module is not available");
+        skip_unless_ci(
+            "python_client",
+            "python3 with the eclipse-zenoh module",
+            "python3 -m pip install -r scripts/requirements-test.txt",
+        );
         return;
     }
     let port = free_port();
