@@ -41,9 +41,10 @@ pub enum CollectError {
     Dataset(#[from] dropj_dataset::DatasetError),
 }
 
-/// The topic base (with a leading `/`) of a simulator instance.
+/// The topic base (with a leading `/`) of a simulator instance, by the recording convention of
+/// `dropj_protocol::keys`.
 pub fn base_topic(group: &str, instance: &str) -> String {
-    format!("/dropj/{group}/simulator/{instance}")
+    dropj_protocol::keys::recording_base(group, "simulator", instance)
 }
 
 /// Plays the plan into `path`; calls `progress(episode, metrics)` after each episode.
