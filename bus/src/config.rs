@@ -54,6 +54,54 @@ impl BusArgs {
         }
     }
 
+    /// Every problem of these flags that would stop the bus from opening (a `--check-args` run
+    /// reports them without opening anything): endpoints that are not `tcp/<host>:<port>` with a
+    /// port in 1..=65535 (0 allowed for listening: any free port), a missing `--zenoh-config`.
+    pub fn problems(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let mut check = |flag: &str, e: &str, zero_ok: bool| {
+            let e = e.trim();
+            if e.is_empty() {
+                return;
+            }
+            let port = e
+                .strip_prefix("tcp/")
+                .and_then(|a| a.rsplit_once(':'))
+                .filter(|(host, _)| !host.is_empty())
+                .map(|(_, p)| p.parse::<u16>());
+            match port {
+                Some(Ok(p)) if p > 0 || zero_ok => {}
+                Some(_) => out.push(format!(
+                    "{flag} `{e}`: the port must be a number in {}..=65535",
+                    u8::from(!zero_ok)
+                )),
+                None => out.push(format!("{flag} `{e}` is not a tcp/<host>:<port> endpoint")),
+            }
+        };
+        if self.zenoh_config.is_none() {
+            for e in &self.listen {
+                check("--listen", e, true);
+            }
+            for e in &self.connect {
+                check("--connect", e, false);
+            }
+        }
+        if let Some(path) = &self.zenoh_config
+            && !path.is_file()
+        {
+            out.push(format!("--zenoh-config {}: no such file", path.display()));
+        }
+        if let Err(e) = dropj_protocol::keys::check_name("group", &self.group) {
+            out.push(format!("--group: {e}"));
+        }
+        if let Some(i) = &self.instance
+            && let Err(e) = dropj_protocol::keys::check_name("instance", i)
+        {
+            out.push(format!("--instance: {e}"));
+        }
+        out
+    }
+
     /// The Zenoh configuration these args describe.
     pub fn zenoh_config(&self) -> Result<zenoh::Config, BusError> {
         if let Some(path) = &self.zenoh_config {
@@ -103,5 +151,19 @@ mod tests {
         let json = format!("{c}");
         assert!(json.contains("tcp/127.0.0.1:7000"), "{json}");
         assert!(peer_config(&["not an endpoint".into()], &[]).is_err());
+    }
+
+    #[test]
+    fn problems_name_bad_endpoints_and_names() {
+        let mut args = BusArgs::loopback("g", "i", "tcp/127.0.0.1:7000");
+        assert_eq!(args.problems(), Vec::<String>::new());
+        args.connect = vec!["tcp/127.0.0.1:99999".into(), "udp/x:1".into()];
+        args.listen = vec!["tcp/127.0.0.1:0".into()];
+        args.group = "Bad".into();
+        let p = args.problems();
+        assert_eq!(p.len(), 3, "{p:?}");
+        assert!(p[0].contains("99999") && p[0].contains("1..=65535"), "{p:?}");
+        assert!(p[1].contains("not a tcp/<host>:<port>"), "{p:?}");
+        assert!(p[2].starts_with("--group"), "{p:?}");
     }
 }

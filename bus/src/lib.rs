@@ -17,6 +17,7 @@
 //! This crate knows no service's domain logic.
 
 pub mod config;
+pub mod observer;
 mod stats;
 
 pub use config::{BusArgs, DEFAULT_GROUP_ENDPOINT};
