@@ -1,12 +1,14 @@
-//! The command line of `dropj-recorder` (the launcher forwards `dropj record …` and
+//! The command line of the `dropj-recorder` binary (the launcher forwards `dropj record …` and
 //! `dropj bag …` here): `record` (the service of a process group), `bag record` (the same engine
-//! standalone), `bag info`, `bag play`, `bag recover`. Only argument definitions and their
-//! conversion into engine configurations live here.
+//! standalone), `bag info`, `bag play`, `bag recover`. Only argument definitions, their checks
+//! (`--check-args`, see [`Cli::problems`]) and their conversion into engine configurations live
+//! here.
 
-use crate::engine::RecorderConfig;
-use crate::play::{PlayOptions, parse_remap};
 use dropj_bus::BusArgs;
 use dropj_dataset::{Compression, WriteOptions};
+use dropj_protocol::keys::KeyPattern;
+use dropj_recorder::engine::RecorderConfig;
+use dropj_recorder::play::{PlayOptions, parse_remap};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -106,6 +108,83 @@ pub struct RecordArgs {
     /// (publishers with blocking congestion control wait) instead of losing messages.
     #[arg(long, default_value_t = 8192)]
     pub queue: usize,
+}
+
+/// Why `pattern` is not a valid key expression, if it is not.
+pub fn key_expr_problem(pattern: &str) -> Option<String> {
+    KeyPattern::new(pattern).err().map(|e| e.to_string())
+}
+
+fn missing(what: &str, path: &std::path::Path) -> Option<String> {
+    (!path.is_file()).then(|| format!("{what} {}: no such file", path.display()))
+}
+
+impl Cli {
+    /// Every problem of the command line that parsing cannot see (what `--check-args`
+    /// reports): files that must exist, key expressions, sizes, and the bus flags.
+    pub fn problems(&self) -> Vec<String> {
+        match &self.command {
+            Command::Record(a) | Command::Bag(BagCommand::Record(a)) => a.problems(),
+            Command::Bag(BagCommand::Info(a)) => a
+                .files
+                .iter()
+                .filter_map(|f| missing("recording", f))
+                .collect(),
+            Command::Bag(BagCommand::Play(a)) => {
+                let mut p = a.bus.problems();
+                p.extend(a.files.iter().filter_map(|f| missing("recording", f)));
+                p.extend(a.topics.iter().filter_map(|t| {
+                    key_expr_problem(dropj_protocol::keys::key_of_recording_topic(t))
+                }));
+                p
+            }
+            Command::Bag(BagCommand::Recover(a)) => {
+                missing("recording", &a.file).into_iter().collect()
+            }
+        }
+    }
+}
+
+impl RecordArgs {
+    /// The problems of these arguments (see [`Cli::problems`]).
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = self.bus.problems();
+        if self.out.exists() && !self.out.is_dir() {
+            p.push(format!(
+                "--out {}: exists and is not a directory",
+                self.out.display()
+            ));
+        }
+        p.extend(
+            self.include
+                .iter()
+                .chain(&self.exclude)
+                .filter_map(|k| key_expr_problem(k)),
+        );
+        p.extend(
+            self.group_file
+                .as_deref()
+                .and_then(|g| missing("--group-file", g)),
+        );
+        let positive = [
+            ("--chunk-size-mib", Some(self.chunk_size_mib)),
+            ("--split-size-mib", self.split_size_mib),
+            ("--split-duration-secs", self.split_duration_secs),
+        ];
+        for (flag, v) in positive {
+            if let Some(v) = v
+                && !(v > 0.0 && v.is_finite())
+            {
+                p.push(format!("{flag} {v}: must be a positive number"));
+            }
+        }
+        if let Some(d) = self.duration_secs
+            && !(d >= 0.0 && d.is_finite())
+        {
+            p.push(format!("--duration-secs {d}: must be zero or more"));
+        }
+        p
+    }
 }
 
 fn mib(x: f64) -> u64 {
@@ -311,5 +390,44 @@ mod tests {
         assert_eq!(r.out_path(), PathBuf::from("/d/x.recovered.mcap"));
         assert!(Cli::try_parse_from(["dropj-recorder", "bag", "info"]).is_err());
         assert!(Cli::try_parse_from(["dropj-recorder", "record", "--paused"]).is_ok());
+    }
+
+    #[test]
+    fn problems_name_every_bad_argument() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let file = dir.path().join("f");
+        std::fs::write(&file, "x").expect("write");
+        let c = Cli::try_parse_from([
+            "dropj-recorder",
+            "record",
+            "--out",
+            &file.display().to_string(),
+            "-i",
+            "dropj/**/a**b",
+            "--chunk-size-mib",
+            "0",
+            "--connect",
+            "tcp/127.0.0.1:99999",
+            "--group-file",
+            "/no/such/group.toml",
+        ])
+        .expect("parses");
+        let p = c.problems();
+        assert_eq!(p.len(), 5, "{p:#?}");
+        for want in [
+            "99999",
+            "not a directory",
+            "a**b",
+            "group.toml",
+            "--chunk-size-mib",
+        ] {
+            assert!(p.iter().any(|x| x.contains(want)), "{want} not in {p:#?}");
+        }
+        let ok =
+            Cli::try_parse_from(["dropj-recorder", "record", "--out", "/tmp/x"]).expect("parses");
+        assert_eq!(ok.problems(), Vec::<String>::new());
+        let c = Cli::try_parse_from(["dropj-recorder", "bag", "play", "/no/such.mcap"])
+            .expect("parses");
+        assert_eq!(c.problems().len(), 1);
     }
 }

@@ -4,12 +4,13 @@
 //! through [`dropj_dataset::BagWriter`], flushes chunks at a bounded interval, and splits files
 //! by size, duration or command.
 //!
-//! The bus-facing loop (subscribers, control queryable, signals) is in `service.rs`; it owns one
-//! [`Recorder`] on a dedicated writer thread.
+//! The bus-facing loop (subscribers, control queryable, signals) is the binary's `serve.rs`; it
+//! owns one [`Recorder`] on a dedicated writer thread.
 
 use dropj_dataset::{
     BagSummary, BagWriter, DROPS_METADATA_NAME, DatasetError, SeqTracker, WriteOptions,
 };
+use dropj_protocol::keys::KeyPattern;
 use dropj_protocol::msg::{Header, RecorderState, Time};
 use dropj_protocol::{Envelope, EnvelopeError, PROTOCOL_VERSION};
 use std::collections::{BTreeMap, HashMap};
@@ -158,12 +159,9 @@ pub struct Recorder {
 }
 
 fn key_matches(pattern: &str, key: &str) -> bool {
-    match (
-        zenoh::key_expr::KeyExpr::new(pattern),
-        zenoh::key_expr::KeyExpr::new(key),
-    ) {
-        (Ok(p), Ok(k)) => p.includes(&k),
-        _ => pattern == key,
+    match KeyPattern::new(pattern) {
+        Ok(p) => p.includes(key),
+        Err(_) => pattern == key,
     }
 }
 
@@ -275,7 +273,7 @@ impl Recorder {
         let own = self.cfg.never_record.iter().any(|p| key_matches(p, key));
         let ty = if own { None } else { self.resolve(key) };
         let info = KeyInfo {
-            topic: format!("/{key}").into(),
+            topic: dropj_protocol::keys::recording_topic(key).into(),
             own,
             ty,
         };

@@ -4,14 +4,13 @@
 //! lost before the recorder from per-publisher sequence numbers, flushes at a bounded interval
 //! (a SIGKILL loses at most that), splits by size, duration or command, and plays bags back.
 //!
-//! - [`engine`] — the recording engine, bus-free and tested without a bus.
-//! - [`play`] — the playback plan (filter, remap, offset, timing), bus-free.
-//! - [`cli`] — `dropj-recorder record | bag {record, info, play, recover}`.
-//! - [`service`] — the thin bus-facing loops.
+//! This library is bus-free and tested without a bus:
+//! - [`engine`] — the recording engine.
+//! - [`play`] — the playback plan (filter, remap, offset, timing).
 //!
-//! The MCAP writer/reader and the episode dataset live in `dropj-dataset`.
+//! The binary adds the rest, the same shape as every dropj service: `src/cli.rs` (the command
+//! line), `src/serve.rs` (the bus loops: subscribers, control queryable, publishers) and a thin
+//! `src/main.rs`. The MCAP writer/reader and the episode dataset live in `dropj-dataset`.
 
-pub mod cli;
 pub mod engine;
 pub mod play;
-pub mod service;

@@ -1,13 +1,27 @@
-//! The `dropj-recorder` binary: parses the command line and dispatches to the library
-//! (`dropj record …` and `dropj bag …` of the launcher end up here). No logic of its own.
+//! The `dropj-recorder` binary (`dropj record …` and `dropj bag …` of the launcher end up here):
+//! parses the command line ([`cli`]), runs the bus loops ([`serve`]) or the offline bag tools,
+//! and prints what they did. With `--check-args` first it only checks its arguments (what
+//! `dropj validate` runs).
+
+mod cli;
+mod serve;
 
 use clap::Parser;
-use dropj_recorder::cli::{BagCommand, Cli, Command};
-use dropj_recorder::service;
+use cli::{BagCommand, Cli, Command, RecordArgs};
+use std::process::ExitCode;
 
-fn main() -> anyhow::Result<()> {
-    let cli = Cli::parse();
-    dropj_bus::init_tracing();
+const NAME: &str = "dropj-recorder";
+
+fn main() -> ExitCode {
+    let (args, check) = dropj_bus::app::check_args_mode();
+    let cli = Cli::parse_from(args);
+    if check {
+        return dropj_bus::app::check_report(NAME, &cli.problems());
+    }
+    dropj_bus::app::main_sync(NAME, || run(cli))
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Record(args) => record(args, true),
         Command::Bag(BagCommand::Record(args)) => record(args, false),
@@ -22,7 +36,7 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Bag(BagCommand::Play(args)) => {
-            let n = runtime()?.block_on(service::run_play(args))?;
+            let n = dropj_bus::app::runtime()?.block_on(serve::run_play(args))?;
             println!("published {n} messages");
             Ok(())
         }
@@ -47,15 +61,8 @@ fn main() -> anyhow::Result<()> {
     }
 }
 
-fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    Ok(tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?)
-}
-
-fn record(args: dropj_recorder::cli::RecordArgs, in_group: bool) -> anyhow::Result<()> {
-    let report = runtime()?.block_on(service::run_record(args, in_group))?;
+fn record(args: RecordArgs, in_group: bool) -> anyhow::Result<()> {
+    let report = dropj_bus::app::runtime()?.block_on(serve::run_record(args, in_group))?;
     print!("{report}");
     Ok(())
 }

@@ -3,9 +3,10 @@
 //! from a start offset). The plan is a pure function of the files and the options, so the same
 //! bag played twice publishes the same messages in the same order.
 //!
-//! Publishing (publishers, matching, sleeping) is in `service.rs`.
+//! Publishing (publishers, matching, sleeping) is in the binary's `serve.rs`.
 
 use dropj_dataset::{BagReader, DatasetError, ReadFilter};
+use dropj_protocol::keys::{KeyPattern, key_of_recording_topic};
 use std::path::PathBuf;
 
 /// What to play and how.
@@ -53,13 +54,10 @@ fn topic_matches(patterns: &[String], key: &str) -> bool {
     if patterns.is_empty() {
         return true;
     }
-    let Ok(k) = zenoh::key_expr::KeyExpr::new(key) else {
-        return false;
-    };
     patterns.iter().any(|p| {
-        let p = p.trim_start_matches('/');
-        match zenoh::key_expr::KeyExpr::new(p) {
-            Ok(pe) => pe.includes(&k),
+        let p = key_of_recording_topic(p);
+        match KeyPattern::new(p) {
+            Ok(pe) => pe.includes(key),
             Err(_) => p == key,
         }
     })
@@ -90,7 +88,7 @@ pub fn plan(
         let topics: Vec<String> = bag
             .channels()
             .iter()
-            .filter(|c| topic_matches(&opts.topics, c.topic.trim_start_matches('/')))
+            .filter(|c| topic_matches(&opts.topics, key_of_recording_topic(&c.topic)))
             .map(|c| c.topic.clone())
             .collect();
         if topics.is_empty() {
@@ -113,7 +111,7 @@ pub fn plan(
             } else {
                 0
             };
-            let key = remap(&opts.remaps, m.channel.topic.trim_start_matches('/'));
+            let key = remap(&opts.remaps, key_of_recording_topic(&m.channel.topic));
             visit(PlayItem {
                 key,
                 type_name: m.channel.type_name.clone(),

@@ -1,10 +1,11 @@
 //! Cross-process tests of the real `dropj-recorder` binary on loopback (explicit endpoints,
 //! one port per test): SIGKILL mid-recording then `bag recover`; play a bag while recording it
-//! again; a recording read by Python `rosbags` and `mcap` (skipped, with the reason, when
-//! python3 or those packages are missing; CI installs them). Every process started is ended.
+//! again; `dropj ps`'s counters of a recorder; `--check-args`; a recording read by Python
+//! `rosbags` and `mcap` (without python3 or those packages the test skips with the reason on a
+//! laptop, and fails under `CI=true`: CI installs them). Every process started is ended.
 
 use dropj_bus::{Bus, BusArgs};
-use dropj_dataset::{BagReader, BagWriter, DatasetError, ReadFilter, WriteOptions};
+use dropj_dataset::{BagReader, BagWriter, Compression, DatasetError, ReadFilter, WriteOptions};
 use dropj_protocol::msg::{
     CarAction, CarTelemetry, EpisodeEvent, Header, Image, RecorderCommand, RecorderCommandKind,
     RecorderState, Time,
@@ -185,6 +186,28 @@ fn steers(path: &Path) -> Vec<f32> {
         .collect()
 }
 
+/// Waits until a recovery of the (still open) recording `file` finds at least `n` messages.
+fn wait_on_disk(file: &Path, n: u64, p: &Proc) {
+    let scratch = tempfile::tempdir().expect("tempdir");
+    let (copy, out) = (scratch.path().join("c.mcap"), scratch.path().join("r.mcap"));
+    let until = Instant::now() + Duration::from_secs(10);
+    loop {
+        let found = std::fs::copy(file, &copy)
+            .ok()
+            .and_then(|_| dropj_dataset::recover(&copy, &out, Compression::None).ok())
+            .map_or(0, |r| r.message_count);
+        if found >= n {
+            return;
+        }
+        assert!(
+            Instant::now() < until,
+            "only {found} of {n} messages on disk after 10 s; log:\n{}",
+            p.log()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recorder_keeps_messages_after_sigkill_and_recover_rewrites_the_file() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -212,8 +235,9 @@ async fn recorder_keeps_messages_after_sigkill_and_recover_rewrites_the_file() {
         .expect("put");
     }
     wait_messages(&bus, "kill", 200, &rec).await;
-    // More than one flush interval passes: the first 200 are on disk.
-    tokio::time::sleep(Duration::from_millis(700)).await;
+    let file = dir.path().join("k_0000.mcap");
+    // Within a flush interval the first 200 are on disk: what a recovery of the open file finds.
+    wait_on_disk(&file, 200, &rec);
     for i in 200..260 {
         p.put(&CarAction {
             steer: i as f32,
@@ -224,7 +248,6 @@ async fn recorder_keeps_messages_after_sigkill_and_recover_rewrites_the_file() {
         .expect("put");
     }
     rec.kill();
-    let file = dir.path().join("k_0000.mcap");
     assert!(matches!(
         BagReader::open(&file),
         Err(DatasetError::NoSummary { .. })
@@ -389,9 +412,14 @@ fn python_ready() -> Result<(), String> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recording_opens_with_python_rosbags_and_mcap_field_by_field() {
     if let Err(why) = python_ready() {
-        eprintln!(
-            "SKIPPED: python3 with rosbags and mcap is not available ({why}); CI installs them"
+        let what = format!(
+            "python3 with rosbags and mcap is not available ({why}); install them with `python3 -m pip install rosbags mcap`"
         );
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "{what} (CI=true: this test must run)"
+        );
+        eprintln!("SKIPPED: {what}");
         return;
     }
     let dir = tempfile::tempdir().expect("tempdir");
@@ -496,4 +524,88 @@ async fn recording_opens_with_python_rosbags_and_mcap_field_by_field() {
     assert_eq!(info.metadata["dropj"]["seeds"], "42");
     assert_eq!(info.metadata["dropj"]["group"], "py");
     bus.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_recorders_bus_counters_count_what_it_records() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let port = free_port();
+    let rec = recorder("ps", port, dir.path(), "ps", &[]);
+    let bus = bus("ps", port).await;
+    wait_ready(&bus, "ps", &rec).await;
+    let p = bus
+        .publisher_at::<CarAction>("dropj/ps/simulator/sim0/action", Reliability::MustNotLose)
+        .await
+        .expect("publisher");
+    for i in 0..50 {
+        p.put(&CarAction {
+            steer: i as f32,
+            gas: 0.0,
+            brake: 0.0,
+        })
+        .await
+        .expect("put");
+    }
+    wait_messages(&bus, "ps", 50, &rec).await;
+    let until = Instant::now() + Duration::from_secs(10);
+    let st = loop {
+        let all = dropj_bus::status_of_all(bus.session(), Some("ps"), Duration::from_secs(1))
+            .await
+            .expect("status");
+        match all.into_iter().find(|s| s.instance == "rec") {
+            Some(st) if st.received >= 50 => break st,
+            other => assert!(
+                Instant::now() < until,
+                "the recorder's status never counted 50 received: {other:?}"
+            ),
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert_eq!(st.service, "recorder");
+    bus.close().await.expect("close");
+}
+
+#[test]
+fn check_args_reports_every_problem_without_starting() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("not-a-dir");
+    std::fs::write(&file, "x").expect("write");
+    let out = Command::new(BIN)
+        .args([
+            "--check-args",
+            "record",
+            "--out",
+            &file.display().to_string(),
+            "--connect",
+            "tcp/127.0.0.1:99999",
+        ])
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("99999") && err.contains("not a directory"),
+        "{err}"
+    );
+    let out = Command::new(BIN)
+        .args(["--check-args", "record", "--no-such-flag"])
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("--no-such-flag"), "{err}");
+    let ok = Command::new(BIN)
+        .args([
+            "--check-args",
+            "record",
+            "--out",
+            &dir.path().display().to_string(),
+        ])
+        .output()
+        .expect("run");
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
 }

@@ -1,23 +1,25 @@
-//! The bus-facing part, kept thin: Zenoh subscribers feeding the [`Recorder`] engine on its
-//! own writer thread (through a bounded queue: when the writer falls behind, the subscriber
-//! callback blocks and the transport slows the publishers down — nothing is dropped by the
-//! recorder), the control queryable (start / stop / split / status), the periodic state, signal
-//! handling, and bag playback onto the bus.
+//! The bus module of the `dropj-recorder` binary (compiled into the binary only; the library is
+//! bus-free): Zenoh subscribers feeding the [`Recorder`] engine on its own writer thread
+//! (through a bounded queue: when the writer falls behind, the subscriber callback blocks and
+//! the transport slows the publishers down — nothing is dropped by the recorder), the control
+//! queryable (start / stop / split / status), the periodic state, signal handling, and bag
+//! playback onto the bus. Every sample the recorder takes in is counted in the bus
+//! [`dropj_bus::Stats`], so `dropj ps` shows what it received.
 
 use crate::cli::{PlayArgs, RecordArgs};
-use crate::engine::{Incoming, Recorder, RecordingReport};
-use crate::play::{PlayItem, plan};
 use anyhow::Context;
-use dropj_bus::Bus;
+use dropj_bus::{Bus, Stats};
 use dropj_dataset::DatasetError;
-use dropj_protocol::Envelope;
+use dropj_protocol::keys::KeyPattern;
 use dropj_protocol::msg::{RecorderCommand, RecorderCommandKind, RecorderState};
 use dropj_protocol::topics::recorder as topics;
+use dropj_protocol::{Envelope, EnvelopeError};
+use dropj_recorder::engine::{Incoming, Recorder, RecordingReport};
+use dropj_recorder::play::{PlayItem, plan};
 use std::collections::HashMap;
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
 use std::time::{Duration, Instant};
 use tokio::sync::oneshot;
-use zenoh::key_expr::KeyExpr;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
@@ -95,6 +97,16 @@ fn writer_loop(
     rec.finish()
 }
 
+/// Counts one sample taken in, for `dropj ps`: another protocol version is counted as such (the
+/// engine logs it and does not record it); everything else as received, since the recorder
+/// also records samples without a dropj envelope.
+fn count(stats: &Stats, attachment: Option<&[u8]>) {
+    match attachment.map(Envelope::parse_checked) {
+        Some(Err(EnvelopeError::VersionMismatch { .. })) => stats.count_version_mismatch(|_| {}),
+        _ => stats.count_received(),
+    }
+}
+
 async fn send(tx: &SyncSender<Event>, ev: Event) -> bool {
     let tx = tx.clone();
     tokio::task::spawn_blocking(move || tx.send(ev).is_ok())
@@ -139,14 +151,12 @@ pub async fn run_record(args: RecordArgs, in_group: bool) -> anyhow::Result<Reco
     } else {
         vec!["dropj/**".to_string()]
     };
-    let bad =
-        |p: &str, e: zenoh::Error| anyhow::anyhow!("`{p}` is not a valid key expression: {e}");
     for p in &include {
-        KeyExpr::new(p.clone()).map_err(|e| bad(p, e))?;
+        KeyPattern::new(p)?;
     }
     let mut exclude = Vec::new();
     for p in &args.exclude {
-        exclude.push(KeyExpr::new(p.clone()).map_err(|e| bad(p, e))?);
+        exclude.push(KeyPattern::new(p)?);
     }
     let cfg = args.recorder_config(&include, &addr.base());
     std::fs::create_dir_all(&cfg.out_dir)
@@ -162,6 +172,7 @@ pub async fn run_record(args: RecordArgs, in_group: bool) -> anyhow::Result<Reco
     for pattern in &include {
         let tx = tx.clone();
         let exclude = exclude.clone();
+        let stats = bus.stats().clone();
         let sub = bus
             .session()
             .declare_subscriber(pattern.clone())
@@ -170,9 +181,10 @@ pub async fn run_record(args: RecordArgs, in_group: bool) -> anyhow::Result<Reco
                     return;
                 }
                 let key = sample.key_expr();
-                if exclude.iter().any(|x| x.includes(key)) {
+                if exclude.iter().any(|x| x.includes(key.as_str())) {
                     return;
                 }
+                count(&stats, sample.attachment().map(|a| a.to_bytes()).as_deref());
                 let log_time_ns = unix_ns();
                 let publish_time_ns = sample.timestamp().map(|t| {
                     t.get_time()
