@@ -1,8 +1,10 @@
 //! `dropj up` end to end: a two-process group on loopback comes alive, exchanges typed messages in
 //! both directions, survives a SIGKILL of one process (restarted by the launcher), and shuts
-//! down on SIGTERM with no process left behind.
+//! down on SIGTERM with no process left behind; a process that exits during start-up is reported
+//! at once with its exit status and stderr; `dropj validate` reports every problem, including
+//! those each service finds in its own arguments.
 
-use dropj_bus::config::peer_config;
+use dropj_bus::observer::Observer;
 use dropj_protocol::msg::ServiceStatus;
 use dropj_tests::{bin, free_port};
 use nix::sys::signal::{Signal, kill};
@@ -10,14 +12,15 @@ use nix::unistd::Pid;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-async fn statuses(session: &zenoh::Session, group: &str) -> Vec<ServiceStatus> {
-    dropj_bus::status_of_all(session, Some(group), Duration::from_millis(500))
+async fn statuses(session: &Observer, group: &str) -> Vec<ServiceStatus> {
+    session
+        .status_of_all(Some(group), Duration::from_millis(500))
         .await
         .unwrap_or_default()
 }
 
 async fn wait_for<F: Fn(&[ServiceStatus]) -> bool>(
-    session: &zenoh::Session,
+    session: &Observer,
     group: &str,
     what: &str,
     timeout: Duration,
@@ -73,9 +76,8 @@ fn pid_alive(pid: u32) -> bool {
 async fn group_comes_up_talks_restarts_and_stops_cleanly() {
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let dir = std::env::temp_dir().join(format!("dropj-launcher-test-{port}"));
-    std::fs::create_dir_all(&dir).expect("tmp dir");
-    let group_file = dir.join("pair.toml");
+    let dir = tempfile::tempdir().expect("tmp dir");
+    let group_file = dir.path().join("pair.toml");
     std::fs::write(
         &group_file,
         format!(
@@ -116,11 +118,9 @@ inputs = {{ pong = "pong/pong" }}
             .expect("start dropj up"),
     );
 
-    let session = zenoh::open(
-        peer_config(&["tcp/127.0.0.1:0".into()], std::slice::from_ref(&endpoint)).expect("cfg"),
-    )
-    .await
-    .expect("open test session");
+    let session = Observer::connect(std::slice::from_ref(&endpoint))
+        .await
+        .expect("open test session");
 
     // Both alive, and messages flow both ways: the responder receives pings, the prober pongs.
     let st = wait_for(
@@ -172,19 +172,18 @@ inputs = {{ pong = "pong/pong" }}
     for pid in [new_pong_pid, probe_pid] {
         assert!(!pid_alive(pid), "process {pid} left behind");
     }
-    let alive = dropj_bus::alive(&session, Some("pair"), Duration::from_millis(500))
+    let alive = session
+        .alive(Some("pair"), Duration::from_millis(500))
         .await
         .expect("alive");
     assert!(alive.is_empty(), "still alive: {alive:?}");
     let _ = session.close().await;
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn validate_reports_problems_with_lines_and_a_taken_port_is_one_clear_line() {
-    let dir = std::env::temp_dir().join(format!("dropj-validate-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("dir");
-    let bad = dir.join("bad.toml");
+    let dir = tempfile::tempdir().expect("dir");
+    let bad = dir.path().join("bad.toml");
     std::fs::write(
         &bad,
         "[group]\nname = \"x\"\n[[process]]\ninstance = \"a\"\nservice = \"nope\"\n",
@@ -205,7 +204,7 @@ fn validate_reports_problems_with_lines_and_a_taken_port_is_one_clear_line() {
     // An occupied group endpoint.
     let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
     let port = listener.local_addr().expect("addr").port();
-    let taken = dir.join("taken.toml");
+    let taken = dir.path().join("taken.toml");
     std::fs::write(
         &taken,
         format!(
@@ -233,14 +232,12 @@ fn validate_reports_problems_with_lines_and_a_taken_port_is_one_clear_line() {
         "expected one line, got: {err}"
     );
     drop(listener);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_process_that_keeps_crashing_is_given_up_loudly() {
-    let dir = std::env::temp_dir().join(format!("dropj-giveup-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("dir");
-    let file = dir.join("crash.toml");
+    let dir = tempfile::tempdir().expect("dir");
+    let file = dir.path().join("crash.toml");
     std::fs::write(
         &file,
         format!(
@@ -264,5 +261,105 @@ fn a_process_that_keeps_crashing_is_given_up_loudly() {
         err.contains("ERROR `bad` crashed 3 times in a row (exit code 1); giving up"),
         "{err}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_process_that_exits_during_start_up_is_reported_at_once_with_its_stderr() {
+    let dir = tempfile::tempdir().expect("dir");
+    let file = dir.path().join("early.toml");
+    // A process that passes the argument check and then fails at once (as a world model whose
+    // checkpoint does not load): the group would wait 30 s for its liveliness if the launcher
+    // did not watch the exit.
+    std::fs::write(
+        &file,
+        format!(
+            "[group]\nname = \"early\"\nendpoint = \"tcp/127.0.0.1:{}\"\nready_timeout_secs = 30\n[[process]]\ninstance = \"wm0\"\nservice = \"ping\"\nbinary = \"/bin/sh\"\nargs = [\"-c\", \"echo 'loading the checkpoint: runs/x: no such file' >&2; exit 3\"]\n",
+            free_port()
+        ),
+    )
+    .expect("write");
+    let t0 = Instant::now();
+    let out = Command::new(bin("dropj"))
+        .arg("up")
+        .arg(&file)
+        .output()
+        .expect("run up");
+    let took = t0.elapsed();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        took < Duration::from_secs(15),
+        "took {took:?}: the launcher waited for the ready timeout\n{err}"
+    );
+    assert!(
+        err.contains(
+            "ERROR `wm0` exited during start-up, before it showed liveliness (exit code 3)"
+        ),
+        "{err}"
+    );
+    let report = err
+        .split("the last lines of its stderr:")
+        .nth(1)
+        .unwrap_or_else(|| panic!("no stderr tail in the report:\n{err}"));
+    assert!(
+        report.contains("| loading the checkpoint: runs/x: no such file"),
+        "{err}"
+    );
+    assert!(!err.contains("showed no liveliness"), "{err}");
+    assert!(!err.contains('\x1b'), "colour codes in a pipe: {err}");
+}
+
+#[test]
+fn validate_collects_every_problem_including_each_services_own() {
+    let dir = tempfile::tempdir().expect("dir");
+    let file = dir.path().join("bad.toml");
+    let ping = bin("dropj-ping");
+    let recorder = bin("dropj-recorder");
+    std::fs::write(
+        &file,
+        format!(
+            r#"[group]
+name = "v"
+endpoint = "tcp/127.0.0.1:99999"
+
+[[process]]
+instance = "pong"
+service = "ping"
+binary = "{ping}"
+args = ["serve", "--no-such-flag"]
+
+[[process]]
+instance = "probe"
+service = "ping"
+binary = "{ping}"
+args = ["--listen", "tcp/127.0.0.1:99999", "probe"]
+
+[[process]]
+instance = "rec"
+service = "recorder"
+binary = "{recorder}"
+args = ["record", "--group-file", "/no/such/group.toml"]
+"#,
+            ping = ping.display(),
+            recorder = recorder.display()
+        ),
+    )
+    .expect("write");
+    let out = Command::new(bin("dropj"))
+        .arg("validate")
+        .arg(&file)
+        .output()
+        .expect("run validate");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    for want in [
+        "endpoint `tcp/127.0.0.1:99999`: the port `99999` must be a number in 1..=65535",
+        "line 9: `pong`: error: unexpected argument '--no-such-flag' found",
+        "line 15: `probe`: dropj-ping: --listen `tcp/127.0.0.1:99999`: the port must be a number in 0..=65535",
+        // The bad group endpoint reaches every process as its DROPJ_CONNECT.
+        "line 21: `rec`: dropj-recorder: --connect `tcp/127.0.0.1:99999`: the port must be a number in 1..=65535",
+        "line 21: `rec`: dropj-recorder: --group-file /no/such/group.toml: no such file",
+    ] {
+        assert!(err.contains(want), "`{want}` missing in:\n{err}");
+    }
 }

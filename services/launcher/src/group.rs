@@ -19,6 +19,12 @@
 //! inputs = { pong = "pong/pong" }     # local input `pong` ← topic `pong` of instance `pong`
 //! ```
 //!
+//! [`validate_with`] also asks every process for the problems of its own arguments through a
+//! callback (the launcher's [`crate::args_check`] runs `<binary> --check-args <args…>`), so that
+//! a missing `--checkpoint`, an unknown flag or a bad port is found before anything starts, all
+//! of them at once. TOML syntax and schema errors (a wrong type, an unknown key) stop the parse:
+//! the toml crate reports the first one.
+//!
 //! This module does no I/O except [`resolve_binary`]'s file checks; it cannot start anything.
 
 use dropj_protocol::keys::check_name;
@@ -98,7 +104,7 @@ pub struct ProcessSpec {
     pub binary: Option<Spanned<String>>,
     /// Arguments.
     #[serde(default)]
-    pub args: Vec<String>,
+    pub args: Option<Spanned<Vec<String>>>,
     /// Extra environment variables.
     #[serde(default)]
     pub env: BTreeMap<String, String>,
@@ -156,6 +162,8 @@ pub struct Group {
 pub struct Process {
     /// Instance name.
     pub instance: String,
+    /// Line of its `args` in the group file (of its `instance` when it has none).
+    pub args_line: usize,
     /// Service kind.
     pub service: String,
     /// Resolved executable.
@@ -170,6 +178,45 @@ pub struct Process {
     pub restart: RestartPolicy,
     /// Declares liveliness.
     pub on_bus: bool,
+}
+
+impl Process {
+    /// The environment the launcher starts this process with, for the group `group` whose
+    /// launcher listens on `endpoint`: the file's `env`, the wired inputs, and the bus flags
+    /// (`DROPJ_GROUP`, `DROPJ_INSTANCE`, `DROPJ_CONNECT`, `DROPJ_LISTEN`).
+    pub fn launch_env(&self, group: &str, endpoint: &str) -> BTreeMap<String, String> {
+        let mut env = self.env.clone();
+        env.insert("DROPJ_GROUP".into(), group.to_string());
+        env.insert("DROPJ_INSTANCE".into(), self.instance.clone());
+        env.insert("DROPJ_CONNECT".into(), endpoint.to_string());
+        env.insert(
+            "DROPJ_LISTEN".into(),
+            dropj_bus::config::EPHEMERAL_LISTEN.to_string(),
+        );
+        env
+    }
+}
+
+/// Why a group endpoint cannot be listened on and connected to, if it cannot:
+/// it must be `tcp/<host>:<port>` with a port in 1..=65535.
+pub fn endpoint_problem(endpoint: &str) -> Option<String> {
+    let Some((host, port)) = endpoint
+        .strip_prefix("tcp/")
+        .and_then(|a| a.rsplit_once(':'))
+    else {
+        return Some(format!(
+            "[group] endpoint `{endpoint}` must be a tcp/<host>:<port> endpoint"
+        ));
+    };
+    match port.parse::<u16>() {
+        _ if host.is_empty() => Some(format!(
+            "[group] endpoint `{endpoint}` has no host (e.g. tcp/127.0.0.1:7447)"
+        )),
+        Ok(p) if p > 0 => None,
+        _ => Some(format!(
+            "[group] endpoint `{endpoint}`: the port `{port}` must be a number in 1..=65535"
+        )),
+    }
 }
 
 fn line_of(text: &str, offset: usize) -> usize {
@@ -199,8 +246,20 @@ pub fn resolve_binary(name: &str, beside: Option<&Path>) -> Option<PathBuf> {
     })
 }
 
-/// Parses and validates a group file's text. Returns the group, or every problem found.
+/// Parses and validates a group file's text without asking the processes about their
+/// arguments. Returns the group, or every problem found.
 pub fn validate(text: &str, beside: Option<&Path>) -> Result<Group, Vec<Problem>> {
+    validate_with(text, beside, &|_, _, _| Vec::new())
+}
+
+/// Parses and validates a group file's text; `check_args(process, group, endpoint)` returns
+/// the problems a process finds in its own arguments (called for every process whose binary
+/// was found). Returns the group, or every problem found.
+pub fn validate_with(
+    text: &str,
+    beside: Option<&Path>,
+    check_args: &dyn Fn(&Process, &str, &str) -> Vec<String>,
+) -> Result<Group, Vec<Problem>> {
     let file: GroupFile = match toml::from_str(text) {
         Ok(f) => f,
         Err(e) => {
@@ -220,14 +279,8 @@ pub fn validate(text: &str, beside: Option<&Path>) -> Result<Group, Vec<Problem>
             message: e.to_string(),
         });
     }
-    if !file.group.endpoint.starts_with("tcp/") {
-        problems.push(Problem {
-            line: 0,
-            message: format!(
-                "[group] endpoint `{}` must be a tcp/<host>:<port> endpoint",
-                file.group.endpoint
-            ),
-        });
+    if let Some(message) = endpoint_problem(&file.group.endpoint) {
+        problems.push(Problem { line: 0, message });
     }
     if file.processes.is_empty() {
         problems.push(Problem {
@@ -371,16 +424,35 @@ pub fn validate(text: &str, beside: Option<&Path>) -> Result<Group, Vec<Problem>
                 }
             }
         }
-        processes.push(Process {
+        let args_line = p
+            .args
+            .as_ref()
+            .map(|a| at(a.span()))
+            .unwrap_or(at(p.instance.span()));
+        let process = Process {
             instance: inst,
+            args_line,
             service: svc.clone(),
             binary,
-            args: p.args.clone(),
+            args: p
+                .args
+                .as_ref()
+                .map(|a| a.get_ref().clone())
+                .unwrap_or_default(),
             env,
             depends_on: p.depends_on.iter().map(|d| d.get_ref().clone()).collect(),
             restart: p.restart,
             on_bus: p.on_bus,
-        });
+        };
+        if !process.binary.as_os_str().is_empty() {
+            for message in check_args(&process, &name, &file.group.endpoint) {
+                problems.push(Problem {
+                    line: args_line,
+                    message: format!("`{}`: {message}", process.instance),
+                });
+            }
+        }
+        processes.push(process);
     }
     // Start order: a topological sort; a cycle is a problem.
     let mut order = Vec::new();
@@ -511,6 +583,34 @@ binary = "/bin/sh"
                 .map(String::as_str),
             Some("dropj/demo/ping/pong/pong")
         );
+    }
+
+    #[test]
+    fn bad_endpoints_and_argument_problems_are_all_reported() {
+        let text = "[group]\nname = \"d\"\nendpoint = \"tcp/127.0.0.1:99999\"\n[[process]]\ninstance = \"a\"\nservice = \"ping\"\nbinary = \"/bin/sh\"\nargs = [\"x\"]\n[[process]]\ninstance = \"b\"\nservice = \"ping\"\nbinary = \"/bin/sh\"\n";
+        let seen = std::cell::RefCell::new(Vec::new());
+        let check = |p: &Process, group: &str, endpoint: &str| {
+            seen.borrow_mut()
+                .push((p.instance.clone(), group.to_string(), endpoint.to_string()));
+            vec![format!("bad args {:?}", p.args), "second".to_string()]
+        };
+        let problems = validate_with(text, None, &check).expect_err("invalid");
+        let got: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
+        assert_eq!(
+            got,
+            [
+                "[group] endpoint `tcp/127.0.0.1:99999`: the port `99999` must be a number in 1..=65535",
+                "line 8: `a`: bad args [\"x\"]",
+                "line 8: `a`: second",
+                "line 10: `b`: bad args []",
+                "line 10: `b`: second",
+            ]
+        );
+        assert_eq!(seen.borrow()[0].1, "d");
+        assert_eq!(endpoint_problem("tcp/127.0.0.1:7447"), None);
+        assert!(endpoint_problem("tcp/:7447").is_some());
+        assert!(endpoint_problem("tcp/127.0.0.1:0").is_some());
+        assert!(endpoint_problem("udp/127.0.0.1:1").is_some());
     }
 
     #[test]

@@ -3,40 +3,16 @@
 //! (decodes and prints the messages of a key).
 
 use anyhow::{Result, bail};
-use dropj_protocol::Envelope;
+use dropj_bus::observer::Observer;
 use dropj_protocol::schema::{SchemaEntry, lookup};
 use dropj_protocol::topics::services;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-/// Opens a short-lived inspection session connected to `connect`.
-pub async fn session(connect: &[String]) -> Result<zenoh::Session> {
-    let config = dropj_bus::config::peer_config(
-        &[dropj_bus::config::EPHEMERAL_LISTEN.to_string()],
-        connect,
-    )?;
-    let session = zenoh::open(config)
-        .await
-        .map_err(|e| anyhow::anyhow!("cannot open the bus: {e}"))?;
-    settle(&session).await;
-    Ok(session)
-}
-
-/// Waits until gossip has connected this session to the group's peers: peers do not answer
-/// queries for each other, so `ps` right after opening would see only the endpoint's owner.
-/// Returns once the peer count has been non-zero and unchanged for 300 ms, or after 2 s.
-async fn settle(session: &zenoh::Session) {
-    let start = Instant::now();
-    let (mut last, mut stable_since) = (0usize, Instant::now());
-    while start.elapsed() < Duration::from_secs(2) {
-        let n = session.info().peers_zid().await.count();
-        if n != last {
-            (last, stable_since) = (n, Instant::now());
-        } else if n > 0 && stable_since.elapsed() >= Duration::from_millis(300) {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+/// Opens a short-lived inspection session connected to `connect`, once gossip has connected it
+/// to the group's peers.
+pub async fn session(connect: &[String]) -> Result<Observer> {
+    Ok(Observer::connect(connect).await?)
 }
 
 /// The message type carried by a key, from the topic table (by service kind and topic name).
@@ -56,9 +32,9 @@ pub fn type_of_key(key: &str) -> Option<SchemaEntry> {
 }
 
 /// `dropj ps`: prints the live processes and their counters. Returns how many are alive.
-pub async fn ps(session: &zenoh::Session, group: Option<&str>, timeout: Duration) -> Result<usize> {
-    let alive = dropj_bus::alive(session, group, timeout).await?;
-    let status = dropj_bus::status_of_all(session, group, timeout).await?;
+pub async fn ps(session: &Observer, group: Option<&str>, timeout: Duration) -> Result<usize> {
+    let alive = session.alive(group, timeout).await?;
+    let status = session.status_of_all(group, timeout).await?;
     println!(
         "{:<12} {:<14} {:<14} {:>8} {:>10} {:>10} {:>10} {:>10}",
         "GROUP", "SERVICE", "INSTANCE", "PID", "UPTIME_S", "RECEIVED", "MALFORMED", "OTHER_VER"
@@ -106,35 +82,35 @@ struct TopicStat {
     last_seq: Option<u64>,
 }
 
+/// The default listening window of `dropj topics`: longer than the slowest periodic topic of
+/// dropj (the world model's `model-version`, every 5 s), so every live topic shows.
+pub const DEFAULT_TOPICS_WINDOW_SECS: f64 = 6.0;
+
 /// `dropj topics`: listens to `dropj/<group>/**` for `window` and prints per-key rates.
-pub async fn topics(session: &zenoh::Session, group: Option<&str>, window: Duration) -> Result<()> {
+pub async fn topics(session: &Observer, group: Option<&str>, window: Duration) -> Result<()> {
     let key = match group {
-        Some(g) => format!("dropj/{g}/**"),
-        None => "dropj/**".to_string(),
+        Some(g) => dropj_protocol::keys::group_all(g),
+        None => format!("{}/**", dropj_protocol::keys::ROOT),
     };
-    let sub = session
-        .declare_subscriber(key)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let sub = session.subscribe_raw(&key).await?;
+    eprintln!(
+        "listening on {key} for {:.1} s (--window-secs)…",
+        window.as_secs_f64()
+    );
     let mut stats: BTreeMap<String, TopicStat> = BTreeMap::new();
     let deadline = tokio::time::Instant::now() + window;
     loop {
-        let sample = match tokio::time::timeout_at(deadline, sub.recv_async()).await {
-            Ok(Ok(s)) => s,
+        let sample = match tokio::time::timeout_at(deadline, sub.recv()).await {
+            Ok(Some(s)) => s,
             _ => break,
         };
         let now = Instant::now();
-        let st = stats
-            .entry(sample.key_expr().as_str().to_string())
-            .or_default();
+        let st = stats.entry(sample.key.clone()).or_default();
         st.count += 1;
-        st.bytes += sample.payload().len() as u64;
+        st.bytes += sample.payload.len() as u64;
         st.first.get_or_insert(now);
         st.last = Some(now);
-        if let Some(env) = sample
-            .attachment()
-            .and_then(|a| Envelope::parse(&a.to_bytes()).ok())
-        {
+        if let Ok(env) = sample.envelope() {
             if let Some(prev) = st.last_seq
                 && env.seq > prev + 1
             {
@@ -161,7 +137,10 @@ pub async fn topics(session: &zenoh::Session, group: Option<&str>, window: Durat
         );
     }
     if stats.is_empty() {
-        eprintln!("no messages in {window:?}");
+        eprintln!(
+            "no messages on {key} in {:.1} s (--window-secs): a topic published less often than that does not show",
+            window.as_secs_f64()
+        );
     }
     Ok(())
 }
@@ -169,7 +148,7 @@ pub async fn topics(session: &zenoh::Session, group: Option<&str>, window: Durat
 /// `dropj echo`: prints each message on `key` decoded by its type (from `type_name` or the topic
 /// table). Stops after `count` messages when given.
 pub async fn echo(
-    session: &zenoh::Session,
+    session: &Observer,
     key: &str,
     type_name: Option<&str>,
     count: Option<u64>,
@@ -190,22 +169,18 @@ pub async fn echo(
         },
         None => type_of_key(key),
     };
-    let sub = session
-        .declare_subscriber(key.to_string())
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let sub = session.subscribe_raw(key).await?;
     let mut n = 0;
-    while let Ok(sample) = sub.recv_async().await {
-        let skey = sample.key_expr().as_str().to_string();
-        let bytes = sample.payload().to_bytes();
-        let entry = entry.clone().or_else(|| type_of_key(&skey));
+    while let Some(sample) = sub.recv().await {
+        let skey = sample.key.as_str();
+        let bytes = &sample.payload;
+        let entry = entry.clone().or_else(|| type_of_key(skey));
         let seq = sample
-            .attachment()
-            .and_then(|a| Envelope::parse(&a.to_bytes()).ok())
+            .envelope()
             .map(|e| format!("seq {} v{}", e.seq, e.version))
-            .unwrap_or_else(|| "no envelope".into());
+            .unwrap_or_else(|_| "no envelope".into());
         match entry {
-            Some(e) => match (e.describe)(&bytes) {
+            Some(e) => match (e.describe)(bytes) {
                 Ok(text) => println!("--- {skey} ({}, {seq})\n{text}", e.type_name),
                 Err(err) => println!("--- {skey} ({seq}): not a valid {}: {err}", e.type_name),
             },

@@ -3,9 +3,12 @@
 //! (`dropj bag …`, `dropj collect …`, `dropj wm …`, dispatched to the service binaries the way
 //! `cargo` runs `cargo-<name>`).
 //!
-//! [`group`] parses and validates group files without starting anything; [`supervisor`] runs
-//! them; [`inspect`] holds the bus tools.
+//! [`group`] parses and validates group files without starting anything; [`args_check`] asks
+//! each service whether its arguments are good (`<binary> --check-args …`); [`supervisor`] runs
+//! groups; [`inspect`] holds the bus tools (through `dropj_bus::observer`: the launcher opens no
+//! Zenoh session itself).
 
+pub mod args_check;
 pub mod group;
 pub mod inspect;
 pub mod supervisor;

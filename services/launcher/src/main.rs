@@ -32,11 +32,12 @@ struct Conn {
 enum Cmd {
     /// Start every process of a group file, supervise them, stop them on Ctrl-C / SIGTERM.
     Up {
-        /// The group file, e.g. deploy/demo.toml.
+        /// The group file, e.g. deploy/ping.toml.
         file: PathBuf,
     },
-    /// Check a group file (services, binaries, instances, dependencies, topic wiring) without
-    /// starting anything; prints every problem with its line.
+    /// Check a group file (services, binaries, instances, dependencies, topic wiring, and each
+    /// service's own arguments through `<binary> --check-args …`) without starting anything;
+    /// prints every problem with its line.
     Validate {
         /// The group file.
         file: PathBuf,
@@ -53,8 +54,9 @@ enum Cmd {
     Topics {
         #[command(flatten)]
         conn: Conn,
-        /// Measuring window, in seconds.
-        #[arg(long, default_value_t = 2.0)]
+        /// Measuring window, in seconds: a topic published less often than this may not show
+        /// (the slowest dropj topic, the world model's `model-version`, comes every 5 s).
+        #[arg(long, default_value_t = dropj_launcher::inspect::DEFAULT_TOPICS_WINDOW_SECS)]
         window_secs: f64,
     },
     /// Print the messages published on a key expression (wildcards allowed), decoded.
@@ -131,15 +133,18 @@ fn dispatch(binary: &str, prefix: &[&str], args: &[String]) -> Result<ExitCode> 
 fn read_group(file: &PathBuf) -> Result<Result<dropj_launcher::group::Group, String>> {
     let text = std::fs::read_to_string(file)
         .with_context(|| format!("cannot read group file {}", file.display()))?;
-    Ok(
-        dropj_launcher::group::validate(&text, beside_exe().as_deref()).map_err(|problems| {
-            problems
-                .iter()
-                .map(|p| format!("{}:{p}", file.display()))
-                .collect::<Vec<_>>()
-                .join("\n")
-        }),
+    Ok(dropj_launcher::group::validate_with(
+        &text,
+        beside_exe().as_deref(),
+        &dropj_launcher::args_check::check,
     )
+    .map_err(|problems| {
+        problems
+            .iter()
+            .map(|p| format!("{}:{p}", file.display()))
+            .collect::<Vec<_>>()
+            .join("\n")
+    }))
 }
 
 async fn run(cli: Cli) -> Result<ExitCode> {
@@ -215,7 +220,5 @@ async fn run(cli: Cli) -> Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    dropj_bus::init_tracing();
-    let cli = Cli::parse();
-    dropj_bus::block_on("dropj", run(cli)).unwrap_or_else(|code| code)
+    dropj_bus::app::main_async("dropj", run(Cli::parse()))
 }

@@ -4,18 +4,25 @@
 //! `max_restarts`), and on Ctrl-C / SIGTERM stops them in reverse order — SIGTERM first, SIGKILL
 //! after `stop_timeout_secs`.
 //!
-//! The launcher's own Zenoh session listens on the group endpoint: every process connects to it
-//! (and learns its peers by gossip), so a group needs no router.
+//! A process that exits while the launcher waits for its liveliness ends the start-up at once,
+//! with its exit status and the last lines of its stderr: a service that refuses its arguments
+//! does not cost `ready_timeout_secs`.
+//!
+//! The launcher's own session (a [`dropj_bus::observer::Observer`]) listens on the group
+//! endpoint: every process connects to it (and learns its peers by gossip), so a group needs no
+//! router.
 
 use crate::group::{Group, Process, RestartPolicy};
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
+use dropj_bus::observer::Observer;
 use dropj_protocol::keys::ServiceAddr;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
+use std::io::IsTerminal;
 use std::process::Stdio;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::Command;
@@ -28,6 +35,12 @@ const FIRST_BACKOFF: Duration = Duration::from_millis(250);
 const MAX_BACKOFF: Duration = Duration::from_secs(10);
 
 const COLORS: [&str; 6] = ["36", "33", "35", "32", "34", "31"];
+
+/// Lines of a process's stderr kept for the report when it exits during start-up or gives up.
+pub const STDERR_TAIL_LINES: usize = 10;
+/// How long the watcher waits, after a process exited, for the rest of its stderr (a child of
+/// the process may hold the pipe open longer).
+const STDERR_DRAIN: Duration = Duration::from_secs(1);
 
 /// A started process: its pid and whether the watcher has seen it end.
 struct Handle {
@@ -49,7 +62,37 @@ enum Event {
         instance: String,
         status: String,
         success: bool,
+        /// The last [`STDERR_TAIL_LINES`] lines of its stderr.
+        tail: Vec<String>,
     },
+}
+
+impl Event {
+    fn instance(&self) -> &str {
+        match self {
+            Event::Exited { instance, .. } => instance,
+        }
+    }
+}
+
+/// The stderr tail as lines to print below a report (a note when the process wrote none).
+fn tail_report(tail: &[String]) -> String {
+    if tail.is_empty() {
+        return "\n    (it wrote nothing on stderr)".to_string();
+    }
+    let mut out = String::from("\n    the last lines of its stderr:");
+    for line in tail {
+        out.push_str("\n    | ");
+        out.push_str(line);
+    }
+    out
+}
+
+/// How the start-up of one process ended.
+enum Startup {
+    Ready(Result<()>),
+    Exited(Event),
+    Stop,
 }
 
 /// Fails with one clear line when the group endpoint's port is taken.
@@ -69,12 +112,7 @@ pub fn check_endpoint_free(endpoint: &str) -> Result<()> {
 /// Runs the group until a signal asks it to stop, or a process gives up. Returns the exit code.
 pub async fn up(group: Group) -> Result<i32> {
     check_endpoint_free(&group.settings.endpoint)?;
-    let config =
-        dropj_bus::config::peer_config(std::slice::from_ref(&group.settings.endpoint), &[])
-            .context("launcher bus configuration")?;
-    let session = zenoh::open(config)
-        .await
-        .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", group.settings.endpoint))?;
+    let session = Observer::listen(&group.settings.endpoint).await?;
     let width = group
         .processes
         .iter()
@@ -105,17 +143,52 @@ pub async fn up(group: Group) -> Result<i32> {
         start(&group, &mut r, &tx)?;
         order.push(spec.instance.clone());
         let ready = wait_ready(&session, &group, spec);
-        tokio::select! {
-            res = ready => if let Err(e) = res {
+        tokio::pin!(ready);
+        // Exits of processes started earlier are handled after the start-up, in order.
+        let mut later = Vec::new();
+        let outcome = loop {
+            tokio::select! {
+                // Readiness first: a process off the bus is ready at once, even if it already
+                // exited (its exit then goes through the restart policy).
+                biased;
+                res = &mut ready => break Startup::Ready(res),
+                Some(ev) = rx.recv() => {
+                    if ev.instance() == spec.instance {
+                        break Startup::Exited(ev);
+                    }
+                    later.push(ev);
+                }
+                _ = sigterm.recv() => break Startup::Stop,
+                _ = sigint.recv() => break Startup::Stop,
+            }
+        };
+        for ev in later {
+            let _ = tx.send(ev);
+        }
+        match outcome {
+            Startup::Ready(Ok(())) => {}
+            Startup::Ready(Err(e)) => {
                 eprintln!("dropj up: {e:#}");
-                running.insert(spec.instance.clone(), r);
                 code = 1;
-                break;
-            },
-            _ = sigterm.recv() => { running.insert(spec.instance.clone(), r); return Ok(stop_all(&group, &mut running, &order).await); }
-            _ = sigint.recv() => { running.insert(spec.instance.clone(), r); return Ok(stop_all(&group, &mut running, &order).await); }
+            }
+            Startup::Exited(Event::Exited { status, tail, .. }) => {
+                r.child = None;
+                eprintln!(
+                    "dropj up: ERROR `{}` exited during start-up, before it showed liveliness ({status}); stopping the group{}",
+                    spec.instance,
+                    tail_report(&tail)
+                );
+                code = 1;
+            }
+            Startup::Stop => {
+                running.insert(spec.instance.clone(), r);
+                return Ok(stop_all(&group, &mut running, &order).await);
+            }
         }
         running.insert(spec.instance.clone(), r);
+        if code != 0 {
+            break;
+        }
     }
     if code == 0 {
         eprintln!(
@@ -126,7 +199,7 @@ pub async fn up(group: Group) -> Result<i32> {
             tokio::select! {
                 _ = sigterm.recv() => break,
                 _ = sigint.recv() => break,
-                Some(Event::Exited { instance, status, success }) = rx.recv() => {
+                Some(Event::Exited { instance, status, success, tail }) = rx.recv() => {
                     let Some(r) = running.get_mut(&instance) else { continue };
                     r.child = None;
                     let restart = match r.spec.restart {
@@ -142,8 +215,9 @@ pub async fn up(group: Group) -> Result<i32> {
                     if r.started.elapsed() > HEALTHY_AFTER { r.restarts = 0; }
                     if r.restarts >= group.settings.max_restarts {
                         eprintln!(
-                            "dropj up: ERROR `{instance}` crashed {} times in a row ({status}); giving up and stopping the group",
-                            r.restarts + 1
+                            "dropj up: ERROR `{instance}` crashed {} times in a row ({status}); giving up and stopping the group{}",
+                            r.restarts + 1,
+                            tail_report(&tail)
                         );
                         code = 1;
                         break;
@@ -162,7 +236,9 @@ pub async fn up(group: Group) -> Result<i32> {
         }
     }
     let stop_code = stop_all(&group, &mut running, &order).await;
-    let _ = session.close().await;
+    if let Err(e) = session.close().await {
+        tracing::debug!("closing the launcher session: {e}");
+    }
     Ok(code.max(stop_code))
 }
 
@@ -170,40 +246,43 @@ fn start(group: &Group, r: &mut Running, tx: &mpsc::UnboundedSender<Event>) -> R
     let spec = &r.spec;
     let mut cmd = Command::new(&spec.binary);
     cmd.args(&spec.args)
-        .envs(&spec.env)
-        .env("DROPJ_GROUP", &group.name)
-        .env("DROPJ_INSTANCE", &spec.instance)
-        .env("DROPJ_CONNECT", &group.settings.endpoint)
-        .env("DROPJ_LISTEN", dropj_bus::config::EPHEMERAL_LISTEN)
+        .envs(spec.launch_env(&group.name, &group.settings.endpoint))
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .kill_on_drop(true);
-    let mut child = cmd.spawn().with_context(|| {
-        format!(
-            "cannot start `{}` ({})",
+    let mut child = cmd.spawn().map_err(|e| {
+        anyhow::anyhow!(
+            "cannot start `{}` ({}): {e}",
             spec.instance,
             spec.binary.display()
         )
     })?;
     let pid = child.id().unwrap_or(0);
-    let prefix = format!(
-        "\x1b[{}m{:>w$} |\x1b[0m",
-        r.color,
-        spec.instance,
-        w = r.prefix_width
-    );
+    // Colour only on a terminal: a pipe or a log file gets plain text.
+    let prefix = if std::io::stderr().is_terminal() {
+        format!(
+            "\x1b[{}m{:>w$} |\x1b[0m",
+            r.color,
+            spec.instance,
+            w = r.prefix_width
+        )
+    } else {
+        format!("{:>w$} |", spec.instance, w = r.prefix_width)
+    };
     eprintln!(
         "{prefix} started (pid {pid}): {} {}",
         spec.binary.display(),
         spec.args.join(" ")
     );
     if let Some(out) = child.stdout.take() {
-        tokio::spawn(pump(out, prefix.clone()));
+        tokio::spawn(pump(out, prefix.clone(), None));
     }
-    if let Some(err) = child.stderr.take() {
-        tokio::spawn(pump(err, prefix.clone()));
-    }
+    let tail = Arc::new(Mutex::new(VecDeque::with_capacity(STDERR_TAIL_LINES)));
+    let stderr_pump = child
+        .stderr
+        .take()
+        .map(|err| tokio::spawn(pump(err, prefix.clone(), Some(tail.clone()))));
     r.started = Instant::now();
     let alive = Arc::new(AtomicBool::new(true));
     r.child = Some(Handle {
@@ -235,31 +314,51 @@ fn start(group: &Group, r: &mut Running, tx: &mpsc::UnboundedSender<Event>) -> R
             Err(e) => (format!("wait failed: {e}"), false),
         };
         alive.store(false, Ordering::SeqCst);
+        if let Some(p) = stderr_pump {
+            let _ = tokio::time::timeout(STDERR_DRAIN, p).await;
+        }
+        let tail = tail
+            .lock()
+            .map(|t| t.iter().cloned().collect())
+            .unwrap_or_default();
         let _ = tx.send(Event::Exited {
             instance,
             status,
             success,
+            tail,
         });
     });
     Ok(())
 }
 
-async fn pump<R: tokio::io::AsyncRead + Unpin>(reader: R, prefix: String) {
+/// Copies a child's output to our stderr with its prefix, keeping the last lines in `tail`.
+async fn pump<R: tokio::io::AsyncRead + Unpin>(
+    reader: R,
+    prefix: String,
+    tail: Option<Arc<Mutex<VecDeque<String>>>>,
+) {
     let mut lines = BufReader::new(reader).lines();
     while let Ok(Some(line)) = lines.next_line().await {
         eprintln!("{prefix} {line}");
+        if let Some(Ok(mut t)) = tail.as_ref().map(|t| t.lock()) {
+            if t.len() == STDERR_TAIL_LINES {
+                t.pop_front();
+            }
+            t.push_back(line);
+        }
     }
 }
 
-async fn wait_ready(session: &zenoh::Session, group: &Group, spec: &Process) -> Result<()> {
+async fn wait_ready(session: &Observer, group: &Group, spec: &Process) -> Result<()> {
     if !spec.on_bus {
         return Ok(());
     }
     let addr = ServiceAddr::new(&group.name, &spec.service, &spec.instance)?;
     let deadline = Instant::now() + Duration::from_secs_f64(group.settings.ready_timeout_secs);
     loop {
-        let alive =
-            dropj_bus::alive(session, Some(&group.name), Duration::from_millis(500)).await?;
+        let alive = session
+            .alive(Some(&group.name), Duration::from_millis(500))
+            .await?;
         if alive.contains(&addr) {
             return Ok(());
         }

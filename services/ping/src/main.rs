@@ -1,6 +1,7 @@
 //! `dropj-ping`: `serve` answers every Ping it reads with a Pong; `probe` sends Pings and
 //! measures round trips. The smallest real dropj group, used by `make demo` before the
-//! simulator joins, by the launcher's cross-process tests and by the bus benchmark.
+//! simulator joins, by the launcher's cross-process tests and by the bus benchmark. With
+//! `--check-args` first it only checks its arguments (what `dropj validate` runs).
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -45,6 +46,26 @@ enum Mode {
         #[arg(long, default_value_t = 5.0)]
         report_secs: f64,
     },
+}
+
+impl Cli {
+    /// What `--check-args` reports: the bus flags and the numbers that must be positive.
+    fn problems(&self) -> Vec<String> {
+        let mut p = self.bus.problems();
+        if let Mode::Probe {
+            rate_hz,
+            report_secs,
+            ..
+        } = &self.mode
+        {
+            for (flag, v) in [("--rate-hz", *rate_hz), ("--report-secs", *report_secs)] {
+                if !(v > 0.0 && v.is_finite()) {
+                    p.push(format!("{flag} {v}: must be a positive number"));
+                }
+            }
+        }
+        p
+    }
 }
 
 async fn run(cli: Cli) -> Result<()> {
@@ -119,10 +140,10 @@ async fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> std::process::ExitCode {
-    dropj_bus::init_tracing();
-    let cli = Cli::parse();
-    match dropj_bus::block_on("dropj-ping", run(cli)) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(code) => code,
+    let (args, check) = dropj_bus::app::check_args_mode();
+    let cli = Cli::parse_from(args);
+    if check {
+        return dropj_bus::app::check_report("dropj-ping", &cli.problems());
     }
+    dropj_bus::app::main_async("dropj-ping", run(cli))
 }
