@@ -11,10 +11,12 @@ use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand};
 use dropj_world_model::checkpoint;
 use dropj_world_model::config::{ArchConfig, TrainConfig};
-use dropj_world_model::data::{EpisodeData, synthetic_episodes};
+use dropj_world_model::data::{
+    EpisodeSource, HeldOut, PreparedEpisode, split_episodes, synthetic_episodes,
+};
 use dropj_world_model::eval::evaluate;
 use dropj_world_model::fast::Engine;
-use dropj_world_model::train::{TrainOptions, split_data, train};
+use dropj_world_model::train::{TrainOptions, train};
 
 /// The dropj world model (VAE + MDN-RNN): train, evaluate, draw sheets.
 #[derive(Parser, Debug)]
@@ -88,8 +90,8 @@ struct TrainArgs {
     #[arg(long)]
     gpu: bool,
     /// Who computes the training gradients: kernels = dropj-kernels' hand-derived CPU passes
-    /// (the same loss and gradients, 2.6-9x faster than burn on the CPU); burn = burn's autodiff
-    /// on the chosen device; auto = burn with --gpu, kernels otherwise.
+    /// (the same loss and gradients, faster than burn on the CPU: see BENCHMARKS.md); burn =
+    /// burn's autodiff on the chosen device; auto = burn with --gpu, kernels otherwise.
     #[arg(long, value_enum, default_value_t = Engine::Auto)]
     engine: Engine,
 }
@@ -112,28 +114,32 @@ struct EvalArgs {
     gpu: bool,
 }
 
-fn load_data(args: &DataArgs, size: usize) -> anyhow::Result<Vec<EpisodeData>> {
+/// The episodes to work on: synthetic ones in memory, or recordings indexed and read one
+/// episode at a time.
+fn open_data(args: &DataArgs, size: usize) -> anyhow::Result<Box<dyn EpisodeSource>> {
     if let Some(n) = args.synthetic {
-        return Ok(synthetic_episodes(
+        return Ok(Box::new(synthetic_episodes(
             n,
             args.synthetic_steps,
             size,
             args.synthetic_seed,
-        ));
+        )));
     }
     if args.data.is_empty() {
         bail!("give --data <recordings…> or --synthetic <episodes>");
     }
-    load_recordings(&args.data)
+    open_recordings(&args.data)
 }
 
 #[cfg(feature = "recordings")]
-fn load_recordings(paths: &[PathBuf]) -> anyhow::Result<Vec<EpisodeData>> {
-    dropj_world_model::dataset_io::load_recordings(paths)
+fn open_recordings(paths: &[PathBuf]) -> anyhow::Result<Box<dyn EpisodeSource>> {
+    Ok(Box::new(dropj_world_model::dataset_io::Recordings::open(
+        paths,
+    )?))
 }
 
 #[cfg(not(feature = "recordings"))]
-fn load_recordings(paths: &[PathBuf]) -> anyhow::Result<Vec<EpisodeData>> {
+fn open_recordings(paths: &[PathBuf]) -> anyhow::Result<Box<dyn EpisodeSource>> {
     bail!(
         "this build cannot read recordings ({} paths given): rebuild with \
          `--features recordings`, or use --synthetic N",
@@ -141,8 +147,68 @@ fn load_recordings(paths: &[PathBuf]) -> anyhow::Result<Vec<EpisodeData>> {
     )
 }
 
+const NAME: &str = "dropj-world-model";
+
 fn main() -> std::process::ExitCode {
-    dropj_app::main_sync("dropj-world-model", || run(Cli::parse()))
+    let (args, check) = dropj_app::check_args_mode();
+    let cli = Cli::parse_from(args);
+    if check {
+        return dropj_app::check_report(NAME, &cli.problems());
+    }
+    dropj_app::main_sync(NAME, || run(cli))
+}
+
+/// `path` must be a checkpoint directory with a readable manifest.
+fn checkpoint_problem(flag: &str, path: &std::path::Path) -> Option<String> {
+    checkpoint::read_manifest(path)
+        .err()
+        .map(|e| format!("{flag} {}: not a readable checkpoint: {e:#}", path.display()))
+}
+
+impl DataArgs {
+    fn problems(&self) -> Vec<String> {
+        if self.synthetic.is_some() {
+            return Vec::new();
+        }
+        if self.data.is_empty() {
+            return vec!["give --data <recordings…> or --synthetic <episodes>".into()];
+        }
+        self.data
+            .iter()
+            .filter(|p| !p.exists())
+            .map(|p| format!("--data {}: no such file or directory", p.display()))
+            .collect()
+    }
+}
+
+impl Cli {
+    /// What `--check-args` (`dropj validate`) reports: paths that must exist, values that
+    /// parsing alone cannot refuse.
+    fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        match &self.cmd {
+            Cmd::Train(a) => {
+                p.extend(a.data.problems());
+                if let Err(e) = load_arch(&a.config) {
+                    p.push(format!("{e:#}"));
+                }
+                if let Some(t) = a.train_config.as_ref().filter(|t| !t.is_file()) {
+                    p.push(format!("--train-config {}: no such file", t.display()));
+                }
+                if let Some(m) = a.minutes.filter(|m| !(*m > 0.0 && m.is_finite())) {
+                    p.push(format!("--minutes {m}: must be a positive number"));
+                }
+            }
+            Cmd::Eval(a) | Cmd::Sheets(a) => {
+                p.extend(a.data.problems());
+                p.extend(checkpoint_problem("--checkpoint", &a.checkpoint));
+            }
+            #[cfg(feature = "service")]
+            Cmd::Serve(a) => p.extend(a.problems()),
+            Cmd::Info { checkpoint } => p.extend(checkpoint_problem("checkpoint", checkpoint)),
+        }
+        p
+    }
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -204,10 +270,10 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         cfg.mdn_max_secs = m * 60.0 * 0.3;
     }
     let t0 = std::time::Instant::now();
-    let episodes = load_data(&a.data, arch.vae.input_size_px)?;
-    let frames: usize = episodes.iter().map(|e| e.frames.len()).sum();
+    let episodes = open_data(&a.data, arch.vae.input_size_px)?;
+    let frames: usize = (0..episodes.len()).map(|i| episodes.frame_count(i)).sum();
     println!(
-        "data: {} episodes, {frames} frames, loaded in {:.1}s",
+        "data: {} episodes, {frames} frames, indexed in {:.1}s",
         episodes.len(),
         t0.elapsed().as_secs_f64()
     );
@@ -226,7 +292,7 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
              sheets on the GPU (use --engine burn or auto to train there)"
         );
     }
-    let out = train(&episodes, &opts, &device)?;
+    let out = train(episodes.as_ref(), &opts, &device)?;
     let m = &out.manifest;
     println!(
         "checkpoint: {} (sha256 {})",
@@ -248,25 +314,30 @@ fn run_eval(a: EvalArgs, sheets: bool) -> anyhow::Result<()> {
     let device = dropj_world_model::device(a.gpu);
     let (model, manifest) = checkpoint::load(&a.checkpoint, None, &device)?;
     let size = manifest.arch.vae.input_size_px;
-    let episodes = load_data(&a.data, size)?;
-    let split = split_data(
-        &episodes,
-        size,
+    let source = open_data(&a.data, size)?;
+    if source.len() < 2 {
+        bail!(
+            "need at least 2 episodes (the split holds one out), got {}",
+            source.len()
+        );
+    }
+    // the training run's split; only the episodes used are read
+    let (train_eps, val_eps) = split_episodes(
+        source.len(),
         manifest.train.val_fraction,
         manifest.train.seed,
-    )?;
-    let eps = if a.held_out {
-        split.val
+    );
+    let picked: Vec<usize> = if a.held_out {
+        val_eps
     } else {
-        let mut all = split.train;
-        all.extend(split.val);
-        all
+        train_eps.into_iter().chain(val_eps).collect()
     };
     if sheets {
         let out = a.out.unwrap_or_else(|| a.checkpoint.clone());
         std::fs::create_dir_all(&out)?;
-        let lat = dropj_world_model::eval::encode_episodes(&model, &eps, size, &device)?;
-        dropj_world_model::sheets::write_sheets(&out, &model, &eps, &lat, size, &device)
+        let held = HeldOut::open(source.as_ref(), picked, size, 0)?;
+        let lat = held.encode(&model, &device)?;
+        dropj_world_model::sheets::write_sheets(&out, &model, &held, &lat, size, &device)
             .map_err(anyhow::Error::msg)?;
         println!(
             "wrote {} and {}",
@@ -275,6 +346,11 @@ fn run_eval(a: EvalArgs, sheets: bool) -> anyhow::Result<()> {
         );
         return Ok(());
     }
+    let eps: Vec<PreparedEpisode> = picked
+        .iter()
+        .map(|&i| source.load(i, size))
+        .collect::<Result<_, _>>()
+        .map_err(anyhow::Error::msg)?;
     let r = evaluate(&model, &eps, size, &device)?;
     println!("held-out episodes: {}", eps.len());
     println!(

@@ -41,6 +41,30 @@ pub struct ServeArgs {
     bus: BusArgs,
 }
 
+impl ServeArgs {
+    /// What `--check-args` reports: the checkpoint must load its manifest, the numbers must be
+    /// positive, the bus flags must be usable.
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = self.bus.problems();
+        if let Err(e) = checkpoint::read_manifest(&self.checkpoint) {
+            p.push(format!(
+                "--checkpoint {}: not a readable checkpoint: {e:#}",
+                self.checkpoint.display()
+            ));
+        }
+        if self.max_sessions == 0 {
+            p.push("--max-sessions 0: must be at least 1".into());
+        }
+        if !(self.version_every_secs > 0.0 && self.version_every_secs.is_finite()) {
+            p.push(format!(
+                "--version-every-secs {}: must be a positive number",
+                self.version_every_secs
+            ));
+        }
+        p
+    }
+}
+
 type Reply<T> = oneshot::Sender<Result<T, String>>;
 
 enum Job {
