@@ -101,8 +101,43 @@ fn sim_config(env: &str, path: Option<&PathBuf>) -> anyhow::Result<SimConfig> {
     Ok(cfg)
 }
 
+impl Cli {
+    /// What `--check-args` reports (`dropj validate` runs it): the env and config file, the
+    /// bus flags, the counts and addresses — without starting anything.
+    fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        let (env, config) = match &self.cmd {
+            Cmd::Collect { env, config, .. } | Cmd::Serve { env, config, .. } => {
+                (env, config.as_ref())
+            }
+            Cmd::Play { env, .. } => (env, None),
+        };
+        if let Err(e) = sim_config(env, config) {
+            p.push(format!("{e:#}"));
+        }
+        match &self.cmd {
+            Cmd::Serve { envs, bus, .. } => {
+                p.extend(bus.problems());
+                if *envs == 0 {
+                    p.push("--envs 0: serve at least one env".into());
+                }
+            }
+            Cmd::Play { bind, .. } if bind.parse::<std::net::SocketAddr>().is_err() => {
+                p.push(format!("--bind `{bind}` is not a <ip>:<port> address"));
+            }
+            _ => {}
+        }
+        p
+    }
+}
+
 fn main() -> std::process::ExitCode {
-    dropj_bus::app::main_async("dropj-simulator", run(Cli::parse()))
+    let (args, check) = dropj_bus::app::check_args_mode();
+    let cli = Cli::parse_from(args);
+    if check {
+        return dropj_bus::app::check_report("dropj-simulator", &cli.problems());
+    }
+    dropj_bus::app::main_async("dropj-simulator", run(cli))
 }
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
