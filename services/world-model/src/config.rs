@@ -403,6 +403,9 @@ pub struct TrainConfig {
     pub vae_val_frames: usize,
     /// Seed of shuffling, splits and sampling.
     pub seed: u64,
+    /// MiB of preprocessed training frames held in memory; recordings larger than this are
+    /// streamed (`data::FramePool`; 1024 MiB holds 50 CR episodes of 1001 frames at 84×84).
+    pub frame_pool_mib: usize,
 }
 
 impl Default for TrainConfig {
@@ -427,6 +430,7 @@ impl Default for TrainConfig {
             val_fraction: 0.1,
             vae_val_frames: 512,
             seed: 0,
+            frame_pool_mib: 1024,
         }
     }
 }

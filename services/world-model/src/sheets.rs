@@ -12,7 +12,7 @@ use burn::prelude::*;
 use tiny_skia::{Color, Paint, PathBuilder, Pixmap, Rect, Stroke, Transform};
 
 use crate::checkpoint::TrainProgress;
-use crate::data::{PreparedEpisode, frames_to_tensor, tensor_to_frames};
+use crate::data::{HeldOut, frames_to_tensor, tensor_to_frames};
 use crate::eval::{LatentEpisode, open_loop, rollout_starts};
 use crate::model::WorldModel;
 
@@ -185,25 +185,21 @@ pub fn write_curves(dir: &Path, p: &TrainProgress) -> Result<(), String> {
     std::fs::write(dir.join("curves.json"), json.to_string()).map_err(|e| e.to_string())
 }
 
-/// Writes the reconstruction and 15-step dream sheets into `dir`.
+/// Writes the reconstruction and 15-step dream sheets into `dir`; `lat` are the latents of
+/// `val`'s episodes (only the up to 3 episodes the dream sheet shows are loaded again).
 pub fn write_sheets(
     dir: &Path,
     model: &WorldModel,
-    val: &[PreparedEpisode],
+    val: &HeldOut<'_>,
     lat: &[LatentEpisode],
     size: usize,
     device: &Device,
 ) -> Result<(), String> {
     // reconstruction: 10 frames spread over the validation episodes
-    let all: Vec<&[u8]> = val
-        .iter()
-        .flat_map(|e| e.frames.iter().map(|f| f.as_slice()))
-        .collect();
-    if all.is_empty() {
+    let real: Vec<&[u8]> = val.sheet_frames().iter().map(|f| f.as_slice()).collect();
+    if real.is_empty() {
         return Err("no validation frames for the sheets".into());
     }
-    let stride = (all.len() / 10).max(1);
-    let real: Vec<&[u8]> = all.iter().step_by(stride).take(10).copied().collect();
     let x = frames_to_tensor(&real, size, device);
     let (mu, _) = model.vae.encode(x);
     let recon = tensor_to_frames(model.decode(mu)).map_err(|e| e.to_string())?;
@@ -220,13 +216,28 @@ pub fn write_sheets(
         .filter_map(|&q| every.get(every.len() * q / 6).copied())
         .collect();
     starts.dedup();
+    // the episodes of the rollouts, loaded again, and the starts renumbered into them
+    let (mut eps, mut eps_lat, mut which) = (Vec::new(), Vec::new(), Vec::<usize>::new());
+    let mut local = Vec::with_capacity(starts.len());
+    for &(i, s) in &starts {
+        let k = match which.iter().position(|&w| w == i) {
+            Some(k) => k,
+            None => {
+                eps.push(val.load(i).map_err(|e| e.to_string())?);
+                eps_lat.push(lat[i].clone());
+                which.push(i);
+                which.len() - 1
+            }
+        };
+        local.push((k, s));
+    }
     let (_, dreams) =
-        open_loop(model, val, lat, &starts, 10, horizon, device).map_err(|e| e.to_string())?;
+        open_loop(model, &eps, &eps_lat, &local, 10, horizon, device).map_err(|e| e.to_string())?;
     let mut rows: Vec<Vec<&[u8]>> = Vec::new();
-    for (r, &(i, s)) in starts.iter().enumerate() {
+    for (r, &(k, s)) in local.iter().enumerate() {
         rows.push(
             (1..=horizon)
-                .map(|j| val[i].frames[s + j].as_slice())
+                .map(|j| eps[k].frames[s + j].as_slice())
                 .collect(),
         );
         rows.push(dreams[r].iter().map(|f| f.as_slice()).collect());

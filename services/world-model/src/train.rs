@@ -17,14 +17,16 @@ use burn::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use indicatif::{ProgressBar, ProgressStyle};
-use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::{self, Manifest, TrainProgress};
 use crate::config::{ArchConfig, MdnLatents, TrainConfig};
-use crate::data::{EpisodeData, PreparedEpisode, frames_to_tensor, prepare, split_episodes};
-use crate::eval::{LatentEpisode, encode_episodes, latent_error};
+use crate::data::{
+    EpisodeData, EpisodeSource, PreparedEpisode, TrainData, frames_to_tensor, prepare,
+    split_episodes,
+};
+use crate::eval::{LatentEpisode, latent_error};
 use crate::fast::{Engine, FastError, MdnEngine, VaeEngine};
 use crate::mdn::{LstmState, mdn_loss};
 use crate::model::{ModelError, WorldModel};
@@ -213,9 +215,10 @@ fn load_optim(optim: ModuleOptimizer, path: &Path) -> Result<ModuleOptimizer, Tr
     })
 }
 
-/// Trains (or resumes training of) a world model on `episodes`.
+/// Trains (or resumes training of) a world model on `episodes`, read one episode at a time and
+/// held within `TrainConfig::frame_pool_mib` (see `data::TrainData`).
 pub fn train(
-    episodes: &[EpisodeData],
+    episodes: &dyn EpisodeSource,
     opts: &TrainOptions,
     device: &Device,
 ) -> Result<TrainOutcome, TrainError> {
@@ -224,7 +227,14 @@ pub fn train(
     let arch = &opts.arch;
     let size = arch.vae.input_size_px;
     let ad = device.clone().autodiff();
-    let data = split_data(episodes, size, cfg.val_fraction, cfg.seed)?;
+    let mut data = TrainData::open(
+        episodes,
+        size,
+        cfg.val_fraction,
+        cfg.seed,
+        cfg.frame_pool_mib.saturating_mul(1 << 20),
+        cfg.vae_val_frames,
+    )?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     device.seed(cfg.seed);
     ad.seed(cfg.seed);
@@ -279,17 +289,11 @@ pub fn train(
         };
 
     // ---------------------------------------------------------------- VAE
-    let train_frames: Vec<(usize, usize)> = data
-        .train
-        .iter()
-        .enumerate()
-        .flat_map(|(e, ep)| (0..ep.frames.len()).map(move |k| (e, k)))
-        .collect();
-    if train_frames.len() < cfg.vae_batch {
+    let train_frames = data.train.total_frames();
+    if train_frames < cfg.vae_batch {
         return Err(TrainError::Data(format!(
             "{} training frames, fewer than one batch of {}",
-            train_frames.len(),
-            cfg.vae_batch
+            train_frames, cfg.vae_batch
         )));
     }
     if !progress.vae_done {
@@ -324,9 +328,7 @@ pub fn train(
         };
         let pb = bar(opts.progress, cfg.vae_max_steps as u64, "VAE");
         pb.set_position(progress.vae_steps as u64);
-        let mut order = train_frames.clone();
-        order.shuffle(&mut rng);
-        let mut cursor = 0;
+        data.train.begin(&mut rng)?;
         let mut window_t = Instant::now();
         let mut window_imgs = 0usize;
         loop {
@@ -335,15 +337,7 @@ pub fn train(
             {
                 break;
             }
-            if cursor + cfg.vae_batch > order.len() {
-                order.shuffle(&mut rng);
-                cursor = 0;
-            }
-            let batch: Vec<&[u8]> = order[cursor..cursor + cfg.vae_batch]
-                .iter()
-                .map(|&(e, k)| data.train[e].frames[k].as_slice())
-                .collect();
-            cursor += cfg.vae_batch;
+            let batch = data.train.batch(cfg.vae_batch, &mut rng)?;
             let l: f32 = match fast.as_mut() {
                 Some(e) => e.step(&batch, plateau.lr)?.total,
                 None => {
@@ -369,7 +363,13 @@ pub fn train(
                 if let Some(e) = &fast {
                     e.store(&mut model.vae)?;
                 }
-                let mse = vae_val_mse(&model.valid(), &data.val, size, cfg.vae_val_frames, device)?;
+                let mse = vae_val_mse(
+                    &model.valid(),
+                    std::slice::from_ref(data.val.mse_frames()),
+                    size,
+                    cfg.vae_val_frames,
+                    device,
+                )?;
                 progress.vae_val_curve.push((progress.vae_steps, mse));
                 let (improved, stop) = plateau.observe(mse);
                 if improved {
@@ -404,7 +404,13 @@ pub fn train(
         if plateau.best.is_finite() {
             model.vae = best;
         }
-        let mse = vae_val_mse(&model.valid(), &data.val, size, cfg.vae_val_frames, device)?;
+        let mse = vae_val_mse(
+            &model.valid(),
+            std::slice::from_ref(data.val.mse_frames()),
+            size,
+            cfg.vae_val_frames,
+            device,
+        )?;
         if progress.vae_val_curve.last().map(|p| p.0) != Some(progress.vae_steps) {
             progress.vae_val_curve.push((progress.vae_steps, mse));
         }
@@ -417,8 +423,8 @@ pub fn train(
 
     // ---------------------------------------------------------------- MDN-RNN
     let inference = model.valid();
-    let train_lat = encode_episodes(&inference, &data.train, size, device)?;
-    let val_lat = encode_episodes(&inference, &data.val, size, device)?;
+    let train_lat = data.train.encode(&inference, device)?;
+    let val_lat = data.val.encode(&inference, device)?;
     if !progress.mdn_done {
         let stage_start = Instant::now();
         let mut plateau = Plateau {
