@@ -5,14 +5,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 echo "# dropj benchmarks — $(date -u +%Y-%m-%d), $(nproc) cores, $(uname -m)"
-# The gymnasium reference for the simulator table, measured in the same run when installed
-# (pip install gymnasium box2d pygame).
-if python3 -c "import gymnasium, Box2D" 2>/dev/null; then
-  echo; echo "gymnasium CarRacing-v3 reference (services/simulator/benches/gym_steps.py):"
-  python3 services/simulator/benches/gym_steps.py 600 | tee /tmp/dropj-gym.txt
-  gym=$(grep -Eo '[0-9]+(\.[0-9]+)? steps/s' /tmp/dropj-gym.txt | head -1 | cut -d' ' -f1 || true)
-  [ -n "${gym:-}" ] && export DROPJ_GYM_STEPS_PER_SEC=$gym
-fi
+# The simulator bench runs its gymnasium reference (scripts/reference/gym_car_racing.py) itself
+# and prints "not measured" with the reason when gymnasium is missing (make bench-deps).
 for spec in "dropj-bus:bus" "dropj-simulator:env_steps" "dropj-recorder:recorder" "dropj-world-model:wm"; do
   crate=${spec%%:*}; bench=${spec##*:}
   if cargo bench -p "$crate" --bench "$bench" --no-run >/dev/null 2>&1; then

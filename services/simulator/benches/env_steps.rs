@@ -2,9 +2,12 @@
 //! observation frames on one thread (CR 84×84, OCR 128×128), physics-only steps, reset time,
 //! and the ratio against gymnasium CarRacing-v3 (`state_pixels`). Prints a markdown table.
 //!
-//! The gymnasium figure: `DROPJ_GYM_STEPS_PER_SEC` if set (measure it with
-//! `python3 services/simulator/benches/gym_steps.py`), else the issue's ≈150 steps/s.
-//! `DROPJ_BENCH_STEPS` sets the steps per row (default 20 000), `DROPJ_BENCH_ONLY` one row by name.
+//! The gymnasium figure is measured in the same run by the repository's reference script,
+//! `python3 scripts/reference/gym_car_racing.py` (same action pattern; `make bench-deps` installs
+//! gymnasium). When it cannot run (no python3, no gymnasium, an error) the ratio column says
+//! "not measured" and the bench prints why: a ratio is only ever against a figure of this run.
+//! `DROPJ_BENCH_STEPS` sets the steps per row (default 20 000), `DROPJ_BENCH_ONLY` one row by
+//! name, `DROPJ_GYM_STEPS` the reference's steps (default 600, ≈ 5 s).
 
 use dropj_env::Env;
 use dropj_protocol::msg::CarAction;
@@ -51,23 +54,63 @@ fn reset_ms(cfg: SimConfig, n: u64) -> f64 {
     t.elapsed().as_secs_f64() * 1000.0 / n as f64
 }
 
+/// The reference script, from this crate's folder.
+const GYM_SCRIPT: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../scripts/reference/gym_car_racing.py"
+);
+
+/// Runs the gymnasium reference; its steps per second, or why there is none.
+fn gymnasium_steps_per_sec() -> Result<(f64, String), String> {
+    let steps = std::env::var("DROPJ_GYM_STEPS").unwrap_or_else(|_| "600".into());
+    let out = std::process::Command::new("python3")
+        .arg(GYM_SCRIPT)
+        .arg(&steps)
+        .output()
+        .map_err(|e| format!("cannot run python3: {e}"))?;
+    let stdout = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    if !out.status.success() {
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let last = stderr.lines().rev().find(|l| !l.trim().is_empty());
+        let hint = if stderr.contains("ModuleNotFoundError") {
+            " (make bench-deps installs gymnasium, box2d and pygame)"
+        } else {
+            ""
+        };
+        return Err(format!(
+            "scripts/reference/gym_car_racing.py failed ({}): {}{hint}",
+            out.status,
+            last.unwrap_or("no stderr")
+        ));
+    }
+    // `gymnasium 1.x CarRacing-v3 state_pixels: 131.2 steps/s, reset 17.5 ms`
+    let words: Vec<&str> = stdout.split_whitespace().collect();
+    words
+        .windows(2)
+        .find(|w| w[1].starts_with("steps/s"))
+        .and_then(|w| w[0].parse::<f64>().ok())
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .map(|v| (v, stdout.clone()))
+        .ok_or_else(|| format!("no steps/s figure in the reference's output: {stdout:?}"))
+}
+
 fn main() {
-    let gym: f64 = std::env::var("DROPJ_GYM_STEPS_PER_SEC")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(150.0);
-    let gym_src = if std::env::var("DROPJ_GYM_STEPS_PER_SEC").is_ok() {
-        "measured here (gym_steps.py)"
-    } else {
-        "issue's figure"
-    };
+    let gym = gymnasium_steps_per_sec();
+    match &gym {
+        Ok((_, line)) => println!("gymnasium reference, measured now: {line}\n"),
+        Err(why) => println!("gymnasium reference: not measured: {why}\n"),
+    }
+    let gym = gym.ok().map(|(v, _)| v);
     let n = std::env::var("DROPJ_BENCH_STEPS")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(20_000usize);
-    println!(
-        "| env | frames | steps/s (1 thread) | × gymnasium ({gym:.0} steps/s, {gym_src}) | reset (ms) |"
-    );
+    match gym {
+        Some(g) => println!(
+            "| env | frames | steps/s (1 thread) | × gymnasium ({g:.0} steps/s, this run) | reset (ms) |"
+        ),
+        None => println!("| env | frames | steps/s (1 thread) | × gymnasium | reset (ms) |"),
+    }
     println!("|---|---|---:|---:|---:|");
     if std::env::var("DROPJ_BENCH_LANCZOS").is_ok() {
         let mut env = CarEnv::new(SimConfig::for_kind(EnvKind::Cr));
@@ -115,9 +158,10 @@ fn main() {
         } else {
             "none".to_string()
         };
-        println!(
-            "| {name} | {frames} | {sps:.0} | {:.0}× | {reset:.2} |",
-            sps / gym
+        let ratio = gym.map_or_else(
+            || "not measured".to_string(),
+            |g| format!("{:.0}×", sps / g),
         );
+        println!("| {name} | {frames} | {sps:.0} | {ratio} | {reset:.2} |");
     }
 }
