@@ -112,13 +112,14 @@ impl BusArgs {
     }
 }
 
+/// A JSON array of the non-blank endpoints (quoted and escaped by serde_json).
 fn json_list(items: &[String]) -> String {
-    let quoted: Vec<String> = items
+    let endpoints: Vec<&str> = items
         .iter()
-        .filter(|s| !s.trim().is_empty())
-        .map(|s| format!("\"{}\"", s.trim().replace('"', "")))
+        .map(|s| s.trim())
+        .filter(|s| !s.is_empty())
         .collect();
-    format!("[{}]", quoted.join(","))
+    serde_json::Value::from(endpoints).to_string()
 }
 
 /// The embedded default: peer mode, multicast scouting off, gossip on, explicit endpoints.
@@ -151,6 +152,10 @@ mod tests {
         let json = format!("{c}");
         assert!(json.contains("tcp/127.0.0.1:7000"), "{json}");
         assert!(peer_config(&["not an endpoint".into()], &[]).is_err());
+        let value = |key: &str| c.get_json(key).expect(key);
+        assert_eq!(value("scouting/multicast/enabled"), "false");
+        assert_eq!(value("mode"), "\"peer\"");
+        assert_eq!(value("connect/endpoints"), "[\"tcp/127.0.0.1:7000\"]");
     }
 
     #[test]
@@ -162,8 +167,17 @@ mod tests {
         args.group = "Bad".into();
         let p = args.problems();
         assert_eq!(p.len(), 3, "{p:?}");
-        assert!(p[0].contains("99999") && p[0].contains("1..=65535"), "{p:?}");
+        assert!(
+            p[0].contains("99999") && p[0].contains("1..=65535"),
+            "{p:?}"
+        );
         assert!(p[1].contains("not a tcp/<host>:<port>"), "{p:?}");
         assert!(p[2].starts_with("--group"), "{p:?}");
+    }
+
+    #[test]
+    fn endpoint_lists_are_json_escaped_and_skip_blanks() {
+        let list = json_list(&[" tcp/a:1 ".into(), "".into(), "tcp/\"b\":2".into()]);
+        assert_eq!(list, r#"["tcp/a:1","tcp/\"b\":2"]"#);
     }
 }

@@ -16,11 +16,13 @@
 //!
 //! This crate knows no service's domain logic.
 
+pub use dropj_app as app;
 pub mod config;
 pub mod observer;
 mod stats;
 
 pub use config::{BusArgs, DEFAULT_GROUP_ENDPOINT};
+pub use dropj_app::init_tracing;
 pub use stats::Stats;
 
 use dropj_protocol::keys::{NameError, ServiceAddr};
@@ -88,36 +90,6 @@ fn zerr(e: impl std::fmt::Display) -> BusError {
     BusError::Zenoh(e.to_string())
 }
 
-/// Sets up `tracing` for a binary: `RUST_LOG` filter (default `info`), logs on stderr.
-pub fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .try_init();
-}
-
-/// Runs a binary's async body on a 2-worker tokio runtime (what every dropj `main` does). An
-/// error is printed as one line `<name>: error: <chain>` and becomes exit code 1.
-pub fn block_on<T, E: std::fmt::Display>(
-    name: &str,
-    body: impl std::future::Future<Output = Result<T, E>>,
-) -> Result<T, std::process::ExitCode> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .map_err(|e| {
-            eprintln!("{name}: cannot start the async runtime: {e}");
-            std::process::ExitCode::from(1)
-        })?;
-    rt.block_on(body).map_err(|e| {
-        eprintln!("{name}: error: {e:#}");
-        std::process::ExitCode::from(1)
-    })
-}
-
 /// An open bus of one process.
 pub struct Bus {
     session: zenoh::Session,
@@ -147,6 +119,7 @@ impl Bus {
             .map_err(zerr)?;
         let stats = Arc::new(Stats::new());
         let status = spawn_status(&session, &addr, stats.clone()).await?;
+        spawn_lonely_warning(&session, args);
         tracing::debug!(key = %addr.base(), "bus open");
         Ok(Bus {
             session,
@@ -293,6 +266,34 @@ pub async fn query<Req: Message, Rep: Message>(
     }
 }
 
+/// How long a process may run without a single peer before it says so.
+pub const NO_PEER_WARNING_AFTER: Duration = Duration::from_secs(5);
+
+/// The warning a process alone on the bus prints, naming where it tried to connect.
+fn no_peer_warning(args: &BusArgs) -> String {
+    format!(
+        "no peer after {} s: nothing answered at {} (connect endpoints). Start the group with \
+         `dropj up <group.toml>`, or pass --listen <endpoint> so that clients can connect here",
+        NO_PEER_WARNING_AFTER.as_secs(),
+        args.connect.join(", ")
+    )
+}
+
+/// Warns loudly once when no peer or router is connected [`NO_PEER_WARNING_AFTER`] after opening:
+/// a service started on its own must not look like it is serving anyone.
+fn spawn_lonely_warning(session: &zenoh::Session, args: &BusArgs) {
+    let session = session.clone();
+    let warning = no_peer_warning(args);
+    tokio::spawn(async move {
+        tokio::time::sleep(NO_PEER_WARNING_AFTER).await;
+        let peers = session.info().peers_zid().await.count();
+        let routers = session.info().routers_zid().await.count();
+        if peers + routers == 0 && !session.is_closed() {
+            tracing::warn!("{warning}");
+        }
+    });
+}
+
 async fn spawn_status(
     session: &zenoh::Session,
     addr: &ServiceAddr,
@@ -399,14 +400,45 @@ impl<M: Message> Subscriber<M> {
                 att.as_deref(),
                 &sample.payload().to_bytes(),
             ) {
-                Some((msg, seq)) => {
+                Ok((msg, seq)) => {
                     return Some(Received {
                         msg,
                         key: key.to_string(),
                         seq,
                     });
                 }
-                None => continue,
+                Err(_) => continue,
+            }
+        }
+    }
+}
+
+/// Why a sample was dropped, in words for the side that sent it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Rejection {
+    /// The sender speaks another protocol version.
+    Version { ours: u16, theirs: u16 },
+    /// No envelope, or a body that does not decode.
+    Malformed(String),
+}
+
+impl Rejection {
+    /// The text for a requester whose query was refused: which side must upgrade.
+    fn for_requester(&self, type_name: &str, key: &str) -> String {
+        match self {
+            Rejection::Version { ours, theirs } => {
+                let upgrade = if theirs > ours {
+                    "upgrade the server"
+                } else {
+                    "upgrade the requester"
+                };
+                format!(
+                    "{key} refused the request: the requester speaks dropj protocol v{theirs}, \
+                     the server v{ours}: {upgrade}"
+                )
+            }
+            Rejection::Malformed(why) => {
+                format!("{key} refused the request: it is not a valid {type_name}: {why}")
             }
         }
     }
@@ -418,26 +450,26 @@ fn check_sample<M: Message>(
     key: &str,
     attachment: Option<&[u8]>,
     payload: &[u8],
-) -> Option<(M, u64)> {
+) -> Result<(M, u64), Rejection> {
     let env = match Envelope::parse_checked(attachment.unwrap_or(&[])) {
         Ok(env) => env,
-        Err(e @ EnvelopeError::VersionMismatch { .. }) => {
+        Err(e @ EnvelopeError::VersionMismatch { ours, theirs }) => {
             stats.count_version_mismatch(|n| tracing::warn!(%key, dropped = n, "{e}"));
-            return None;
+            return Err(Rejection::Version { ours, theirs });
         }
         Err(e) => {
             stats.count_malformed(|n| tracing::warn!(%key, dropped = n, "dropped sample: {e}"));
-            return None;
+            return Err(Rejection::Malformed(e.to_string()));
         }
     };
     match dropj_protocol::decode::<M>(payload) {
         Ok(msg) => {
             stats.count_received();
-            Some((msg, env.seq))
+            Ok((msg, env.seq))
         }
         Err(e) => {
             stats.count_malformed(|n| tracing::warn!(%key, dropped = n, "dropped sample: {e}"));
-            None
+            Err(Rejection::Malformed(e.to_string()))
         }
     }
 }
@@ -472,7 +504,7 @@ impl<Req: Message, Rep: Message> Server<Req, Rep> {
                 .map(|p| p.to_bytes().into_owned())
                 .unwrap_or_default();
             match check_sample::<Req>(&self.stats, &key, att.as_deref(), &payload) {
-                Some((req, _)) => {
+                Ok((req, _)) => {
                     return Some(Incoming {
                         req,
                         query,
@@ -480,11 +512,8 @@ impl<Req: Message, Rep: Message> Server<Req, Rep> {
                         _rep: PhantomData,
                     });
                 }
-                None => {
-                    let why = format!(
-                        "request is not a valid {} (dropj v{PROTOCOL_VERSION})",
-                        Req::TYPE_NAME
-                    );
+                Err(rejection) => {
+                    let why = rejection.for_requester(Req::TYPE_NAME, &key);
                     if let Err(e) = query.reply_err(why).await {
                         tracing::debug!("error reply failed: {e}");
                     }
@@ -582,6 +611,17 @@ mod tests {
     use dropj_protocol::msg::CarAction;
 
     #[test]
+    fn no_peer_warning_names_the_endpoints_and_the_fix() {
+        let args = BusArgs::loopback("g", "i", "tcp/127.0.0.1:7447");
+        let text = no_peer_warning(&args);
+        assert!(text.contains("tcp/127.0.0.1:7447"), "{text}");
+        assert!(
+            text.contains("dropj up") && text.contains("--listen"),
+            "{text}"
+        );
+    }
+
+    #[test]
     fn bad_samples_are_counted_not_fatal() {
         let stats = Stats::new();
         let good = dropj_protocol::encode(&CarAction {
@@ -591,15 +631,25 @@ mod tests {
         })
         .expect("encode");
         let env = Envelope::new(3).to_bytes();
-        assert!(check_sample::<CarAction>(&stats, "k", Some(&env), &good).is_some());
-        assert!(check_sample::<CarAction>(&stats, "k", Some(&env), &[1, 2, 3]).is_none());
-        assert!(check_sample::<CarAction>(&stats, "k", None, &good).is_none());
+        assert!(check_sample::<CarAction>(&stats, "k", Some(&env), &good).is_ok());
+        assert!(check_sample::<CarAction>(&stats, "k", Some(&env), &[1, 2, 3]).is_err());
+        let missing = check_sample::<CarAction>(&stats, "k", None, &good).expect_err("no envelope");
+        let text = missing.for_requester(CarAction::TYPE_NAME, "dropj/g/sim/0/step");
+        assert!(text.contains("no dropj envelope"), "{text}");
         let other = Envelope {
             version: PROTOCOL_VERSION + 1,
             seq: 0,
         }
         .to_bytes();
-        assert!(check_sample::<CarAction>(&stats, "k", Some(&other), &good).is_none());
+        let newer = check_sample::<CarAction>(&stats, "k", Some(&other), &good).expect_err("newer");
+        let text = newer.for_requester(CarAction::TYPE_NAME, "dropj/g/sim/0/step");
+        assert!(text.ends_with("upgrade the server"), "{text}");
+        let older = Rejection::Version { ours: 3, theirs: 2 };
+        assert!(
+            older
+                .for_requester("T", "k")
+                .ends_with("upgrade the requester")
+        );
         assert_eq!(
             (
                 stats.received(),
