@@ -78,3 +78,43 @@ fn python_drives_the_lockstep_simulator() {
     assert!(stdout.contains("env 1 episode 0"), "{stdout}");
     assert!(stdout.contains("\"rejected_nan\": true"), "{stdout}");
 }
+
+/// The value after `flag` on `line`.
+fn arg<'a>(line: &'a str, flag: &str) -> Option<&'a str> {
+    let mut words = line.split_whitespace();
+    words.find(|w| *w == flag)?;
+    words.next()
+}
+
+/// The README's lockstep `serve` line and its Python client line meet: the client connects where
+/// the server listens, in the same group and instance (before, the server listened on a random
+/// port and the client timed out on 7447, where only a launcher listens).
+#[test]
+fn the_readme_pair_meets_on_one_endpoint() {
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md"))
+        .expect("README.md");
+    let serve = readme
+        .lines()
+        .find(|l| l.starts_with("dropj-simulator serve") && !l.contains("--realtime"))
+        .expect("a lockstep `dropj-simulator serve` line in the README");
+    let client = readme
+        .lines()
+        .find(|l| l.contains("examples/lockstep_client.py --connect"))
+        .expect("a `lockstep_client.py --connect` line in the README");
+    let listen = arg(serve, "--listen").expect("the serve line gives --listen");
+    assert_eq!(arg(client, "--connect"), Some(listen), "{serve}\n{client}");
+    for flag in ["--group", "--instance"] {
+        assert_eq!(
+            arg(client, flag),
+            arg(serve, flag),
+            "{flag}: {serve}\n{client}"
+        );
+    }
+    let envs: usize = arg(serve, "--envs")
+        .map_or(Ok(1), str::parse)
+        .expect("--envs");
+    let driven: usize = arg(client, "--envs")
+        .map_or(Ok(1), str::parse)
+        .expect("--envs");
+    assert!(driven <= envs, "the client drives {driven} envs of {envs}");
+}
