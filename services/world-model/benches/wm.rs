@@ -22,8 +22,8 @@ use dropj_kernels::adam::Adam;
 use dropj_kernels::mdn::{MdnBatch, MdnNet};
 use dropj_kernels::vae::{VaeNet, VaeScratch};
 use dropj_world_model::config::ArchConfig;
-use dropj_world_model::fast::{mdn_params, mdn_spec, vae_params, vae_spec};
 use dropj_world_model::mdn::{LstmState, mdn_loss};
+use dropj_world_model::mirror::{mdn_spec, read_params, vae_spec};
 use dropj_world_model::model::WorldModel;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -93,8 +93,8 @@ fn host(t: Tensor<3>) -> Vec<f32> {
 fn vae_kernels_ms(arch: &ArchConfig, reps: usize) -> f64 {
     let dev = Device::flex();
     let m = WorldModel::new(arch, &dev).expect("model");
-    let net = VaeNet::new(vae_spec(&arch.vae)).expect("net");
-    let mut params = vae_params(&m.vae, &net).expect("params");
+    let net = VaeNet::new(vae_spec(&m.vae).expect("spec")).expect("net");
+    let mut params = read_params(&m.vae, net.slots()).expect("params");
     let mut grad = vec![0f32; params.len()];
     let mut adam = Adam::new(params.len(), None);
     let mut scratch = VaeScratch::default();
@@ -118,8 +118,8 @@ fn vae_kernels_ms(arch: &ArchConfig, reps: usize) -> f64 {
 fn mdn_kernels_ms(arch: &ArchConfig, reps: usize) -> f64 {
     let dev = Device::flex();
     let m = WorldModel::new(arch, &dev).expect("model");
-    let net = MdnNet::new(mdn_spec(&arch.mdn)).expect("net");
-    let mut params = mdn_params(&m.mdn, &net).expect("params");
+    let net = MdnNet::new(mdn_spec(&m.mdn).expect("spec")).expect("net");
+    let mut params = read_params(&m.mdn, net.slots()).expect("params");
     let mut grad = vec![0f32; params.len()];
     let mut adam = Adam::new(params.len(), Some(1.0));
     let d = arch.mdn.z_dim;

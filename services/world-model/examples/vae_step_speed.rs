@@ -6,7 +6,7 @@
 
 use burn::prelude::*;
 use dropj_world_model::checkpoint;
-use dropj_world_model::fast::VaeEngine;
+use dropj_world_model::fast::KernelsEngine;
 use dropj_world_model::model::WorldModel;
 
 fn main() -> anyhow::Result<()> {
@@ -31,11 +31,11 @@ fn main() -> anyhow::Result<()> {
     anyhow::ensure!(frames.len() >= 12 * 32, "need at least 384 frames");
     for round in 0..3 {
         for (name, m) in [("trained", &trained), ("fresh", &fresh)] {
-            let mut engine = VaeEngine::new(&man.arch.vae, &m.vae, 1)?;
+            let mut engine = KernelsEngine::new(&m.vae, 1, None)?;
             let mut ms: Vec<f64> = (0..12)
                 .map(|i| {
                     let t = std::time::Instant::now();
-                    engine.step(&frames[i * 32..(i + 1) * 32], 1e-5).map(|_| t)
+                    engine.step(frames[i * 32..(i + 1) * 32].to_vec(), 1e-5).map(|_| t)
                 })
                 .map(|t| t.map(|t| t.elapsed().as_secs_f64() * 1e3))
                 .collect::<Result<_, _>>()?;

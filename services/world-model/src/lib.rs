@@ -12,9 +12,11 @@ pub mod data;
 #[cfg(feature = "recordings")]
 pub mod dataset_io;
 pub mod dream;
+pub mod engine;
 pub mod eval;
 pub mod fast;
 pub mod mdn;
+pub mod mirror;
 pub mod model;
 pub mod service;
 pub mod sheets;

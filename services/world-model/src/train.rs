@@ -4,17 +4,22 @@
 //! MDN-RNN gradients, indicatif progress bars, a checkpoint after every validation (so
 //! `--resume` continues), validation curves and sheets written next to the checkpoint.
 //!
+//! [`train`] reads top to bottom: start (or resume) a run, the VAE stage, the latents, the
+//! MDN-RNN stage, the final checkpoint and pictures. Both stages are one loop,
+//! [`Run::stage`]; what differs between them (batches, validation, names) is a [`Stage`],
+//! and who computes the gradients is an [`engine::StageEngine`] (burn's autodiff or the CPU
+//! kernels).
+//!
 //! MDN-RNN batches are windows of `mdn_seq_len` transitions cut at random from training
 //! episodes (the original used whole 999-step episodes); latents are either re-sampled from
 //! (μ, log σ²) for every batch as the original did or taken as μ (`TrainConfig::mdn_latents`);
 //! short windows are padded and masked.
 //! Evaluation figures are in `eval.rs`, pictures in `sheets.rs`.
 
-use std::path::{Path, PathBuf};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::time::Instant;
 
-use burn::grad_clipping::GradientClippingConfig;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
@@ -23,13 +28,14 @@ use rand_chacha::ChaCha8Rng;
 use crate::checkpoint::{self, Manifest, TrainProgress};
 use crate::config::{ArchConfig, MdnLatents, TrainConfig};
 use crate::data::{
-    EpisodeData, EpisodeSource, PreparedEpisode, TrainData, frames_to_tensor, prepare,
-    split_episodes,
+    EpisodeData, EpisodeSource, FramePool, HeldOut, PreparedEpisode, TrainData, frames_to_tensor,
+    prepare, split_episodes,
 };
+use crate::engine::{self, Engine, EngineError, MdnHostBatch, Network, VaeBatch};
 use crate::eval::{LatentEpisode, latent_error};
-use crate::fast::{Engine, FastError, MdnEngine, VaeEngine};
-use crate::mdn::{LstmState, mdn_loss};
+use crate::mdn::MdnRnn;
 use crate::model::{ModelError, WorldModel};
+use crate::vae::Vae;
 
 /// Training errors.
 #[derive(Debug, thiserror::Error)]
@@ -46,17 +52,10 @@ pub enum TrainError {
     /// Writing plots or sheets failed.
     #[error("writing pictures: {0}")]
     Pictures(String),
-    /// The CPU kernels refused a shape or a state file.
-    #[error("kernels: {0}")]
-    Fast(#[from] FastError),
-    /// Optimiser state could not be saved or loaded.
-    #[error("optimiser state {path}: {why}")]
-    Optim {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        why: String,
-    },
+    /// The engine failed: the CPU kernels refused a shape or a state file, or burn's optimiser
+    /// state could not be saved or loaded.
+    #[error(transparent)]
+    Engine(#[from] EngineError),
 }
 
 /// What to train and where.
@@ -117,6 +116,518 @@ pub fn split_data(
         train: tr.iter().map(|&i| prepared[i].clone()).collect(),
         val: va.iter().map(|&i| prepared[i].clone()).collect(),
     })
+}
+
+/// Trains (or resumes training of) a world model on `episodes`, read one episode at a time and
+/// held within `TrainConfig::frame_pool_mib` (see `data::TrainData`).
+pub fn train(
+    episodes: &dyn EpisodeSource,
+    opts: &TrainOptions,
+    device: &Device,
+) -> Result<TrainOutcome, TrainError> {
+    let start = Instant::now();
+    let cfg = &opts.train;
+    let size = opts.arch.vae.input_size_px;
+    let mut data = TrainData::open(
+        episodes,
+        size,
+        cfg.val_fraction,
+        cfg.seed,
+        cfg.frame_pool_mib.saturating_mul(1 << 20),
+        cfg.vae_val_frames,
+    )?;
+    let mut run = Run::start(opts, device, start)?;
+
+    run.stage(&mut VaeStage::new(
+        &mut data.train,
+        &data.val,
+        cfg,
+        size,
+        device,
+    )?)?;
+
+    let inference = run.model.valid();
+    let train_lat = data.train.encode(&inference, device)?;
+    let val_lat = data.val.encode(&inference, device)?;
+    run.stage(&mut MdnStage::new(&train_lat, &val_lat, cfg, device))?;
+
+    let manifest = run.save()?;
+    crate::sheets::write_curves(&opts.out_dir, &run.progress).map_err(TrainError::Pictures)?;
+    let valid = run.model.valid();
+    crate::sheets::write_sheets(&opts.out_dir, &valid, &data.val, &val_lat, size, device)
+        .map_err(TrainError::Pictures)?;
+    Ok(TrainOutcome {
+        manifest,
+        secs: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// One training run: the model, its progress and metrics, and what every stage shares.
+struct Run<'a> {
+    opts: &'a TrainOptions,
+    /// The autodiff device burn trains on (`device` validates).
+    ad: Device,
+    rng: ChaCha8Rng,
+    model: WorldModel,
+    progress: TrainProgress,
+    metrics: BTreeMap<String, f64>,
+    /// Continuing a checkpoint: optimiser state is only taken from the checkpoint a run
+    /// resumes (never from stray files of an earlier run in the same directory).
+    resumed: bool,
+    start: Instant,
+    /// Training seconds of the runs this one resumes.
+    prior_secs: f64,
+}
+
+impl<'a> Run<'a> {
+    /// A fresh model, or the checkpoint in `out_dir` when resuming.
+    fn start(
+        opts: &'a TrainOptions,
+        device: &Device,
+        start: Instant,
+    ) -> Result<Run<'a>, TrainError> {
+        let cfg = &opts.train;
+        let ad = device.clone().autodiff();
+        let rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        device.seed(cfg.seed);
+        ad.seed(cfg.seed);
+        let resumed = opts.resume && opts.out_dir.join(checkpoint::MANIFEST_FILE).exists();
+        let (model, progress, metrics) = if resumed {
+            let (m, man) = checkpoint::load(&opts.out_dir, Some(&opts.arch), &ad)?;
+            tracing::info!(
+                vae_steps = man.progress.vae_steps,
+                mdn_steps = man.progress.mdn_steps,
+                "resuming from {}",
+                opts.out_dir.display()
+            );
+            (m, man.progress, man.metrics)
+        } else {
+            let p = TrainProgress {
+                vae_lr: cfg.vae_lr,
+                mdn_lr: cfg.mdn_lr,
+                ..TrainProgress::default()
+            };
+            (WorldModel::new(&opts.arch, &ad)?, p, Default::default())
+        };
+        tracing::info!(
+            "gradients: {}",
+            if opts.engine == Engine::Burn {
+                "burn autodiff"
+            } else {
+                "dropj-kernels (CPU)"
+            }
+        );
+        Ok(Run {
+            opts,
+            ad,
+            rng,
+            model,
+            prior_secs: progress.train_secs,
+            progress,
+            metrics,
+            resumed,
+            start,
+        })
+    }
+
+    /// Writes the checkpoint (with the training time so far) and returns its manifest.
+    fn save(&mut self) -> Result<Manifest, TrainError> {
+        self.progress.train_secs = self.prior_secs + self.start.elapsed().as_secs_f64();
+        let mut manifest = Manifest {
+            metrics: self.metrics.clone(),
+            progress: self.progress.clone(),
+            ..Manifest::new(self.opts.arch.clone(), self.opts.train.clone())
+        };
+        manifest.content_hash = checkpoint::save(&self.opts.out_dir, &self.model, &manifest)?;
+        Ok(manifest)
+    }
+
+    /// Trains `stage`'s network until its step or time budget or the schedule stops it,
+    /// validating and saving every `eval_every` steps, then keeps the best weights, validates
+    /// once more and marks the stage done. A stage already done is skipped.
+    fn stage<S: Stage>(&mut self, stage: &mut S) -> Result<(), TrainError> {
+        let opts = self.opts;
+        let cfg = &opts.train;
+        let budget = S::PART.budget(cfg);
+        let (steps, lr, best_so_far) = {
+            let p = S::PART.progress(&mut self.progress);
+            if *p.done {
+                return Ok(());
+            }
+            let best = p.curve.iter().map(|c| c.1).min_by(f64::total_cmp);
+            (*p.steps, *p.lr, best)
+        };
+        let started = Instant::now();
+        let mut plateau = Plateau {
+            best: best_so_far.unwrap_or(f64::INFINITY),
+            bad: 0,
+            patience: cfg.patience,
+            lr,
+            lr_min: budget.lr_min,
+        };
+        let mut best = S::net(&mut self.model).clone();
+        let resume_steps = self.resumed.then_some(steps);
+        let net = S::net(&mut self.model);
+        let mut engine = engine::start(
+            opts.engine,
+            &*net,
+            cfg,
+            &opts.out_dir,
+            resume_steps,
+            &self.ad,
+        )?;
+        let (bar_name, name) = S::PART.names();
+        let pb = bar(opts.progress, budget.max_steps as u64, bar_name);
+        pb.set_position(steps as u64);
+        stage.begin(&mut self.rng)?;
+        let (mut window_t, mut window_items) = (Instant::now(), 0usize);
+        let mut steps = steps;
+        loop {
+            if steps >= budget.max_steps || started.elapsed().as_secs_f64() > budget.max_secs {
+                break;
+            }
+            let l = engine.step(stage.batch(&mut self.rng)?, plateau.lr)?;
+            steps += 1;
+            *S::PART.progress(&mut self.progress).steps = steps;
+            window_items += stage.items_per_step();
+            pb.inc(1);
+            if steps % 10 == 0 {
+                let rate = window_items as f64 / window_t.elapsed().as_secs_f64().max(1e-9);
+                pb.set_message(S::bar_message(l, plateau.lr, rate));
+                (window_t, window_items) = (Instant::now(), 0);
+            }
+            if steps % budget.eval_every != 0 {
+                continue;
+            }
+            engine.store(S::net(&mut self.model))?;
+            let v = stage.validate(&self.model.valid())?;
+            let (improved, stop) = plateau.observe(v.value);
+            if improved {
+                best = S::net(&mut self.model).clone();
+            }
+            let p = S::PART.progress(&mut self.progress);
+            p.curve.push((steps, v.value));
+            *p.lr = plateau.lr;
+            let line = S::describe(steps, &v, plateau.best, plateau.lr);
+            pb.suspend(|| tracing::info!("{line}"));
+            self.metrics.insert(S::PART.metric().into(), plateau.best);
+            self.save()?;
+            engine.save_state(&opts.out_dir)?;
+            if stop {
+                pb.suspend(|| {
+                    tracing::info!("{name}: plateau at the lowest learning rate, early stop")
+                });
+                break;
+            }
+        }
+        pb.finish_and_clear();
+        engine.store(S::net(&mut self.model))?;
+        if plateau.best.is_finite() {
+            *S::net(&mut self.model) = best;
+        }
+        let v = stage.validate(&self.model.valid())?;
+        let p = S::PART.progress(&mut self.progress);
+        if p.curve.last().map(|c| c.0) != Some(steps) {
+            p.curve.push((steps, v.value));
+        }
+        *p.done = true;
+        S::record(&mut self.metrics, &v);
+        self.save()?;
+        engine.save_state(&opts.out_dir)?;
+        Ok(())
+    }
+}
+
+/// A stage's step and time budget and its learning-rate floor.
+struct Budget {
+    max_steps: usize,
+    max_secs: f64,
+    eval_every: usize,
+    lr_min: f64,
+}
+
+/// A stage's own fields of [`TrainProgress`].
+struct StageProgress<'p> {
+    steps: &'p mut usize,
+    done: &'p mut bool,
+    lr: &'p mut f64,
+    curve: &'p mut Vec<(usize, f64)>,
+}
+
+/// The two stages, and what of the hyper-parameters, the progress and the logs is theirs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Part {
+    Vae,
+    Mdn,
+}
+
+impl Part {
+    /// Its name on the progress bar and in the logs.
+    fn names(self) -> (&'static str, &'static str) {
+        match self {
+            Part::Vae => ("VAE", "VAE"),
+            Part::Mdn => ("MDN", "MDN-RNN"),
+        }
+    }
+
+    /// The metric that holds its best (during) and final (after) validation figure.
+    fn metric(self) -> &'static str {
+        match self {
+            Part::Vae => "vae_val_mse",
+            Part::Mdn => "mdn_val_latent_mse",
+        }
+    }
+
+    fn budget(self, c: &TrainConfig) -> Budget {
+        let (max_steps, max_secs, eval_every, lr_min) = match self {
+            Part::Vae => (
+                c.vae_max_steps,
+                c.vae_max_secs,
+                c.vae_eval_every,
+                c.vae_lr_min,
+            ),
+            Part::Mdn => (
+                c.mdn_max_steps,
+                c.mdn_max_secs,
+                c.mdn_eval_every,
+                c.mdn_lr_min,
+            ),
+        };
+        Budget {
+            max_steps,
+            max_secs,
+            eval_every,
+            lr_min,
+        }
+    }
+
+    fn progress(self, p: &mut TrainProgress) -> StageProgress<'_> {
+        let (steps, done, lr, curve) = match self {
+            Part::Vae => (
+                &mut p.vae_steps,
+                &mut p.vae_done,
+                &mut p.vae_lr,
+                &mut p.vae_val_curve,
+            ),
+            Part::Mdn => (
+                &mut p.mdn_steps,
+                &mut p.mdn_done,
+                &mut p.mdn_lr,
+                &mut p.mdn_val_curve,
+            ),
+        };
+        StageProgress {
+            steps,
+            done,
+            lr,
+            curve,
+        }
+    }
+}
+
+/// One validation: the figure the schedule watches (lower is better), and the copy-last
+/// baseline of the same data where the stage has one.
+struct Validation {
+    value: f64,
+    copy_last: Option<f64>,
+}
+
+/// What differs between the VAE stage and the MDN-RNN stage ([`Run::stage`] is the rest).
+trait Stage {
+    /// The network it trains.
+    type Net: Network;
+    /// Which stage it is.
+    const PART: Part;
+    /// Its network in the model.
+    fn net(model: &mut WorldModel) -> &mut Self::Net;
+    /// Gets the batches ready; called once, when the stage runs.
+    fn begin(&mut self, rng: &mut ChaCha8Rng) -> Result<(), TrainError>;
+    /// The next training batch.
+    fn batch(
+        &mut self,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<<Self::Net as Network>::Batch<'_>, TrainError>;
+    /// Items a step trains on, for the rate on the bar.
+    fn items_per_step(&self) -> usize;
+    /// The bar's message: loss, learning rate, items per second.
+    fn bar_message(loss: f32, lr: f64, rate: f64) -> String;
+    /// Validates `model` (without autodiff).
+    fn validate(&self, model: &WorldModel) -> Result<Validation, TrainError>;
+    /// The log line of a validation at `steps`.
+    fn describe(steps: usize, v: &Validation, best: f64, lr: f64) -> String;
+    /// Records the final validation in the metrics.
+    fn record(metrics: &mut BTreeMap<String, f64>, v: &Validation) {
+        metrics.insert(Self::PART.metric().into(), v.value);
+    }
+}
+
+/// The VAE on shuffled training frames, validated by reconstruction MSE.
+struct VaeStage<'d, 's> {
+    pool: &'d mut FramePool<'s>,
+    val: &'d HeldOut<'s>,
+    batch: usize,
+    size: usize,
+    val_frames: usize,
+    device: &'d Device,
+}
+
+impl<'d, 's> VaeStage<'d, 's> {
+    fn new(
+        pool: &'d mut FramePool<'s>,
+        val: &'d HeldOut<'s>,
+        cfg: &TrainConfig,
+        size: usize,
+        device: &'d Device,
+    ) -> Result<VaeStage<'d, 's>, TrainError> {
+        let frames = pool.total_frames();
+        if frames < cfg.vae_batch {
+            return Err(TrainError::Data(format!(
+                "{frames} training frames, fewer than one batch of {}",
+                cfg.vae_batch
+            )));
+        }
+        Ok(VaeStage {
+            pool,
+            val,
+            batch: cfg.vae_batch,
+            size,
+            val_frames: cfg.vae_val_frames,
+            device,
+        })
+    }
+}
+
+impl Stage for VaeStage<'_, '_> {
+    type Net = Vae;
+    const PART: Part = Part::Vae;
+
+    fn net(model: &mut WorldModel) -> &mut Vae {
+        &mut model.vae
+    }
+
+    fn begin(&mut self, rng: &mut ChaCha8Rng) -> Result<(), TrainError> {
+        Ok(self.pool.begin(rng)?)
+    }
+
+    fn batch(&mut self, rng: &mut ChaCha8Rng) -> Result<VaeBatch<'_>, TrainError> {
+        Ok(self.pool.batch(self.batch, rng)?)
+    }
+
+    fn items_per_step(&self) -> usize {
+        self.batch
+    }
+
+    fn bar_message(loss: f32, lr: f64, rate: f64) -> String {
+        format!("loss {loss:.1} lr {lr:.0e} {rate:.0} img/s")
+    }
+
+    fn validate(&self, model: &WorldModel) -> Result<Validation, TrainError> {
+        let value = vae_val_mse(
+            model,
+            std::slice::from_ref(self.val.mse_frames()),
+            self.size,
+            self.val_frames,
+            self.device,
+        )?;
+        Ok(Validation {
+            value,
+            copy_last: None,
+        })
+    }
+
+    fn describe(steps: usize, v: &Validation, best: f64, lr: f64) -> String {
+        format!(
+            "VAE step {steps}: validation MSE {:.5} (best {best:.5}), lr {lr:.0e}",
+            v.value
+        )
+    }
+}
+
+/// The MDN-RNN on random windows of the training latents, validated by next-latent MSE
+/// against copying the last latent.
+struct MdnStage<'d> {
+    train: &'d [LatentEpisode],
+    val: &'d [LatentEpisode],
+    usable: Vec<usize>,
+    shape: MdnBatchShape,
+    device: &'d Device,
+}
+
+impl<'d> MdnStage<'d> {
+    fn new(
+        train: &'d [LatentEpisode],
+        val: &'d [LatentEpisode],
+        cfg: &TrainConfig,
+        device: &'d Device,
+    ) -> MdnStage<'d> {
+        MdnStage {
+            train,
+            val,
+            usable: Vec::new(),
+            shape: MdnBatchShape {
+                batch: cfg.mdn_batch,
+                len: cfg.mdn_seq_len,
+                latents: cfg.mdn_latents,
+            },
+            device,
+        }
+    }
+}
+
+impl Stage for MdnStage<'_> {
+    type Net = MdnRnn;
+    const PART: Part = Part::Mdn;
+
+    fn net(model: &mut WorldModel) -> &mut MdnRnn {
+        &mut model.mdn
+    }
+
+    fn begin(&mut self, _rng: &mut ChaCha8Rng) -> Result<(), TrainError> {
+        self.usable = (0..self.train.len())
+            .filter(|&i| !self.train[i].actions.is_empty())
+            .collect();
+        if self.usable.is_empty() {
+            return Err(TrainError::Data(
+                "no training episode has a transition".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    fn batch(&mut self, rng: &mut ChaCha8Rng) -> Result<MdnHostBatch, TrainError> {
+        Ok(mdn_batch(self.train, &self.usable, self.shape, rng))
+    }
+
+    fn items_per_step(&self) -> usize {
+        self.shape.batch * self.shape.len
+    }
+
+    fn bar_message(loss: f32, lr: f64, rate: f64) -> String {
+        format!("nll {loss:.3} lr {lr:.0e} {rate:.0} steps/s")
+    }
+
+    fn validate(&self, model: &WorldModel) -> Result<Validation, TrainError> {
+        let err = latent_error(model, self.val, 50, self.device)?;
+        Ok(Validation {
+            value: err.model_mse,
+            copy_last: Some(err.copy_last_mse),
+        })
+    }
+
+    fn describe(steps: usize, v: &Validation, _best: f64, lr: f64) -> String {
+        format!(
+            "MDN step {steps}: next-latent MSE {:.5} (copy-last {:.5}), lr {lr:.0e}",
+            v.value,
+            v.copy_last.unwrap_or(f64::NAN)
+        )
+    }
+
+    fn record(metrics: &mut BTreeMap<String, f64>, v: &Validation) {
+        metrics.insert(Self::PART.metric().into(), v.value);
+        if let Some(c) = v.copy_last {
+            metrics.insert("copy_last_latent_mse".into(), c);
+        }
+    }
 }
 
 fn bar(show: bool, len: u64, what: &str) -> ProgressBar {
@@ -198,430 +709,12 @@ pub fn vae_val_mse(
     Ok(sum / n as f64)
 }
 
-fn save_optim(optim: &ModuleOptimizer, path: &Path) -> Result<(), TrainError> {
-    optim.save(path).map_err(|e| TrainError::Optim {
-        path: path.to_path_buf(),
-        why: format!("{e:?}"),
-    })
-}
-
-fn load_optim(optim: ModuleOptimizer, path: &Path) -> Result<ModuleOptimizer, TrainError> {
-    if !path.exists() {
-        return Ok(optim);
-    }
-    optim.load(path).map_err(|e| TrainError::Optim {
-        path: path.to_path_buf(),
-        why: format!("{e:?}"),
-    })
-}
-
-/// Trains (or resumes training of) a world model on `episodes`, read one episode at a time and
-/// held within `TrainConfig::frame_pool_mib` (see `data::TrainData`).
-pub fn train(
-    episodes: &dyn EpisodeSource,
-    opts: &TrainOptions,
-    device: &Device,
-) -> Result<TrainOutcome, TrainError> {
-    let start = Instant::now();
-    let cfg = &opts.train;
-    let arch = &opts.arch;
-    let size = arch.vae.input_size_px;
-    let ad = device.clone().autodiff();
-    let mut data = TrainData::open(
-        episodes,
-        size,
-        cfg.val_fraction,
-        cfg.seed,
-        cfg.frame_pool_mib.saturating_mul(1 << 20),
-        cfg.vae_val_frames,
-    )?;
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    device.seed(cfg.seed);
-    ad.seed(cfg.seed);
-
-    // Optimiser state is only taken from a checkpoint this run resumes (never from stray files
-    // of an earlier run in the same directory).
-    let resumed = opts.resume && opts.out_dir.join(checkpoint::MANIFEST_FILE).exists();
-    let (mut model, mut progress, mut metrics) = if resumed {
-        let (m, man) = checkpoint::load(&opts.out_dir, Some(arch), &ad)?;
-        tracing::info!(
-            vae_steps = man.progress.vae_steps,
-            mdn_steps = man.progress.mdn_steps,
-            "resuming from {}",
-            opts.out_dir.display()
-        );
-        (m, man.progress, man.metrics)
-    } else {
-        let p = TrainProgress {
-            vae_lr: cfg.vae_lr,
-            mdn_lr: cfg.mdn_lr,
-            ..TrainProgress::default()
-        };
-        (WorldModel::new(arch, &ad)?, p, Default::default())
-    };
-    let vae_optim_path = opts.out_dir.join(checkpoint::VAE_OPTIM_FILE);
-    let mdn_optim_path = opts.out_dir.join(checkpoint::MDN_OPTIM_FILE);
-    let mut vae_optim = AdamConfig::new().init();
-    let mut mdn_optim = AdamConfig::new()
-        .with_grad_clipping(Some(GradientClippingConfig::Value(cfg.mdn_clip_value)))
-        .init();
-    let kernels = opts.engine != Engine::Burn;
-    if resumed && !kernels {
-        vae_optim = load_optim(vae_optim, &vae_optim_path)?;
-        mdn_optim = load_optim(mdn_optim, &mdn_optim_path)?;
-    }
-    let vae_adam_path = opts.out_dir.join(checkpoint::VAE_ADAM_FILE);
-    let mdn_adam_path = opts.out_dir.join(checkpoint::MDN_ADAM_FILE);
-    tracing::info!(
-        "gradients: {}",
-        if kernels {
-            "dropj-kernels (CPU)"
-        } else {
-            "burn autodiff"
-        }
-    );
-    let prior_secs = progress.train_secs;
-    let manifest_of =
-        |progress: &TrainProgress, metrics: &std::collections::BTreeMap<String, f64>| Manifest {
-            metrics: metrics.clone(),
-            progress: progress.clone(),
-            ..Manifest::new(arch.clone(), cfg.clone())
-        };
-
-    // ---------------------------------------------------------------- VAE
-    let train_frames = data.train.total_frames();
-    if train_frames < cfg.vae_batch {
-        return Err(TrainError::Data(format!(
-            "{} training frames, fewer than one batch of {}",
-            train_frames, cfg.vae_batch
-        )));
-    }
-    if !progress.vae_done {
-        let stage_start = Instant::now();
-        let mut plateau = Plateau {
-            best: f64::INFINITY,
-            bad: 0,
-            patience: cfg.patience,
-            lr: progress.vae_lr,
-            lr_min: cfg.vae_lr_min,
-        };
-        if let Some(&(_, v)) = progress
-            .vae_val_curve
-            .iter()
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-        {
-            plateau.best = v;
-        }
-        let mut best = model.vae.clone();
-        let mut fast = if kernels {
-            let mut e = VaeEngine::new(&arch.vae, &model.vae, cfg.seed)?;
-            if resumed && progress.vae_steps > 0 {
-                e.load_state(&vae_adam_path, progress.vae_steps)?;
-            }
-            Some(e)
-        } else {
-            None
-        };
-        let save_state = |fast: &Option<VaeEngine>, optim: &ModuleOptimizer| match fast {
-            Some(e) => e.save_state(&vae_adam_path).map_err(TrainError::from),
-            None => save_optim(optim, &vae_optim_path),
-        };
-        let pb = bar(opts.progress, cfg.vae_max_steps as u64, "VAE");
-        pb.set_position(progress.vae_steps as u64);
-        data.train.begin(&mut rng)?;
-        let mut window_t = Instant::now();
-        let mut window_imgs = 0usize;
-        loop {
-            if progress.vae_steps >= cfg.vae_max_steps
-                || stage_start.elapsed().as_secs_f64() > cfg.vae_max_secs
-            {
-                break;
-            }
-            let batch = data.train.batch(cfg.vae_batch, &mut rng)?;
-            let l: f32 = match fast.as_mut() {
-                Some(e) => e.step(&batch, plateau.lr)?.total,
-                None => {
-                    let x = frames_to_tensor(&batch, size, &ad);
-                    let out = model.vae.forward(x.clone());
-                    let loss = model.vae.loss(&out, x);
-                    let total = loss.total.clone();
-                    let grads = GradientsParams::from_grads(total.backward(), &model.vae);
-                    model.vae = vae_optim.step(plateau.lr, model.vae, grads);
-                    loss.total.into_scalar()
-                }
-            };
-            progress.vae_steps += 1;
-            window_imgs += cfg.vae_batch;
-            pb.inc(1);
-            if progress.vae_steps % 10 == 0 {
-                let rate = window_imgs as f64 / window_t.elapsed().as_secs_f64().max(1e-9);
-                pb.set_message(format!("loss {l:.1} lr {:.0e} {rate:.0} img/s", plateau.lr));
-                window_t = Instant::now();
-                window_imgs = 0;
-            }
-            if progress.vae_steps % cfg.vae_eval_every == 0 {
-                if let Some(e) = &fast {
-                    e.store(&mut model.vae)?;
-                }
-                let mse = vae_val_mse(
-                    &model.valid(),
-                    std::slice::from_ref(data.val.mse_frames()),
-                    size,
-                    cfg.vae_val_frames,
-                    device,
-                )?;
-                progress.vae_val_curve.push((progress.vae_steps, mse));
-                let (improved, stop) = plateau.observe(mse);
-                if improved {
-                    best = model.vae.clone();
-                }
-                progress.vae_lr = plateau.lr;
-                pb.suspend(|| {
-                    tracing::info!(
-                        "{}",
-                        format!(
-                            "VAE step {}: validation MSE {mse:.5} (best {:.5}), lr {:.0e}",
-                            progress.vae_steps, plateau.best, plateau.lr
-                        )
-                    )
-                });
-                progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
-                metrics.insert("vae_val_mse".into(), plateau.best);
-                checkpoint::save(&opts.out_dir, &model, &manifest_of(&progress, &metrics))?;
-                save_state(&fast, &vae_optim)?;
-                if stop {
-                    pb.suspend(|| {
-                        tracing::info!("VAE: plateau at the lowest learning rate, early stop")
-                    });
-                    break;
-                }
-            }
-        }
-        pb.finish_and_clear();
-        if let Some(e) = &fast {
-            e.store(&mut model.vae)?;
-        }
-        if plateau.best.is_finite() {
-            model.vae = best;
-        }
-        let mse = vae_val_mse(
-            &model.valid(),
-            std::slice::from_ref(data.val.mse_frames()),
-            size,
-            cfg.vae_val_frames,
-            device,
-        )?;
-        if progress.vae_val_curve.last().map(|p| p.0) != Some(progress.vae_steps) {
-            progress.vae_val_curve.push((progress.vae_steps, mse));
-        }
-        metrics.insert("vae_val_mse".into(), mse);
-        progress.vae_done = true;
-        progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
-        checkpoint::save(&opts.out_dir, &model, &manifest_of(&progress, &metrics))?;
-        save_state(&fast, &vae_optim)?;
-    }
-
-    // ---------------------------------------------------------------- MDN-RNN
-    let inference = model.valid();
-    let train_lat = data.train.encode(&inference, device)?;
-    let val_lat = data.val.encode(&inference, device)?;
-    if !progress.mdn_done {
-        let stage_start = Instant::now();
-        let mut plateau = Plateau {
-            best: f64::INFINITY,
-            bad: 0,
-            patience: cfg.patience,
-            lr: progress.mdn_lr,
-            lr_min: cfg.mdn_lr_min,
-        };
-        if let Some(&(_, v)) = progress
-            .mdn_val_curve
-            .iter()
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-        {
-            plateau.best = v;
-        }
-        let mut best = model.mdn.clone();
-        let mut fast = if kernels {
-            let mut e = MdnEngine::new(&arch.mdn, &model.mdn, cfg.mdn_clip_value)?;
-            if resumed && progress.mdn_steps > 0 {
-                e.load_state(&mdn_adam_path, progress.mdn_steps)?;
-            }
-            Some(e)
-        } else {
-            None
-        };
-        let save_state = |fast: &Option<MdnEngine>, optim: &ModuleOptimizer| match fast {
-            Some(e) => e.save_state(&mdn_adam_path).map_err(TrainError::from),
-            None => save_optim(optim, &mdn_optim_path),
-        };
-        let pb = bar(opts.progress, cfg.mdn_max_steps as u64, "MDN");
-        pb.set_position(progress.mdn_steps as u64);
-        let usable: Vec<usize> = (0..train_lat.len())
-            .filter(|&i| !train_lat[i].actions.is_empty())
-            .collect();
-        if usable.is_empty() {
-            return Err(TrainError::Data(
-                "no training episode has a transition".into(),
-            ));
-        }
-        let mut window_t = Instant::now();
-        let mut window_seqs = 0usize;
-        loop {
-            if progress.mdn_steps >= cfg.mdn_max_steps
-                || stage_start.elapsed().as_secs_f64() > cfg.mdn_max_secs
-            {
-                break;
-            }
-            let hb = mdn_batch(
-                &train_lat,
-                &usable,
-                MdnBatchShape {
-                    batch: cfg.mdn_batch,
-                    len: cfg.mdn_seq_len,
-                    latents: cfg.mdn_latents,
-                },
-                &mut rng,
-            );
-            let b = cfg.mdn_batch;
-            let l: f32 = match fast.as_mut() {
-                Some(e) => e.step(&hb.view(), plateau.lr)?,
-                None => {
-                    let (z, a, y, mask) = hb.tensors(&ad);
-                    let (p, _) =
-                        model
-                            .mdn
-                            .forward_seq(z, a, LstmState::zeros(b, arch.mdn.hidden, &ad));
-                    let loss = mdn_loss(&p, y, mask);
-                    let grads = GradientsParams::from_grads(loss.backward(), &model.mdn);
-                    model.mdn = mdn_optim.step(plateau.lr, model.mdn, grads);
-                    loss.into_scalar()
-                }
-            };
-            progress.mdn_steps += 1;
-            window_seqs += b;
-            pb.inc(1);
-            if progress.mdn_steps % 10 == 0 {
-                let rate = window_seqs as f64 * cfg.mdn_seq_len as f64
-                    / window_t.elapsed().as_secs_f64().max(1e-9);
-                pb.set_message(format!(
-                    "nll {l:.3} lr {:.0e} {rate:.0} steps/s",
-                    plateau.lr
-                ));
-                window_t = Instant::now();
-                window_seqs = 0;
-            }
-            if progress.mdn_steps % cfg.mdn_eval_every == 0 {
-                if let Some(e) = &fast {
-                    e.store(&mut model.mdn)?;
-                }
-                let err = latent_error(&model.valid(), &val_lat, 50, device)?;
-                progress
-                    .mdn_val_curve
-                    .push((progress.mdn_steps, err.model_mse));
-                let (improved, stop) = plateau.observe(err.model_mse);
-                if improved {
-                    best = model.mdn.clone();
-                }
-                progress.mdn_lr = plateau.lr;
-                pb.suspend(|| {
-                    tracing::info!(
-                        "{}",
-                        format!(
-                            "MDN step {}: next-latent MSE {:.5} (copy-last {:.5}), lr {:.0e}",
-                            progress.mdn_steps, err.model_mse, err.copy_last_mse, plateau.lr
-                        )
-                    )
-                });
-                progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
-                metrics.insert("mdn_val_latent_mse".into(), plateau.best);
-                checkpoint::save(&opts.out_dir, &model, &manifest_of(&progress, &metrics))?;
-                save_state(&fast, &mdn_optim)?;
-                if stop {
-                    pb.suspend(|| {
-                        tracing::info!("MDN-RNN: plateau at the lowest learning rate, early stop")
-                    });
-                    break;
-                }
-            }
-        }
-        pb.finish_and_clear();
-        if let Some(e) = &fast {
-            e.store(&mut model.mdn)?;
-            save_state(&fast, &mdn_optim)?;
-        } else {
-            save_optim(&mdn_optim, &mdn_optim_path)?;
-        }
-        if plateau.best.is_finite() {
-            model.mdn = best;
-        }
-        progress.mdn_done = true;
-    }
-    let valid = model.valid();
-    let err = latent_error(&valid, &val_lat, 50, device)?;
-    if progress.mdn_val_curve.last().map(|p| p.0) != Some(progress.mdn_steps) {
-        progress
-            .mdn_val_curve
-            .push((progress.mdn_steps, err.model_mse));
-    }
-    metrics.insert("mdn_val_latent_mse".into(), err.model_mse);
-    metrics.insert("copy_last_latent_mse".into(), err.copy_last_mse);
-    progress.train_secs = prior_secs + start.elapsed().as_secs_f64();
-    let manifest = manifest_of(&progress, &metrics);
-    let hash = checkpoint::save(&opts.out_dir, &model, &manifest)?;
-    let mut manifest = manifest;
-    manifest.content_hash = hash;
-
-    crate::sheets::write_curves(&opts.out_dir, &progress).map_err(TrainError::Pictures)?;
-    crate::sheets::write_sheets(&opts.out_dir, &valid, &data.val, &val_lat, size, device)
-        .map_err(TrainError::Pictures)?;
-    Ok(TrainOutcome {
-        manifest,
-        secs: start.elapsed().as_secs_f64(),
-    })
-}
-
 /// Size and kind of an MDN-RNN batch.
 #[derive(Debug, Clone, Copy)]
 struct MdnBatchShape {
     batch: usize,
     len: usize,
     latents: MdnLatents,
-}
-
-/// One MDN-RNN batch on the host, row-major: inputs z [B, L, d], actions [B, L, 3], targets
-/// z_{t+1} [B, L, d], mask [B, L].
-struct HostMdnBatch {
-    b: usize,
-    len: usize,
-    d: usize,
-    zin: Vec<f32>,
-    act: Vec<f32>,
-    zt: Vec<f32>,
-    mask: Vec<f32>,
-}
-
-impl HostMdnBatch {
-    fn view(&self) -> dropj_kernels::mdn::MdnBatch<'_> {
-        dropj_kernels::mdn::MdnBatch {
-            b: self.b,
-            t: self.len,
-            z: &self.zin,
-            a: &self.act,
-            target: &self.zt,
-            mask: &self.mask,
-        }
-    }
-
-    fn tensors(self, device: &Device) -> (Tensor<3>, Tensor<3>, Tensor<3>, Tensor<2>) {
-        let (b, len, d) = (self.b, self.len, self.d);
-        (
-            Tensor::from_data(TensorData::new(self.zin, [b, len, d]), device),
-            Tensor::from_data(TensorData::new(self.act, [b, len, 3]), device),
-            Tensor::from_data(TensorData::new(self.zt, [b, len, d]), device),
-            Tensor::from_data(TensorData::new(self.mask, [b, len]), device),
-        )
-    }
 }
 
 /// One MDN-RNN batch: random windows of `len` transitions; inputs are sampled from the
@@ -631,7 +724,7 @@ fn mdn_batch(
     usable: &[usize],
     shape: MdnBatchShape,
     rng: &mut ChaCha8Rng,
-) -> HostMdnBatch {
+) -> MdnHostBatch {
     let MdnBatchShape {
         batch: b,
         len,
@@ -675,7 +768,7 @@ fn mdn_batch(
             prev = next;
         }
     }
-    HostMdnBatch {
+    MdnHostBatch {
         b,
         len,
         d,

@@ -7,7 +7,7 @@ use burn::prelude::*;
 use dropj_world_model::checkpoint;
 use dropj_world_model::config::{ArchConfig, TrainConfig};
 use dropj_world_model::data::synthetic_episodes;
-use dropj_world_model::fast::Engine;
+use dropj_world_model::engine::Engine;
 use dropj_world_model::train::{TrainOptions, train};
 
 fn tmp(name: &str) -> PathBuf {
