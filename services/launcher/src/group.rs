@@ -22,8 +22,9 @@
 //! [`validate_with`] also asks every process for the problems of its own arguments through a
 //! callback (the launcher's [`crate::args_check`] runs `<binary> --check-args <args…>`), so that
 //! a missing `--checkpoint`, an unknown flag or a bad port is found before anything starts, all
-//! of them at once. TOML syntax and schema errors (a wrong type, an unknown key) stop the parse:
-//! the toml crate reports the first one.
+//! of them at once. The toml parser stops at its first error, so a `[[process]]` with a schema
+//! error (a wrong type, an unknown key) is set aside and the file parsed again, until the errors
+//! of every process are found; they are reported together, before the other checks run.
 //!
 //! This module does no I/O except [`resolve_binary`]'s file checks; it cannot start anything.
 
@@ -246,6 +247,66 @@ pub fn resolve_binary(name: &str, beside: Option<&Path>) -> Option<PathBuf> {
     })
 }
 
+/// The line ranges (0-based, end exclusive) of the `[[process]]` blocks of `text`.
+fn process_blocks(text: &str) -> Vec<std::ops::Range<usize>> {
+    let lines: Vec<&str> = text.lines().collect();
+    let mut blocks = Vec::new();
+    let mut open: Option<usize> = None;
+    for (i, l) in lines.iter().enumerate() {
+        let l = l.trim_start();
+        if l.starts_with('[') && !l.starts_with("[[process]]") {
+            // Another table header ends the block; `[` inside a value rarely starts a line.
+            let is_header = l.trim_end().ends_with(']') && !l.contains(',') && !l.contains('"');
+            if is_header && let Some(start) = open.take() {
+                blocks.push(start..i);
+            }
+        } else if l.starts_with("[[process]]") {
+            if let Some(start) = open.replace(i) {
+                blocks.push(start..i);
+            }
+        }
+    }
+    if let Some(start) = open {
+        blocks.push(start..lines.len());
+    }
+    blocks
+}
+
+/// Parses the file. A schema error (a wrong type, an unknown or missing key) inside a
+/// `[[process]]` stops the toml parser, so the block is blanked (lines kept, so later lines keep
+/// their numbers) and the parse retried, until every such error is found; they are returned
+/// together. A syntax error, or one outside the process blocks, ends the search.
+fn parse(text: &str) -> Result<GroupFile, Vec<Problem>> {
+    let mut current = text.to_string();
+    let mut problems = Vec::new();
+    let blocks = process_blocks(text);
+    loop {
+        let e = match toml::from_str::<GroupFile>(&current) {
+            Ok(f) if problems.is_empty() => return Ok(f),
+            Ok(_) => return Err(problems),
+            Err(e) => e,
+        };
+        let line = e.span().map(|s| line_of(&current, s.start)).unwrap_or(0);
+        problems.push(Problem {
+            line,
+            message: e.message().to_string(),
+        });
+        let Some(block) = blocks.iter().find(|b| line > 0 && b.contains(&(line - 1))) else {
+            return Err(problems);
+        };
+        let blanked: Vec<&str> = current
+            .lines()
+            .enumerate()
+            .map(|(i, l)| if block.contains(&i) { "" } else { l })
+            .collect();
+        let next = blanked.join("\n");
+        if next == current || problems.len() > blocks.len() {
+            return Err(problems);
+        }
+        current = next;
+    }
+}
+
 /// Parses and validates a group file's text without asking the processes about their
 /// arguments. Returns the group, or every problem found.
 pub fn validate(text: &str, beside: Option<&Path>) -> Result<Group, Vec<Problem>> {
@@ -260,16 +321,7 @@ pub fn validate_with(
     beside: Option<&Path>,
     check_args: &dyn Fn(&Process, &str, &str) -> Vec<String>,
 ) -> Result<Group, Vec<Problem>> {
-    let file: GroupFile = match toml::from_str(text) {
-        Ok(f) => f,
-        Err(e) => {
-            let line = e.span().map(|s| line_of(text, s.start)).unwrap_or(0);
-            return Err(vec![Problem {
-                line,
-                message: e.message().to_string(),
-            }]);
-        }
-    };
+    let file: GroupFile = parse(text)?;
     let mut problems = Vec::new();
     let at = |s: std::ops::Range<usize>| line_of(text, s.start);
     let name = file.group.name.get_ref().clone();
@@ -583,6 +635,20 @@ binary = "/bin/sh"
                 .map(String::as_str),
             Some("dropj/demo/ping/pong/pong")
         );
+    }
+
+    #[test]
+    fn schema_errors_of_every_process_are_reported_together() {
+        let text = "[group]\nname = \"d\"\n[[process]]\ninstance = \"a\"\nservice = \"ping\"\nargs = \"serve\"\n[[process]]\ninstance = \"b\"\nservice = \"ping\"\n[[process]]\ninstance = \"c\"\nservice = \"ping\"\nrestart = \"sometimes\"\nbinary = \"/bin/sh\"\n[[process]]\ninstance = \"d\"\nservce = \"ping\"\n";
+        check(
+            text,
+            &[
+                "line 6: invalid type: string \"serve\", expected a sequence",
+                "line 13: unknown variant `sometimes`",
+                "line 17: unknown field `servce`",
+            ],
+        );
+        assert_eq!(process_blocks(text), vec![2..6, 6..9, 9..14, 14..17]);
     }
 
     #[test]
