@@ -126,8 +126,8 @@ mod tests {
 
     #[test]
     fn collect_writes_episodes_the_dataset_reader_understands() {
-        let dir = std::env::temp_dir().join(format!("dropj-collect-test-{}", std::process::id()));
-        let path = dir.join("cr.mcap");
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = dir.path().join("cr.mcap");
         let plan = CollectPlan {
             sim: SimConfig {
                 max_episode_steps: 40,
@@ -168,7 +168,6 @@ mod tests {
         assert_eq!(ds.episodes()[0].n_steps, 40);
         assert_eq!(ds.episodes()[1].seed, 4);
         let ep = ds.load(&ds.episodes()[0]).expect("load");
-        let _ = ep;
-        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(ep.actions.len(), 40);
     }
 }
