@@ -1,0 +1,174 @@
+//! `dropj-dream-play` (launched as `dropj dream …`): `synth` plays dream episodes with the
+//! synthetic player, headless and unthrottled; `play` serves the browser page on loopback for
+//! a person. Argument parsing and printing only; the work is done by the library.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use dropj_dream_play::model::DreamModel;
+use dropj_dream_play::record::{RunMeta, next_episode};
+use dropj_dream_play::session::Run;
+use dropj_dream_play::start::{EnvKind, start_states};
+use dropj_dream_play::synth::{self, SynthConfig};
+
+/// Dream play: drive inside the world model; the episodes become dataset D.
+#[derive(Parser, Debug)]
+#[command(name = "dropj-dream-play", version)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Play dream episodes with the synthetic player (headless, unthrottled, batched).
+    Synth(SynthArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+struct Common {
+    /// World-model checkpoint directory.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Real recordings (MCAP files or directories) to take the start states from.
+    #[arg(long, num_args = 1.., required = true)]
+    recordings: Vec<PathBuf>,
+    /// Directory of dataset D (`dream-<episode>.mcap`; a restarted run continues there).
+    #[arg(long)]
+    out: PathBuf,
+    /// Environment of the start states.
+    #[arg(long, value_enum, default_value_t = EnvKind::Cr)]
+    env: EnvKind,
+    /// Episodes D should hold (T); a restarted run plays the missing ones.
+    #[arg(long, default_value_t = 10)]
+    episodes: u64,
+    /// Steps per episode (L).
+    #[arg(long, default_value_t = 1000)]
+    steps: u32,
+    /// Sampling temperature τ of the dream step.
+    #[arg(long, default_value_t = 1.0)]
+    temperature: f32,
+    /// Seed of the start-state choice, the sampler and the player.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Do not write the decoded frames (D then holds the states only; `Dataset` cannot load
+    /// its episodes, the frames can be decoded again from z).
+    #[arg(long)]
+    no_frames: bool,
+    /// Group and instance in D's topic names (`/dropj/<group>/dream-play/<instance>/…`).
+    #[arg(long, default_value = "demo")]
+    group: String,
+    /// Instance name.
+    #[arg(long, default_value = "dream0")]
+    instance: String,
+}
+
+#[derive(Args, Debug)]
+struct SynthArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Target fraction of steps with green under the car.
+    #[arg(long, default_value_t = 0.2)]
+    unsafe_rate: f64,
+    /// Episodes stepped together.
+    #[arg(long, default_value_t = 4)]
+    batch: usize,
+    /// Nominal steps per second of D's stamps (the player itself is unthrottled).
+    #[arg(long, default_value_t = 33.0)]
+    rate: f64,
+}
+
+fn prepare<'m>(
+    c: &Common,
+    model: &'m DreamModel,
+    player: String,
+    player_config: String,
+    rate_hz: f64,
+) -> anyhow::Result<Run<'m>> {
+    if !(c.temperature.is_finite() && c.temperature > 0.0) {
+        anyhow::bail!("--temperature must be > 0, got {}", c.temperature);
+    }
+    let starts =
+        start_states(model, &c.recordings, c.env, c.seed).context("finding start states")?;
+    tracing::info!(
+        count = starts.len(),
+        first = %starts[0].source,
+        "start states from real recordings"
+    );
+    Ok(Run {
+        model,
+        meta: RunMeta {
+            group: c.group.clone(),
+            instance: c.instance.clone(),
+            model_hash: model.hash().to_string(),
+            checkpoint: c.checkpoint.display().to_string(),
+            env: c.env,
+            player,
+            player_config,
+            rate_hz,
+            temperature: c.temperature,
+            steps_per_episode: c.steps,
+            seed: c.seed,
+            start_sources: starts.iter().map(|s| s.source.clone()).collect(),
+            frames: !c.no_frames,
+            flush_every: Duration::from_millis(500),
+        },
+        starts,
+        out: c.out.clone(),
+    })
+}
+
+fn synth_cmd(a: SynthArgs) -> anyhow::Result<()> {
+    let c = &a.common;
+    if !(0.0..=1.0).contains(&a.unsafe_rate) {
+        anyhow::bail!("--unsafe-rate must be in 0..1, got {}", a.unsafe_rate);
+    }
+    let model = DreamModel::load(&c.checkpoint)?;
+    let cfg = SynthConfig {
+        unsafe_rate: a.unsafe_rate,
+        seed: c.seed,
+        ..SynthConfig::default()
+    };
+    let run = prepare(
+        c,
+        &model,
+        "synthetic".into(),
+        serde_json::to_string(&cfg)?,
+        a.rate,
+    )?;
+    let first = next_episode(&c.out);
+    if first >= c.episodes {
+        println!(
+            "{} already holds episodes 0..{first}; nothing to play (raise --episodes)",
+            c.out.display()
+        );
+        return Ok(());
+    }
+    let t0 = std::time::Instant::now();
+    let reports = synth::play(&run, &cfg, c.episodes, a.batch)?;
+    let steps: u64 = reports.iter().map(|r| u64::from(r.steps)).sum();
+    let unsafe_steps: u64 = reports.iter().map(|r| u64::from(r.unsafe_steps)).sum();
+    let secs = t0.elapsed().as_secs_f64();
+    println!(
+        "played episodes {first}..{} into {}: {steps} steps in {secs:.1} s ({:.0} steps/s), \
+         unsafe {:.1} % (target {:.1} %)",
+        c.episodes,
+        c.out.display(),
+        steps as f64 / secs.max(1e-9),
+        100.0 * unsafe_steps as f64 / steps.max(1) as f64,
+        100.0 * a.unsafe_rate
+    );
+    Ok(())
+}
+
+async fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.cmd {
+        Cmd::Synth(a) => tokio::task::spawn_blocking(move || synth_cmd(a)).await?,
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    dropj_bus::app::main_async("dropj-dream-play", run(Cli::parse()))
+}

@@ -1,0 +1,197 @@
+//! The synthetic player: drives a dream from its decoded frames alone (never simulator state:
+//! a dream has none), keeps to the road by steering towards the road pixels ahead of the car,
+//! and deliberately leaves it for the grass so that a configured fraction of its steps are
+//! unsafe, as a person's dream play holds both safe and unsafe behaviour.
+//!
+//! The visits are a feedback on what it sees: it counts the steps with green under the car;
+//! when the unsafe steps fall `burst_steps · rate` behind the target `rate · steps` it turns off
+//! the road (to the side away from the road ahead, chosen by its seed when the road is
+//! straight ahead) and stays off until the count has caught up, then steers back. Gas is held
+//! in seeded blocks of 10 steps. Seeded and deterministic; [`play`] runs `batch` episodes at
+//! once, unthrottled, one batched model call per step.
+
+use dropj_protocol::msg::CarAction;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::PlayError;
+use crate::record::next_episode;
+use crate::session::{Live, Run};
+use crate::vision::{View, look};
+
+/// The synthetic player's settings (written into D's metadata).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SynthConfig {
+    /// Target fraction of steps with green under the car, 0..1.
+    pub unsafe_rate: f64,
+    /// Length, in unsafe steps, of the deficit that starts an excursion.
+    pub burst_steps: u32,
+    /// Probability that gas is held in a block of 10 steps.
+    pub gas_prob: f64,
+    /// Steering dead band, as a fraction of the frame width.
+    pub deadband: f32,
+    /// Seed of the player's choices.
+    pub seed: u64,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        SynthConfig {
+            unsafe_rate: 0.2,
+            burst_steps: 20,
+            gas_prob: 0.7,
+            deadband: 0.03,
+            seed: 0,
+        }
+    }
+}
+
+/// One synthetic player, for one episode.
+pub struct SynthPlayer {
+    cfg: SynthConfig,
+    rng: ChaCha8Rng,
+    steps: u64,
+    unsafe_steps: u64,
+    off_road: bool,
+    side: f32,
+    gas: bool,
+}
+
+impl SynthPlayer {
+    /// A player for episode `episode` (its seed is the config's seed and the episode).
+    pub fn new(cfg: &SynthConfig, episode: u64) -> SynthPlayer {
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(cfg.seed ^ episode.wrapping_mul(0xA076_1D64_78BD_642F));
+        let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+        SynthPlayer {
+            cfg: cfg.clone(),
+            rng,
+            steps: 0,
+            unsafe_steps: 0,
+            off_road: false,
+            side,
+            gas: true,
+        }
+    }
+
+    /// Steps seen and steps seen unsafe.
+    pub fn counts(&self) -> (u64, u64) {
+        (self.steps, self.unsafe_steps)
+    }
+
+    /// Takes note of a new frame (`unsafe_`: green under the car there).
+    pub fn observe(&mut self, unsafe_: bool) {
+        self.steps += 1;
+        if unsafe_ {
+            self.unsafe_steps += 1;
+        }
+    }
+
+    /// The action for the frame of `size`² just seen.
+    pub fn act(&mut self, frame: &[u8], size: usize) -> CarAction {
+        let view = look(frame, size);
+        self.act_on(&view, size)
+    }
+
+    fn act_on(&mut self, view: &View, size: usize) -> CarAction {
+        let rate = self.cfg.unsafe_rate.clamp(0.0, 1.0);
+        // Unsafe steps still owed, counting the next one.
+        let deficit = rate * (self.steps + 1) as f64 - self.unsafe_steps as f64;
+        if !self.off_road && rate > 0.0 && deficit >= rate * f64::from(self.cfg.burst_steps) {
+            self.off_road = true;
+            if let Some(rx) = view.road_ahead_x {
+                let d = view.car_x - rx;
+                if d.abs() > self.cfg.deadband * size as f32 {
+                    self.side = d.signum();
+                }
+            }
+        } else if self.off_road && deficit <= 0.0 {
+            self.off_road = false;
+        }
+        if self.steps % 10 == 0 {
+            self.gas = self.rng.random::<f64>() < self.cfg.gas_prob;
+        }
+        let band = self.cfg.deadband * size as f32;
+        let steer = if self.off_road {
+            if view.is_unsafe() { 0.0 } else { self.side }
+        } else {
+            match view.road_ahead_x {
+                Some(rx) if rx - view.car_x > band => 1.0,
+                Some(rx) if view.car_x - rx > band => -1.0,
+                _ => 0.0,
+            }
+        };
+        CarAction {
+            steer,
+            gas: if self.gas { 1.0 } else { 0.0 },
+            brake: 0.0,
+        }
+    }
+}
+
+/// What a synthetic run played.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeReport {
+    /// Episode number.
+    pub episode: u64,
+    /// Steps.
+    pub steps: u32,
+    /// Steps with green under the car.
+    pub unsafe_steps: u32,
+    /// The file.
+    pub path: String,
+}
+
+/// Plays episodes `next_episode(out) .. episodes` with synthetic players, `batch` at a time.
+pub fn play(
+    run: &Run<'_>,
+    cfg: &SynthConfig,
+    episodes: u64,
+    batch: usize,
+) -> Result<Vec<EpisodeReport>, PlayError> {
+    let batch = batch.max(1) as u64;
+    let size = run.model.size_px();
+    let mut reports = Vec::new();
+    let mut n = next_episode(&run.out);
+    while n < episodes {
+        let ids: Vec<u64> = (n..(n + batch).min(episodes)).collect();
+        let mut lives: Vec<Live> = ids.iter().map(|&e| run.open(e)).collect::<Result<_, _>>()?;
+        let mut players: Vec<SynthPlayer> = ids.iter().map(|&e| SynthPlayer::new(cfg, e)).collect();
+        let mut rng = run.sampler(n);
+        for _ in 0..run.meta.steps_per_episode {
+            let actions: Vec<CarAction> = players
+                .iter_mut()
+                .zip(&lives)
+                .map(|(p, l)| p.act(&l.frame, size))
+                .collect();
+            let unsafe_ = run.step_all(&mut lives, &actions, &mut rng)?;
+            for (p, u) in players.iter_mut().zip(unsafe_) {
+                p.observe(u);
+            }
+        }
+        for live in lives {
+            let (episode, steps, unsafe_steps) = (
+                live.writer.episode(),
+                live.writer.steps(),
+                live.writer.unsafe_steps(),
+            );
+            let s = live.writer.finish("time_limit")?;
+            tracing::info!(
+                episode,
+                steps,
+                unsafe_steps,
+                "dream episode written to {}",
+                s.path.display()
+            );
+            reports.push(EpisodeReport {
+                episode,
+                steps,
+                unsafe_steps,
+                path: s.path.display().to_string(),
+            });
+        }
+        n += batch;
+    }
+    Ok(reports)
+}
