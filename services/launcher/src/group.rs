@@ -92,6 +92,17 @@ pub enum RestartPolicy {
     Never,
 }
 
+impl std::fmt::Display for RestartPolicy {
+    /// As written in a group file.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            RestartPolicy::OnFailure => "on-failure",
+            RestartPolicy::Always => "always",
+            RestartPolicy::Never => "never",
+        })
+    }
+}
+
 /// `[[process]]`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]

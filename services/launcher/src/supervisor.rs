@@ -208,7 +208,7 @@ pub async fn up(group: Group) -> Result<i32> {
                         RestartPolicy::Never => false,
                     };
                     if !restart {
-                        eprintln!("dropj up: `{instance}` exited ({status}); not restarted (restart = {:?})", r.spec.restart);
+                        eprintln!("dropj up: `{instance}` exited ({status}); not restarted (restart = \"{}\")", r.spec.restart);
                         if running.values().all(|r| r.child.is_none()) { break; }
                         continue;
                     }

@@ -67,6 +67,17 @@ pub enum SkipReason {
     Own,
 }
 
+impl std::fmt::Display for SkipReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            SkipReason::UnknownType => "no type known for the key (add --type)",
+            SkipReason::VersionMismatch => "another protocol version",
+            SkipReason::Stopped => "arrived while stopped",
+            SkipReason::Own => "the recorder's own keys",
+        })
+    }
+}
+
 /// One finished file.
 #[derive(Debug, Clone)]
 pub struct FileReport {
@@ -431,7 +442,7 @@ impl Recorder {
             skipped: self
                 .skipped
                 .iter()
-                .map(|(k, v)| (format!("{k:?}"), *v))
+                .map(|(k, v)| (k.to_string(), *v))
                 .collect(),
         })
     }
@@ -558,7 +569,7 @@ mod tests {
         assert!(rep.files.len() >= 3, "{names:?}");
         // No gap across the stop: the skipped sample was seen.
         assert_eq!(rep.drops.values().sum::<u64>(), 0);
-        assert_eq!(rep.skipped["Stopped"], 1);
+        assert_eq!(rep.skipped[&SkipReason::Stopped.to_string()], 1);
         let total: u64 = rep.files.iter().map(|f| f.summary.message_count).sum();
         assert_eq!(total, 3);
     }

@@ -212,7 +212,7 @@ pub async fn run_record(args: RecordArgs, in_group: bool) -> anyhow::Result<Reco
         .serve::<RecorderCommand, RecorderState>(&control_key)
         .await?;
     let state_pub = bus.publisher(topics::STATE).await?;
-    tracing::info!(include = ?include, exclude = ?args.exclude, control = %control_key, "recorder ready");
+    tracing::info!(include = %include.join(","), exclude = %args.exclude.join(","), control = %control_key, "recorder ready");
 
     let deadline = args
         .duration_secs
