@@ -92,25 +92,27 @@ fn deconv_layer(i: usize, c: &ConvTranspose2d) -> Result<ConvLayer, MirrorError>
     })
 }
 
+/// `layer` of every element of `layers` with its index, or the first refusal.
+fn each<T>(
+    layers: &[T],
+    layer: fn(usize, &T) -> Result<ConvLayer, MirrorError>,
+) -> Result<Vec<ConvLayer>, MirrorError> {
+    layers
+        .iter()
+        .enumerate()
+        .map(|(i, l)| layer(i, l))
+        .collect()
+}
+
 /// The kernels' VAE for `vae`: its layers as built (not the config they came from) and its
 /// KL floor, the one `Vae::new` computed.
 pub fn vae_spec(vae: &Vae) -> Result<VaeSpec, MirrorError> {
     Ok(VaeSpec {
         input_size_px: vae.size_px,
         z_dim: vae.fc_mu.weight.lazy_shape()[1],
-        encoder: vae
-            .encoder
-            .iter()
-            .enumerate()
-            .map(|(i, c)| conv_layer(i, c))
-            .collect::<Result<_, _>>()?,
+        encoder: each(&vae.encoder, conv_layer)?,
         decoder_input_chw: vae.dec_chw,
-        decoder: vae
-            .decoder
-            .iter()
-            .enumerate()
-            .map(|(i, c)| deconv_layer(i, c))
-            .collect::<Result<_, _>>()?,
+        decoder: each(&vae.decoder, deconv_layer)?,
         kl_floor_nats: vae.kl_floor_nats,
     })
 }
@@ -354,25 +356,25 @@ mod tests {
         assert!(e.to_string().contains("lstm_hh.weight"), "{e}");
     }
 
+    /// Writes a recognisable vector into `module` and reads the same back.
+    fn round_trip<M: Module>(module: &mut M, slots: &[Slot], modulus: usize) {
+        let n: usize = slots.iter().map(Slot::len).sum();
+        let p: Vec<f32> = (0..n).map(|i| (i % modulus) as f32 * 1e-3).collect();
+        write_params(module, slots, &p).expect("set");
+        assert_eq!(read_params(module, slots).expect("get"), p);
+        let e = write_params(module, slots, &p[1..]).expect_err("short");
+        assert!(e.to_string().contains("values"), "{e}");
+    }
+
     #[test]
     fn weights_round_trip_between_burn_and_the_kernels() {
         let dev = Device::flex();
         let arch = ArchConfig::quick();
         let mut vae = Vae::new(&arch.vae, &dev).expect("vae");
         let net = VaeNet::new(vae_spec(&vae).expect("spec")).expect("net");
-        let p: Vec<f32> = (0..net.param_count())
-            .map(|i| (i % 97) as f32 * 1e-3)
-            .collect();
-        write_params(&mut vae, net.slots(), &p).expect("set");
-        assert_eq!(read_params(&vae, net.slots()).expect("get"), p);
+        round_trip(&mut vae, net.slots(), 97);
         let mut mdn = MdnRnn::new(&arch.mdn, &dev);
         let mnet = MdnNet::new(mdn_spec(&mdn).expect("spec")).expect("net");
-        let q: Vec<f32> = (0..mnet.param_count())
-            .map(|i| (i % 89) as f32 * 1e-3)
-            .collect();
-        write_params(&mut mdn, mnet.slots(), &q).expect("set");
-        assert_eq!(read_params(&mdn, mnet.slots()).expect("get"), q);
-        let e = write_params(&mut mdn, mnet.slots(), &q[1..]).expect_err("short");
-        assert!(e.to_string().contains("values"), "{e}");
+        round_trip(&mut mdn, mnet.slots(), 89);
     }
 }

@@ -501,10 +501,6 @@ impl Stage for VaeStage<'_, '_> {
     type Net = Vae;
     const PART: Part = Part::Vae;
 
-    fn net(model: &mut WorldModel) -> &mut Vae {
-        &mut model.vae
-    }
-
     fn begin(&mut self, rng: &mut ChaCha8Rng) -> Result<(), TrainError> {
         Ok(self.pool.begin(rng)?)
     }
@@ -541,6 +537,10 @@ impl Stage for VaeStage<'_, '_> {
             v.value
         )
     }
+
+    fn net(model: &mut WorldModel) -> &mut Vae {
+        &mut model.vae
+    }
 }
 
 /// The MDN-RNN on random windows of the training latents, validated by next-latent MSE
@@ -563,13 +563,13 @@ impl<'d> MdnStage<'d> {
         MdnStage {
             train,
             val,
+            device,
             usable: Vec::new(),
             shape: MdnBatchShape {
                 batch: cfg.mdn_batch,
                 len: cfg.mdn_seq_len,
                 latents: cfg.mdn_latents,
             },
-            device,
         }
     }
 }
@@ -577,10 +577,6 @@ impl<'d> MdnStage<'d> {
 impl Stage for MdnStage<'_> {
     type Net = MdnRnn;
     const PART: Part = Part::Mdn;
-
-    fn net(model: &mut WorldModel) -> &mut MdnRnn {
-        &mut model.mdn
-    }
 
     fn begin(&mut self, _rng: &mut ChaCha8Rng) -> Result<(), TrainError> {
         self.usable = (0..self.train.len())
@@ -627,6 +623,10 @@ impl Stage for MdnStage<'_> {
         if let Some(c) = v.copy_last {
             metrics.insert("copy_last_latent_mse".into(), c);
         }
+    }
+
+    fn net(model: &mut WorldModel) -> &mut MdnRnn {
+        &mut model.mdn
     }
 }
 
