@@ -183,6 +183,7 @@ fn torch_figures(threads: usize) -> Result<serde_json::Value, String> {
         return Err("WM_BENCH_SKIP_TORCH is set".into());
     }
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let root = root.canonicalize().unwrap_or(root);
     let script = root.join("scripts/reference/torch_world_model.py");
     let python = match std::env::var("DROPJ_TORCH_PYTHON") {
         Ok(p) => PathBuf::from(p),
