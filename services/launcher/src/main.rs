@@ -100,6 +100,13 @@ enum Cmd {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Dream play: `dropj dream synth|play …` (runs `dropj-dream-play …`).
+    #[command(disable_help_flag = true)]
+    Dream {
+        /// Arguments for `dropj-dream-play`; try `dropj dream --help`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Simulator tools: `dropj sim serve|play|…` (runs `dropj-simulator …`).
     #[command(disable_help_flag = true)]
     Sim {
@@ -215,6 +222,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Record { args } => dispatch("dropj-recorder", &["record"], &args),
         Cmd::Collect { args } => dispatch("dropj-simulator", &["collect"], &args),
         Cmd::Wm { args } => dispatch("dropj-world-model", &[], &args),
+        Cmd::Dream { args } => dispatch("dropj-dream-play", &[], &args),
         Cmd::Sim { args } => dispatch("dropj-simulator", &[], &args),
     }
 }

@@ -35,7 +35,9 @@ fn main() -> anyhow::Result<()> {
             let mut ms: Vec<f64> = (0..12)
                 .map(|i| {
                     let t = std::time::Instant::now();
-                    engine.step(frames[i * 32..(i + 1) * 32].to_vec(), 1e-5).map(|_| t)
+                    engine
+                        .step(frames[i * 32..(i + 1) * 32].to_vec(), 1e-5)
+                        .map(|_| t)
                 })
                 .map(|t| t.map(|t| t.elapsed().as_secs_f64() * 1e3))
                 .collect::<Result<_, _>>()?;

@@ -24,9 +24,6 @@ use crate::mdn::MdnRnn;
 use crate::mirror::{self, MirrorError};
 use crate::vae::Vae;
 
-/// The engine choice lives in `engine.rs`; re-exported here for the binary's `--engine`.
-pub use crate::engine::Engine;
-
 /// Errors moving weights or optimiser state between burn and the kernels.
 #[derive(Debug, thiserror::Error)]
 pub enum FastError {

@@ -14,8 +14,8 @@ use dropj_world_model::config::{ArchConfig, TrainConfig};
 use dropj_world_model::data::{
     EpisodeSource, HeldOut, PreparedEpisode, split_episodes, synthetic_episodes,
 };
+use dropj_world_model::engine::Engine;
 use dropj_world_model::eval::evaluate;
-use dropj_world_model::fast::Engine;
 use dropj_world_model::train::{TrainOptions, train};
 
 /// The dropj world model (VAE + MDN-RNN): train, evaluate, draw sheets.
