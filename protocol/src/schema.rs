@@ -40,7 +40,124 @@ pub struct SchemaEntry {
 }
 
 fn describe<M: Message + std::fmt::Debug>(bytes: &[u8]) -> Result<String, crate::DecodeError> {
-    crate::decode::<M>(bytes).map(|m| format!("{m:#?}"))
+    let msg = crate::decode::<M>(bytes)?;
+    // JSON written by serde keeps the fields in declaration order (the `.msg` order); read back
+    // into `Ordered`, which keeps it too (serde_json's own Value sorts keys).
+    let ordered = serde_json::to_string(&msg)
+        .ok()
+        .and_then(|json| serde_json::from_str::<Ordered>(&json).ok());
+    Ok(match ordered {
+        Some(value) => {
+            let mut out = String::new();
+            write_yaml(&mut out, &value, 0);
+            out.trim_end().to_string()
+        }
+        // Every protocol type serialises to JSON; keep a readable fallback all the same.
+        None => format!("{msg:#?}"),
+    })
+}
+
+/// Arrays longer than this are shown by their first elements and their length (frames hold
+/// tens of thousands of bytes).
+const SHOWN_ITEMS: usize = 16;
+
+/// A decoded message as a tree whose objects keep their fields in order.
+enum Ordered {
+    Scalar(String),
+    Array(Vec<Ordered>),
+    Object(Vec<(String, Ordered)>),
+}
+
+impl<'de> serde::Deserialize<'de> for Ordered {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = Ordered;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a JSON value")
+            }
+            fn visit_bool<E>(self, v: bool) -> Result<Ordered, E> {
+                Ok(Ordered::Scalar(v.to_string()))
+            }
+            fn visit_i64<E>(self, v: i64) -> Result<Ordered, E> {
+                Ok(Ordered::Scalar(v.to_string()))
+            }
+            fn visit_u64<E>(self, v: u64) -> Result<Ordered, E> {
+                Ok(Ordered::Scalar(v.to_string()))
+            }
+            fn visit_f64<E>(self, v: f64) -> Result<Ordered, E> {
+                Ok(Ordered::Scalar(format!("{v:?}")))
+            }
+            fn visit_str<E>(self, v: &str) -> Result<Ordered, E> {
+                Ok(Ordered::Scalar(format!("{v:?}")))
+            }
+            fn visit_unit<E>(self) -> Result<Ordered, E> {
+                Ok(Ordered::Scalar("null".into()))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut a: A,
+            ) -> Result<Ordered, A::Error> {
+                let mut items = Vec::new();
+                while let Some(item) = a.next_element()? {
+                    items.push(item);
+                }
+                Ok(Ordered::Array(items))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut a: A,
+            ) -> Result<Ordered, A::Error> {
+                let mut fields = Vec::new();
+                while let Some((k, v)) = a.next_entry::<String, Ordered>()? {
+                    fields.push((k, v));
+                }
+                Ok(Ordered::Object(fields))
+            }
+        }
+        d.deserialize_any(Visit)
+    }
+}
+
+/// The message as `ros2 topic echo` shows one: `field: value` lines in YAML, nested fields
+/// indented, long arrays cut to their first [`SHOWN_ITEMS`] elements and their length.
+fn write_yaml(out: &mut String, value: &Ordered, indent: usize) {
+    let pad = "  ".repeat(indent);
+    match value {
+        Ordered::Object(fields) => {
+            for (name, field) in fields {
+                match field {
+                    Ordered::Object(inner) if !inner.is_empty() => {
+                        out.push_str(&format!("{pad}{name}:\n"));
+                        write_yaml(out, field, indent + 1);
+                    }
+                    _ => out.push_str(&format!("{pad}{name}: {}\n", inline(field))),
+                }
+            }
+        }
+        other => out.push_str(&format!("{pad}{}\n", inline(other))),
+    }
+}
+
+fn inline(value: &Ordered) -> String {
+    match value {
+        Ordered::Scalar(text) => text.clone(),
+        Ordered::Array(items) => {
+            let shown: Vec<String> = items.iter().take(SHOWN_ITEMS).map(inline).collect();
+            if items.len() > SHOWN_ITEMS {
+                format!("[{}, ...] ({} items)", shown.join(", "), items.len())
+            } else {
+                format!("[{}]", shown.join(", "))
+            }
+        }
+        Ordered::Object(fields) => {
+            let shown: Vec<String> = fields
+                .iter()
+                .map(|(k, v)| format!("{k}: {}", inline(v)))
+                .collect();
+            format!("{{{}}}", shown.join(", "))
+        }
+    }
 }
 
 fn entry<M: Message + std::fmt::Debug>() -> SchemaEntry {
@@ -133,4 +250,36 @@ pub fn parse_msg_fields(text: &str) -> Result<Vec<MsgField>, String> {
         });
     }
     Ok(fields)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::sim::CarAction;
+
+    #[test]
+    fn echo_shows_fields_not_debug_output() {
+        let bytes = crate::encode(&CarAction {
+            steer: -1.0,
+            gas: 1.0,
+            brake: 0.0,
+        })
+        .expect("encode");
+        let text = describe::<CarAction>(&bytes).expect("describe");
+        assert_eq!(text, "steer: -1.0\ngas: 1.0\nbrake: 0.0");
+    }
+
+    #[test]
+    fn long_arrays_are_cut_with_their_length() {
+        let json = r#"{"header": {"frame_id": "car"}, "data": [7, 7, 7, 7, 7, 7, 7, 7, 7, 7,
+            7, 7, 7, 7, 7, 7, 7, 7, 7, 7]}"#;
+        let v: Ordered = serde_json::from_str(json).expect("json");
+        let mut out = String::new();
+        write_yaml(&mut out, &v, 0);
+        assert!(out.contains("header:\n  frame_id: \"car\""), "{out}");
+        assert!(
+            out.contains("data: [7, 7,") && out.contains("...] (20 items)"),
+            "{out}"
+        );
+    }
 }
