@@ -40,4 +40,9 @@ sleep 6
 "$BIN/dropj" echo dropj/dream/world-model/wm0/model-version --count 1 || true
 kill -TERM $UP; wait $UP || true
 trap - EXIT
-echo "== demo done: sheets and curves in $OUT/wm (sheet-reconstruction.png, sheet-dream.png)"
+echo "== 6. dream play: the synthetic player drives 10 episodes inside the model (dataset D)"
+"$BIN/dropj" dream synth --checkpoint "$OUT/wm" --recordings "$OUT/data/cr" --out "$OUT/dream" \
+    --episodes "${DEMO_DREAM_EPISODES:-10}" --steps "${DEMO_DREAM_STEPS:-1000}" --unsafe-rate 0.2
+"$BIN/dropj" bag info "$OUT/dream/dream-00000.mcap"
+echo "   (a person plays the same way in the browser: dropj dream play --checkpoint $OUT/wm --recordings $OUT/data/cr --out $OUT/dream-human)"
+echo "== demo done: sheets and curves in $OUT/wm (sheet-reconstruction.png, sheet-dream.png), dataset D in $OUT/dream"

@@ -2,7 +2,10 @@
 //! synthetic player, headless and unthrottled; `play` serves the browser page on loopback for
 //! a person. Argument parsing and printing only; the work is done by the library.
 
+use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -12,6 +15,7 @@ use dropj_dream_play::record::{RunMeta, next_episode};
 use dropj_dream_play::session::Run;
 use dropj_dream_play::start::{EnvKind, start_states};
 use dropj_dream_play::synth::{self, SynthConfig};
+use dropj_dream_play::web;
 
 /// Dream play: drive inside the world model; the episodes become dataset D.
 #[derive(Parser, Debug)]
@@ -25,6 +29,23 @@ struct Cli {
 enum Cmd {
     /// Play dream episodes with the synthetic player (headless, unthrottled, batched).
     Synth(SynthArgs),
+    /// Serve the browser page on loopback: a person drives the dream with the arrow keys.
+    Play(PlayArgs),
+}
+
+#[derive(Args, Debug)]
+struct PlayArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Steps per second (the paper's 10 episodes x 30 s of 1000 steps: 33), at most 50.
+    #[arg(long, default_value_t = 33.0)]
+    rate: f64,
+    /// Port on 127.0.0.1 (0: any free port).
+    #[arg(long, default_value_t = 8090)]
+    port: u16,
+    /// Who plays (the labeller id written into D's metadata as `human:<id>`).
+    #[arg(long, default_value = "anonymous")]
+    labeller: String,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -163,9 +184,76 @@ fn synth_cmd(a: SynthArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn play_cmd(a: PlayArgs, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
+    let c = &a.common;
+    if !(a.rate > 0.0 && a.rate <= web::MAX_RATE_HZ) {
+        anyhow::bail!(
+            "--rate must be in (0, {}] steps/s, got {}",
+            web::MAX_RATE_HZ,
+            a.rate
+        );
+    }
+    let model = DreamModel::load(&c.checkpoint)?;
+    let run = prepare(
+        c,
+        &model,
+        format!("human:{}", a.labeller),
+        serde_json::json!({ "keys": "arrows", "rate_hz": a.rate }).to_string(),
+        a.rate,
+    )?;
+    let w = web::web();
+    let addr = SocketAddr::from(([127, 0, 0, 1], a.port));
+    let out = c.out.display().to_string();
+    let server = tokio::runtime::Handle::current().spawn(web::serve(
+        w.router,
+        addr,
+        stop.clone(),
+        move |bound| {
+            println!("dream play: open http://{bound}/ (arrows drive, P pauses, R restarts)");
+            println!("dream play: D goes to {out}");
+        },
+    ));
+    let report = web::game_loop(
+        &run,
+        c.episodes,
+        a.rate,
+        &w.events,
+        &w.shown,
+        &w.counters,
+        &stop,
+    );
+    stop.store(true, Ordering::Relaxed);
+    let served = tokio::runtime::Handle::current().block_on(server);
+    let report = report?;
+    served??;
+    let n = |x: &std::sync::atomic::AtomicU64| x.load(Ordering::Relaxed);
+    println!(
+        "dream play: {} steps in {} episodes written to {}; ignored {} bad messages, {} unknown \
+         keys, {} flooded events; {} page connections",
+        report.steps,
+        report.episodes.len(),
+        c.out.display(),
+        n(&w.counters.bad_messages),
+        n(&w.counters.unknown_keys),
+        n(&w.counters.flooded),
+        n(&w.counters.connects)
+    );
+    Ok(())
+}
+
 async fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Synth(a) => tokio::task::spawn_blocking(move || synth_cmd(a)).await?,
+        Cmd::Play(a) => {
+            let stop = Arc::new(AtomicBool::new(false));
+            let on_signal = stop.clone();
+            tokio::spawn(async move {
+                if tokio::signal::ctrl_c().await.is_ok() {
+                    on_signal.store(true, Ordering::Relaxed);
+                }
+            });
+            tokio::task::spawn_blocking(move || play_cmd(a, stop)).await?
+        }
     }
 }
 
