@@ -160,9 +160,12 @@ fn main() -> std::process::ExitCode {
 
 /// `path` must be a checkpoint directory with a readable manifest.
 fn checkpoint_problem(flag: &str, path: &std::path::Path) -> Option<String> {
-    checkpoint::read_manifest(path)
-        .err()
-        .map(|e| format!("{flag} {}: not a readable checkpoint: {e:#}", path.display()))
+    checkpoint::read_manifest(path).err().map(|e| {
+        format!(
+            "{flag} {}: not a readable checkpoint: {e:#}",
+            path.display()
+        )
+    })
 }
 
 impl DataArgs {
