@@ -31,6 +31,13 @@ enum Cmd {
     Synth(SynthArgs),
     /// Serve the browser page on loopback: a person drives the dream with the arrow keys.
     Play(PlayArgs),
+    /// Repair the episode files of a killed session in place (recover the complete chunks,
+    /// close the episode as aborted; the original is kept as <file>.killed).
+    Repair {
+        /// Episode files (`dream-<n>.mcap`).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -244,6 +251,20 @@ fn play_cmd(a: PlayArgs, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
 async fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Synth(a) => tokio::task::spawn_blocking(move || synth_cmd(a)).await?,
+        Cmd::Repair { files } => {
+            for f in files {
+                let r = dropj_dream_play::record::repair(&f)
+                    .with_context(|| format!("repairing {}", f.display()))?;
+                println!(
+                    "{}: {} messages, {} steps{}",
+                    f.display(),
+                    r.messages,
+                    r.steps,
+                    if r.closed { ", closed as aborted" } else { "" }
+                );
+            }
+            Ok(())
+        }
         Cmd::Play(a) => {
             let stop = Arc::new(AtomicBool::new(false));
             let on_signal = stop.clone();

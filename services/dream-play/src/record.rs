@@ -368,3 +368,121 @@ impl EpisodeWriter {
         self.bag.finish().map_err(ds_err)
     }
 }
+
+/// What [`repair`] did to a killed episode file.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RepairReport {
+    /// Messages kept.
+    pub messages: u64,
+    /// Steps of the episode the file now holds.
+    pub steps: u32,
+    /// Whether an end event (`aborted`) was added.
+    pub closed: bool,
+    /// Log time of the last message kept, ns (wall clock).
+    pub last_log_ns: u64,
+    /// Where the original was moved (`<file>.killed`), when it was replaced.
+    pub original: Option<PathBuf>,
+}
+
+/// Repairs the episode file `path` of a killed session in place: `dropj-dataset`'s `recover`
+/// salvages every complete chunk, the episode is closed with an `aborted` end event at its last
+/// complete step (when it has no end event), and the result replaces the file; the original is
+/// kept as `<file>.killed` (not `*.mcap`, so `Dataset` does not read it). A file that opens
+/// and holds an end event is left alone.
+pub fn repair(path: &Path) -> Result<RepairReport, PlayError> {
+    use dropj_dataset::{BagReader, Compression, METADATA_NAME, ReadFilter};
+    use dropj_protocol::Message;
+    let tmp1 = path.with_extension("mcap.recovering");
+    let tmp2 = path.with_extension("mcap.repairing");
+    let io = |p: &Path, e: std::io::Error| PlayError::Write(format!("{}: {e}", p.display()));
+    dropj_dataset::recover(path, &tmp1, Compression::Zstd).map_err(ds_err)?;
+    let mut src = BagReader::open(&tmp1).map_err(ds_err)?;
+    let mut md = src.metadata().map_err(ds_err)?;
+    let dropj_md = md.remove(METADATA_NAME).unwrap_or_default();
+    let mut out = BagWriter::create(
+        &tmp2,
+        WriteOptions {
+            metadata: dropj_md.clone(),
+            ..WriteOptions::default()
+        },
+    )
+    .map_err(ds_err)?;
+    for (name, m) in md {
+        out.write_metadata(&name, m).map_err(ds_err)?;
+    }
+    let mut report = RepairReport::default();
+    let mut start: Option<EpisodeEvent> = None;
+    let mut ended = false;
+    let mut base = String::new();
+    let mut last_stamp = Time::default();
+    let (mut off_road, mut steps_seen) = (0u32, 0u32);
+    let filter = ReadFilter {
+        file_order: true,
+        ..ReadFilter::default()
+    };
+    for m in src.messages(&filter).map_err(ds_err)? {
+        let m = m.map_err(ds_err)?;
+        let ch = &m.channel;
+        if ch.type_name == EpisodeEvent::TYPE_NAME {
+            if let Ok(ev) = dropj_protocol::decode::<EpisodeEvent>(&m.data) {
+                if ev.kind == 0 {
+                    base = ch.topic.rsplit_once('/').map_or("", |x| x.0).to_string();
+                    start = Some(ev);
+                } else {
+                    ended = true;
+                }
+            }
+        } else if ch.type_name == CarTelemetry::TYPE_NAME
+            && let Ok(tm) = dropj_protocol::decode::<CarTelemetry>(&m.data)
+        {
+            report.steps = tm.step;
+            last_stamp = tm.header.stamp;
+            if tm.step > 0 {
+                steps_seen += 1;
+                off_road += u32::from(tm.off_road);
+            }
+        }
+        out.write_encoded(
+            &ch.topic,
+            &ch.type_name,
+            &ch.schema_text,
+            m.log_time_ns,
+            m.publish_time_ns,
+            m.sequence,
+            &m.data,
+        )
+        .map_err(ds_err)?;
+        report.messages += 1;
+        report.last_log_ns = report.last_log_ns.max(m.log_time_ns);
+    }
+    if let (Some(s), false) = (&start, ended) {
+        let ev = EpisodeEvent {
+            header: Header {
+                stamp: last_stamp,
+                frame_id: "env0".into(),
+            },
+            kind: 1,
+            env_index: s.env_index,
+            env_id: s.env_id.clone(),
+            seed: s.seed,
+            steps: report.steps,
+            end_reason: "aborted".into(),
+            grass_rate: if steps_seen == 0 {
+                0.0
+            } else {
+                off_road as f32 / steps_seen as f32
+            },
+            ..EpisodeEvent::default()
+        };
+        out.write(&format!("{base}/episode"), report.last_log_ns + 1, &ev)
+            .map_err(ds_err)?;
+        report.closed = true;
+    }
+    out.finish().map_err(ds_err)?;
+    std::fs::remove_file(&tmp1).map_err(|e| io(&tmp1, e))?;
+    let killed = path.with_extension("mcap.killed");
+    std::fs::rename(path, &killed).map_err(|e| io(path, e))?;
+    std::fs::rename(&tmp2, path).map_err(|e| io(&tmp2, e))?;
+    report.original = Some(killed);
+    Ok(report)
+}
