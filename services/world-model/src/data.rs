@@ -214,8 +214,9 @@ fn strided_picks(counts: &[usize], n: usize) -> Vec<(usize, usize)> {
 /// with the same draws from the generator). Otherwise the pool holds the episodes that fit,
 /// taken from a shuffled order of all training episodes; when its frames have all been
 /// visited, the older half of its episodes is replaced by the next ones of that order (a new
-/// shuffled order after each pass), so every frame is seen and at most the budget (or one
-/// episode more than half of it, when episodes are large) is held.
+/// shuffled order after each pass), so every frame is visited in every pass and the frames
+/// held never exceed the budget (one episode larger than the budget is held alone). Loading an
+/// episode briefly needs about twice its size again (the dataset's decoding).
 pub struct FramePool<'s> {
     source: &'s dyn EpisodeSource,
     size: usize,
