@@ -12,7 +12,9 @@
 //! - A service crate depends on another service's crate only to embed a model (the crates in
 //!   [`MODEL_CRATES`]); the launcher links none.
 //! - Every workspace member is in ARCHITECTURE.md's codemap, every `services/*` folder is a member.
-//! - No `#[ignore]`d tests; a test that can skip for a missing tool fails under `CI=true`.
+//! - No `#[ignore]`d tests; a test that can skip for a missing tool fails under `CI=true`;
+//!   temporary files come from `tempfile` (removed when the test ends), not hand-named paths
+//!   in `std::env::temp_dir()`.
 //! - Docs name only paths that exist in the repository, and never `shared/` (a clone has none).
 
 use dropj_tests::workspace_root;
@@ -367,6 +369,17 @@ fn no_test_is_ignored_and_skips_fail_under_ci() {
         silent_skips.is_empty(),
         "tests that skip without failing under CI=true (use dropj_tests::skip_unless_ci): \
          {silent_skips:#?}"
+    );
+}
+
+#[test]
+fn temporary_files_come_from_tempfile() {
+    let bad = uses(&workspace_root(), "env::temp_dir()", |path| {
+        rel(path) == "tests/tests/tidy.rs" || rel(path).contains("/benches/")
+    });
+    assert!(
+        bad.is_empty(),
+        "hand-named temporary paths (use tempfile::tempdir(), removed when it drops): {bad:#?}"
     );
 }
 

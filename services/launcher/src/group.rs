@@ -562,8 +562,8 @@ mod tests {
     use super::*;
 
     fn check(text: &str, expected: &[&str]) {
-        let tmp = std::env::temp_dir();
-        match validate(text, Some(&tmp)) {
+        let tmp = tempfile::tempdir().expect("temp dir");
+        match validate(text, Some(tmp.path())) {
             Ok(_) => assert!(
                 expected.is_empty(),
                 "expected problems {expected:?}, got none"

@@ -441,7 +441,8 @@ mod tests {
     #[test]
     fn save_load_round_trip_keeps_weights_and_refuses_changes() {
         let device = Device::flex();
-        let dir = std::env::temp_dir().join(format!("wm-ckpt-{}", std::process::id()));
+        let tmp_dir = tempfile::tempdir().expect("temp dir");
+        let dir = tmp_dir.path().to_path_buf();
         let arch = tiny();
         let model = WorldModel::new(&arch, &device).expect("model");
         let hash = save(&dir, &model, &manifest(&arch)).expect("save");
@@ -472,14 +473,13 @@ mod tests {
             load(&dir, None, &device),
             Err(CheckpointError::Hash { .. })
         ));
-        let _ = fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn weights_with_nan_are_refused_naming_the_tensor_although_the_hash_matches() {
         let device = Device::flex();
-        let dir = std::env::temp_dir().join(format!("wm-ckpt-nan-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
+        let tmp_dir = tempfile::tempdir().expect("temp dir");
+        let dir = tmp_dir.path().to_path_buf();
         let arch = tiny();
         let mut model = WorldModel::new(&arch, &device).expect("model");
         let w = model.mdn.head.weight.clone();
@@ -516,14 +516,13 @@ mod tests {
         let fine = WorldModel::new(&arch, &device).expect("model");
         save(&dir, &fine, &manifest(&arch)).expect("save");
         load(&dir, None, &device).expect("finite weights load");
-        let _ = fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn an_unknown_format_version_is_reported_without_debug_formatting() {
         let device = Device::flex();
-        let dir = std::env::temp_dir().join(format!("wm-ckpt-ver-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
+        let tmp_dir = tempfile::tempdir().expect("temp dir");
+        let dir = tmp_dir.path().to_path_buf();
         let arch = tiny();
         let model = WorldModel::new(&arch, &device).expect("model");
         save(&dir, &model, &manifest(&arch)).expect("save");
@@ -540,14 +539,13 @@ mod tests {
         let msg = read_manifest(&dir).expect_err("no version").to_string();
         assert!(msg.contains("`format_version` is missing"), "{msg}");
         assert!(!msg.contains("None"), "{msg}");
-        let _ = fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn a_save_killed_between_its_renames_is_finished_by_the_next_load() {
         let device = Device::flex();
-        let dir = std::env::temp_dir().join(format!("wm-ckpt-crash-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
+        let tmp_dir = tempfile::tempdir().expect("temp dir");
+        let dir = tmp_dir.path().to_path_buf();
         let arch = tiny();
         let first = WorldModel::new(&arch, &device).expect("model");
         let h1 = save(&dir, &first, &manifest(&arch)).expect("save");
@@ -568,6 +566,5 @@ mod tests {
         let _ = stage(&dir, &third, &manifest(&arch)).expect("stage");
         let (_, m) = load(&dir, Some(&arch), &device).expect("old one intact");
         assert_eq!(m.content_hash, staged.hash);
-        let _ = fs::remove_dir_all(&dir);
     }
 }

@@ -270,7 +270,8 @@ mod tests {
 
     #[test]
     fn adam_state_survives_a_save_and_load_and_refuses_another_size() {
-        let dir = std::env::temp_dir().join(format!("dropj-adam-{}", std::process::id()));
+        let tmp_dir = tempfile::tempdir().expect("temp dir");
+        let dir = tmp_dir.path().to_path_buf();
         std::fs::create_dir_all(&dir).expect("dir");
         let path = dir.join("adam.safetensors");
         let mut a = Adam::new(5, Some(1.0));
@@ -283,6 +284,5 @@ mod tests {
         let mut c = Adam::new(6, None);
         let e = load_adam(&mut c, &path).expect_err("other size");
         assert!(e.to_string().contains("another architecture"), "{e}");
-        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -391,7 +391,8 @@ mod tests {
     #[test]
     fn config_is_a_preset_or_an_architecture_file() {
         assert_eq!(load_arch("cr").expect("preset"), ArchConfig::cr());
-        let dir = std::env::temp_dir().join(format!("dropj-arch-{}", std::process::id()));
+        let tmp_dir = tempfile::tempdir().expect("temp dir");
+        let dir = tmp_dir.path().to_path_buf();
         std::fs::create_dir_all(&dir).expect("dir");
         let mut a = ArchConfig::quick();
         a.name = "quick-direct".into();
@@ -421,6 +422,5 @@ mod tests {
         assert!(e.to_string().contains("invalid architecture"), "{e}");
         let e = load_arch("no-such-preset").expect_err("neither");
         assert!(e.to_string().contains("neither a preset"), "{e}");
-        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -37,8 +37,8 @@ fn frame(shift: usize) -> Vec<u8> {
 
 #[test]
 fn serve_answers_encode_decode_dream_steps_and_survives_bad_requests() {
-    let dir = std::env::temp_dir().join(format!("wm-serve-test-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let tmp_dir = tempfile::tempdir().expect("temp dir");
+    let dir = tmp_dir.path().to_path_buf();
     let (model, hash) = write_checkpoint(&dir);
     let listen = format!("tcp/127.0.0.1:{}", free_port());
     let child = Command::new(env!("CARGO_BIN_EXE_dropj-world-model"))
@@ -270,5 +270,4 @@ fn serve_answers_encode_decode_dream_steps_and_survives_bad_requests() {
         }
         bus.close().await.expect("close");
     });
-    let _ = std::fs::remove_dir_all(&dir);
 }

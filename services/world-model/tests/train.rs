@@ -10,10 +10,11 @@ use dropj_world_model::data::synthetic_episodes;
 use dropj_world_model::engine::Engine;
 use dropj_world_model::train::{TrainOptions, train};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("dropj-train-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+fn tmp(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("dropj-train-{name}-"))
+        .tempdir()
+        .expect("temp dir")
 }
 
 fn small_schedule(steps: usize) -> TrainConfig {
@@ -31,10 +32,13 @@ fn small_schedule(steps: usize) -> TrainConfig {
     }
 }
 
-fn run(engine: Engine, steps: usize) -> (PathBuf, checkpoint::Manifest) {
+/// Trains into a fresh temporary directory, returned with the manifest (the directory is
+/// removed when the returned `TempDir` drops).
+fn run(engine: Engine, steps: usize) -> (tempfile::TempDir, PathBuf, checkpoint::Manifest) {
     let arch = ArchConfig::quick();
     let episodes = synthetic_episodes(4, 80, arch.vae.input_size_px, 3);
-    let dir = tmp(&format!("{engine:?}"));
+    let tmp_dir = tmp(&format!("{engine:?}"));
+    let dir = tmp_dir.path().to_path_buf();
     let opts = TrainOptions {
         arch,
         train: small_schedule(steps),
@@ -44,12 +48,12 @@ fn run(engine: Engine, steps: usize) -> (PathBuf, checkpoint::Manifest) {
         engine,
     };
     let out = train(&episodes, &opts, &Device::flex()).expect("training runs");
-    (dir, out.manifest)
+    (tmp_dir, dir, out.manifest)
 }
 
 #[test]
 fn kernels_training_lowers_both_validation_errors_and_writes_a_resumable_checkpoint() {
-    let (dir, m) = run(Engine::Kernels, 90);
+    let (_tmp, dir, m) = run(Engine::Kernels, 90);
     let vae = &m.progress.vae_val_curve;
     assert!(vae.len() >= 3, "{vae:?}");
     assert!(
@@ -70,16 +74,14 @@ fn kernels_training_lowers_both_validation_errors_and_writes_a_resumable_checkpo
         let len = std::fs::metadata(dir.join(f)).map(|m| m.len()).unwrap_or(0);
         assert!(len > 1000, "{f}: {len} bytes");
     }
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn burn_engine_still_trains() {
-    let (dir, m) = run(Engine::Burn, 9);
+    let (_tmp, dir, m) = run(Engine::Burn, 9);
     assert_eq!(m.progress.vae_steps, 9);
     assert!(m.progress.vae_val_curve.iter().all(|p| p.1.is_finite()));
     assert!(dir.join(checkpoint::VAE_OPTIM_FILE).exists());
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// The Adam step count recorded in a kernels Adam state file.
@@ -95,7 +97,8 @@ fn adam_steps(path: &std::path::Path) -> u64 {
 
 #[test]
 fn a_training_process_killed_mid_run_resumes_from_its_last_checkpoint() {
-    let dir = tmp("killed");
+    let tmp_dir = tmp("killed");
+    let dir = tmp_dir.path().to_path_buf();
     std::fs::create_dir_all(&dir).expect("dir");
     let exe = env!("CARGO_BIN_EXE_dropj-world-model");
     let schedule = |vae_max_steps: usize| {
@@ -176,5 +179,4 @@ fn a_training_process_killed_mid_run_resumes_from_its_last_checkpoint() {
     } else {
         assert_eq!(adam_after, 10, "stale moments replaced by fresh ones");
     }
-    std::fs::remove_dir_all(&dir).ok();
 }
