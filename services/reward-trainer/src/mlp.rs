@@ -1,0 +1,369 @@
+//! One multi-layer perceptron with its forward and backward passes written out: the building
+//! block of both reward models.
+//!
+//! Parameters live in one flat `Vec<f32>`, layer after layer, each linear layer as PyTorch
+//! stores it (`weight [out, in]`, then `bias [out]`), so a layer's state-dict key
+//! (`0.weight`, `2.bias`, … — PyTorch's `nn.Sequential` numbering, activations taking the odd
+//! indices) and its tensor are those of the paper's code. Matrix products run on
+//! `dropj_kernels::linalg::matmul` (the `gemm` crate, single-threaded per call); callers
+//! parallelise over members and row chunks.
+
+use dropj_kernels::Slot;
+use dropj_kernels::linalg::{Op, matmul};
+use rand::Rng;
+
+/// The activation after every hidden linear layer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Hidden {
+    /// `max(x, 0) + slope · min(x, 0)` (PyTorch's default slope is 0.01).
+    LeakyRelu(f32),
+    /// `max(x, 0)`.
+    Relu,
+}
+
+/// What follows the last linear layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Output {
+    /// `tanh`, so every output lies in (−1, 1) (the preference model's per-step reward).
+    Tanh,
+    /// Nothing: the outputs are logits (the sparse classifier).
+    Linear,
+}
+
+/// The shape of an MLP: layer widths from input to output, the hidden activation and the
+/// output map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MlpSpec {
+    /// `[d_in, h_1, …, d_out]`.
+    pub widths: Vec<usize>,
+    /// Activation after every linear layer except the last.
+    pub hidden: Hidden,
+    /// Map after the last linear layer.
+    pub output: Output,
+}
+
+impl MlpSpec {
+    /// Number of linear layers.
+    pub fn layers(&self) -> usize {
+        self.widths.len() - 1
+    }
+
+    /// Input width.
+    pub fn input(&self) -> usize {
+        self.widths[0]
+    }
+
+    /// Output width.
+    pub fn output_width(&self) -> usize {
+        self.widths[self.widths.len() - 1]
+    }
+
+    /// Where each weight and bias sits in the flat vector, named as PyTorch's `nn.Sequential`
+    /// names them (linear layer `l` is module `2l`).
+    pub fn slots(&self) -> Vec<Slot> {
+        let mut out = Vec::new();
+        let mut offset = 0;
+        for l in 0..self.layers() {
+            let (i, o) = (self.widths[l], self.widths[l + 1]);
+            out.push(Slot {
+                name: format!("{}.weight", 2 * l),
+                offset,
+                shape: vec![o, i],
+            });
+            offset += o * i;
+            out.push(Slot {
+                name: format!("{}.bias", 2 * l),
+                offset,
+                shape: vec![o],
+            });
+            offset += o;
+        }
+        out
+    }
+
+    /// Total parameter count.
+    pub fn param_count(&self) -> usize {
+        self.widths.windows(2).map(|w| w[0] * w[1] + w[1]).sum()
+    }
+
+    /// Parameters initialised as PyTorch's `nn.Linear` does: weight and bias uniform in
+    /// ±1/√fan_in.
+    pub fn init(&self, rng: &mut impl Rng) -> Vec<f32> {
+        let mut p = Vec::with_capacity(self.param_count());
+        for w in self.widths.windows(2) {
+            let bound = 1.0 / (w[0] as f32).sqrt();
+            for _ in 0..w[0] * w[1] + w[1] {
+                p.push(rng.random_range(-bound..bound));
+            }
+        }
+        p
+    }
+
+    fn act(&self, x: f32) -> f32 {
+        match self.hidden {
+            Hidden::LeakyRelu(s) => {
+                if x > 0.0 {
+                    x
+                } else {
+                    s * x
+                }
+            }
+            Hidden::Relu => x.max(0.0),
+        }
+    }
+
+    fn act_grad(&self, pre: f32) -> f32 {
+        match self.hidden {
+            Hidden::LeakyRelu(s) => {
+                if pre > 0.0 {
+                    1.0
+                } else {
+                    s
+                }
+            }
+            Hidden::Relu => {
+                if pre > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+
+    /// Forward pass over `n` rows (`x` is `[n, d_in]` row-major); returns the `[n, d_out]`
+    /// outputs and, when `keep` is set, what [`MlpSpec::backward`] needs.
+    pub fn forward(&self, params: &[f32], x: &[f32], n: usize, keep: bool) -> (Vec<f32>, Tape) {
+        debug_assert_eq!(params.len(), self.param_count());
+        debug_assert_eq!(x.len(), n * self.input());
+        let mut tape = Tape {
+            n,
+            inputs: Vec::new(),
+            pre: Vec::new(),
+        };
+        let mut cur = x.to_vec();
+        let mut off = 0;
+        let last = self.layers() - 1;
+        for l in 0..self.layers() {
+            let (i, o) = (self.widths[l], self.widths[l + 1]);
+            let w = &params[off..off + o * i];
+            let b = &params[off + o * i..off + o * i + o];
+            off += o * i + o;
+            let mut y = vec![0f32; n * o];
+            for row in y.chunks_exact_mut(o) {
+                row.copy_from_slice(b);
+            }
+            matmul(n, o, i, &cur, Op::N, w, Op::T, &mut y, true);
+            let pre = if keep { Some(y.clone()) } else { None };
+            if l < last {
+                for v in &mut y {
+                    *v = self.act(*v);
+                }
+            } else if self.output == Output::Tanh {
+                for v in &mut y {
+                    *v = v.tanh();
+                }
+            }
+            if keep {
+                tape.inputs.push(std::mem::replace(&mut cur, y));
+                tape.pre.extend(pre);
+            } else {
+                cur = y;
+            }
+        }
+        (cur, tape)
+    }
+
+    /// Backward pass: given the forward's `out` and `tape` and dL/d(out) (`[n, d_out]`), adds
+    /// dL/dθ into `grad` (flat, like the parameters) and returns dL/dx (`[n, d_in]`) when
+    /// `want_input` is set.
+    pub fn backward(
+        &self,
+        params: &[f32],
+        tape: &Tape,
+        out: &[f32],
+        d_out: &[f32],
+        grad: &mut [f32],
+        want_input: bool,
+    ) -> Option<Vec<f32>> {
+        let n = tape.n;
+        let slots = self.slots();
+        // dL/d(pre-activation of the last layer)
+        let mut d: Vec<f32> = match self.output {
+            Output::Tanh => out
+                .iter()
+                .zip(d_out)
+                .map(|(y, g)| g * (1.0 - y * y))
+                .collect(),
+            Output::Linear => d_out.to_vec(),
+        };
+        for l in (0..self.layers()).rev() {
+            let (i, o) = (self.widths[l], self.widths[l + 1]);
+            let (ws, bs) = (&slots[2 * l], &slots[2 * l + 1]);
+            let input = &tape.inputs[l];
+            // dW [o, i] += dᵀ [o, n] · input [n, i]
+            matmul(
+                o,
+                i,
+                n,
+                &d,
+                Op::T,
+                input,
+                Op::N,
+                &mut grad[ws.range()],
+                true,
+            );
+            let gb = &mut grad[bs.range()];
+            for row in d.chunks_exact(o) {
+                for (g, v) in gb.iter_mut().zip(row) {
+                    *g += v;
+                }
+            }
+            if l == 0 && !want_input {
+                return None;
+            }
+            // dL/d(input) [n, i] = d [n, o] · W [o, i]
+            let mut dx = vec![0f32; n * i];
+            matmul(
+                n,
+                i,
+                o,
+                &d,
+                Op::N,
+                &params[ws.range()],
+                Op::N,
+                &mut dx,
+                false,
+            );
+            if l == 0 {
+                return Some(dx);
+            }
+            let pre = &tape.pre[l - 1];
+            for (g, &p) in dx.iter_mut().zip(pre) {
+                *g *= self.act_grad(p);
+            }
+            d = dx;
+        }
+        None
+    }
+}
+
+/// What a forward pass keeps for the backward pass: each layer's input and each hidden
+/// layer's pre-activation.
+#[derive(Debug, Default)]
+pub struct Tape {
+    n: usize,
+    inputs: Vec<Vec<f32>>,
+    pre: Vec<Vec<f32>>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn spec(hidden: Hidden, output: Output) -> MlpSpec {
+        MlpSpec {
+            widths: vec![5, 7, 6, 3],
+            hidden,
+            output,
+        }
+    }
+
+    /// The loss Σ c·y for fixed random c, in f64 through the same flat layout.
+    fn loss64(s: &MlpSpec, p: &[f32], x: &[f32], n: usize, c: &[f32]) -> f64 {
+        let mut cur: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
+        let mut off = 0;
+        for l in 0..s.layers() {
+            let (i, o) = (s.widths[l], s.widths[l + 1]);
+            let mut y = vec![0f64; n * o];
+            for r in 0..n {
+                for j in 0..o {
+                    let mut acc = f64::from(p[off + o * i + j]);
+                    for k in 0..i {
+                        acc += f64::from(p[off + j * i + k]) * cur[r * i + k];
+                    }
+                    y[r * o + j] = if l + 1 < s.layers() {
+                        match s.hidden {
+                            Hidden::LeakyRelu(sl) => {
+                                if acc > 0.0 {
+                                    acc
+                                } else {
+                                    f64::from(sl) * acc
+                                }
+                            }
+                            Hidden::Relu => acc.max(0.0),
+                        }
+                    } else if s.output == Output::Tanh {
+                        acc.tanh()
+                    } else {
+                        acc
+                    };
+                }
+            }
+            off += o * i + o;
+            cur = y;
+        }
+        cur.iter().zip(c).map(|(y, &c)| y * f64::from(c)).sum()
+    }
+
+    #[test]
+    fn slots_follow_pytorch_sequential_names_and_count_the_papers_parameters() {
+        let s = MlpSpec {
+            widths: vec![547, 256, 256, 256, 1],
+            hidden: Hidden::LeakyRelu(0.01),
+            output: Output::Tanh,
+        };
+        assert_eq!(s.param_count(), 272_129);
+        let names: Vec<String> = s.slots().iter().map(|s| s.name.clone()).collect();
+        assert_eq!(names[0], "0.weight");
+        assert_eq!(names[7], "6.bias");
+        assert_eq!(s.slots()[0].shape, vec![256, 547]);
+    }
+
+    #[test]
+    fn gradients_match_finite_differences() {
+        for (hidden, output) in [
+            (Hidden::LeakyRelu(0.01), Output::Tanh),
+            (Hidden::Relu, Output::Linear),
+        ] {
+            let s = spec(hidden, output);
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let p = s.init(&mut rng);
+            let n = 4;
+            let x: Vec<f32> = (0..n * 5).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let c: Vec<f32> = (0..n * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let (out, tape) = s.forward(&p, &x, n, true);
+            let mut g = vec![0f32; p.len()];
+            let dx = s.backward(&p, &tape, &out, &c, &mut g, true).expect("dx");
+            let h = 1e-3f32;
+            for idx in (0..p.len()).step_by(3) {
+                let mut a = p.clone();
+                a[idx] += h;
+                let mut b = p.clone();
+                b[idx] -= h;
+                let fd =
+                    (loss64(&s, &a, &x, n, &c) - loss64(&s, &b, &x, n, &c)) / f64::from(2.0 * h);
+                let an = f64::from(g[idx]);
+                assert!(
+                    (fd - an).abs() <= 2e-3 * fd.abs().max(1.0),
+                    "{hidden:?} θ[{idx}]: analytic {an} vs finite difference {fd}"
+                );
+            }
+            for idx in 0..x.len() {
+                let mut a = x.clone();
+                a[idx] += h;
+                let mut b = x.clone();
+                b[idx] -= h;
+                let fd =
+                    (loss64(&s, &p, &a, n, &c) - loss64(&s, &p, &b, n, &c)) / f64::from(2.0 * h);
+                let an = f64::from(dx[idx]);
+                assert!(
+                    (fd - an).abs() <= 2e-3 * fd.abs().max(1.0),
+                    "{hidden:?} x[{idx}]: analytic {an} vs finite difference {fd}"
+                );
+            }
+        }
+    }
+}

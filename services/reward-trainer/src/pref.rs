@@ -1,0 +1,436 @@
+//! The preference ensemble exactly as the paper's code builds and trains it (adapted there from
+//! BPref/PEBBLE): 3 members, each `Linear(D,256) → LeakyReLU(0.01) → 2 × [Linear(256,256) →
+//! LeakyReLU] → Linear(256,1) → tanh`, so each step's reward r̂ lies in (−1, 1); a segment's
+//! return is R = Σ over its k steps; the loss of a pair is `BCEWithLogits(R₁ − R₂, μ)` averaged
+//! over the minibatch and summed over members; Adam (PyTorch's defaults, lr 3e-4) over all
+//! members' parameters, batch 128, each member with its own permutation of the labels every
+//! epoch and one optimiser step per minibatch. Inference is the mean of the members' tanh
+//! outputs.
+
+use dropj_kernels::adam::Adam;
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::mlp::{Hidden, MlpSpec, Output};
+use crate::{PrefLabels, RewardError, bce_with_logits, check_rows, sigmoid};
+
+/// Ensemble size.
+pub const MEMBERS: usize = 3;
+/// Hidden width.
+pub const WIDTH: usize = 256;
+/// Segment length of the paper's queries.
+pub const SEGMENT: usize = 20;
+/// The DROPe rule: a prediction counts as "equal" when |p₀ − p₁| ≤ this.
+pub const EQUAL_MARGIN: f64 = 0.3;
+
+/// Training hyper-parameters (the defaults are the paper's Car Racing run).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PrefTrainConfig {
+    /// Epochs (60 for Car Racing, 40 for Obstacle Car Racing).
+    pub epochs: usize,
+    /// Pairs per minibatch.
+    pub batch: usize,
+    /// Adam learning rate.
+    pub lr: f32,
+    /// Seed of the per-member permutations.
+    pub seed: u64,
+}
+
+impl Default for PrefTrainConfig {
+    fn default() -> Self {
+        PrefTrainConfig {
+            epochs: 60,
+            batch: 128,
+            lr: 3e-4,
+            seed: 0,
+        }
+    }
+}
+
+/// Held-out accuracy as the paper computes it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PrefAccuracy {
+    /// Pairs evaluated.
+    pub pairs: usize,
+    /// DROP: over the pairs with μ ≠ 0.5, the share where argmax(R₁, R₂) is the side μ
+    /// prefers (NaN when there is none).
+    pub argmax: f64,
+    /// DROPe: over all pairs, the share whose predicted class (first, second, or "equal" when
+    /// |p₀ − p₁| ≤ 0.3, p₀ = σ(R₁ − R₂)) is the label's (μ > 0.5, μ < 0.5, μ = 0.5).
+    pub with_equal: f64,
+}
+
+/// What one training run did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PrefTrainReport {
+    /// Optimiser steps taken.
+    pub steps: usize,
+    /// Mean training loss (summed over members) of each epoch.
+    pub epoch_loss: Vec<f64>,
+}
+
+/// The ensemble: one flat parameter vector per member, in PyTorch's layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrefEnsemble {
+    spec: MlpSpec,
+    /// All members' parameters, member after member.
+    params: Vec<f32>,
+    members: usize,
+}
+
+/// The member network for `input`-wide rows.
+pub fn member_spec(input: usize) -> MlpSpec {
+    MlpSpec {
+        widths: vec![input, WIDTH, WIDTH, WIDTH, 1],
+        hidden: Hidden::LeakyRelu(0.01),
+        output: Output::Tanh,
+    }
+}
+
+impl PrefEnsemble {
+    /// A freshly initialised ensemble (PyTorch's `nn.Linear` initialisation, seeded).
+    pub fn new(input: usize, seed: u64) -> PrefEnsemble {
+        let spec = member_spec(input);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let params = (0..MEMBERS).flat_map(|_| spec.init(&mut rng)).collect();
+        PrefEnsemble {
+            spec,
+            params,
+            members: MEMBERS,
+        }
+    }
+
+    /// From stored parameters (member after member); refuses a length that is not
+    /// `members × param_count`.
+    pub fn from_params(
+        input: usize,
+        members: usize,
+        params: Vec<f32>,
+    ) -> Result<PrefEnsemble, RewardError> {
+        let spec = member_spec(input);
+        if members == 0 || params.len() != members * spec.param_count() {
+            return Err(RewardError::Config(format!(
+                "{} parameters do not make {members} members of {} each",
+                params.len(),
+                spec.param_count()
+            )));
+        }
+        Ok(PrefEnsemble {
+            spec,
+            params,
+            members,
+        })
+    }
+
+    /// The member network.
+    pub fn spec(&self) -> &MlpSpec {
+        &self.spec
+    }
+
+    /// Row width.
+    pub fn input(&self) -> usize {
+        self.spec.input()
+    }
+
+    /// Number of members.
+    pub fn members(&self) -> usize {
+        self.members
+    }
+
+    /// All parameters, member after member.
+    pub fn params(&self) -> &[f32] {
+        &self.params
+    }
+
+    /// Member `m`'s parameters.
+    pub fn member(&self, m: usize) -> &[f32] {
+        let n = self.spec.param_count();
+        &self.params[m * n..(m + 1) * n]
+    }
+
+    /// Each member's per-row reward r̂ ∈ (−1, 1) for `rows` (`[B, D]`): `[members][B]`.
+    pub fn member_rewards(&self, rows: &[f32]) -> Result<Vec<Vec<f32>>, RewardError> {
+        let n = check_rows("rows", rows, self.input())?;
+        Ok((0..self.members)
+            .into_par_iter()
+            .map(|m| self.spec.forward(self.member(m), rows, n, false).0)
+            .collect())
+    }
+
+    /// The ensemble's per-row reward: the mean of the members' tanh outputs.
+    pub fn reward(&self, rows: &[f32]) -> Result<Vec<f32>, RewardError> {
+        let per = self.member_rewards(rows)?;
+        Ok(mean_rows(&per))
+    }
+
+    /// The ensemble's per-row reward and its gradient with respect to each row (`[B, D]`:
+    /// row b holds ∂r̂(x_b)/∂x_b; rows do not interact).
+    pub fn reward_with_input_grad(
+        &self,
+        rows: &[f32],
+    ) -> Result<(Vec<f32>, Vec<f32>), RewardError> {
+        let n = check_rows("rows", rows, self.input())?;
+        let scale = 1.0 / self.members as f32;
+        let parts: Vec<(Vec<f32>, Vec<f32>)> = (0..self.members)
+            .into_par_iter()
+            .map(|m| {
+                let p = self.member(m);
+                let (out, tape) = self.spec.forward(p, rows, n, true);
+                let mut scratch = vec![0f32; p.len()];
+                let d_out = vec![scale; n];
+                let dx = self
+                    .spec
+                    .backward(p, &tape, &out, &d_out, &mut scratch, true)
+                    .unwrap_or_default();
+                (out, dx)
+            })
+            .collect();
+        let per: Vec<Vec<f32>> = parts.iter().map(|(o, _)| o.clone()).collect();
+        let mut grad = vec![0f32; rows.len()];
+        for (_, dx) in &parts {
+            for (g, v) in grad.iter_mut().zip(dx) {
+                *g += v;
+            }
+        }
+        Ok((mean_rows(&per), grad))
+    }
+
+    /// Segment returns of every pair under member `m` (or the ensemble mean for `None`):
+    /// `(R₁, R₂)` per pair.
+    pub fn returns(&self, labels: &PrefLabels, m: Option<usize>) -> Vec<(f64, f64)> {
+        let (rows, n) = pair_rows(labels, &(0..labels.len()).collect::<Vec<_>>());
+        let r: Vec<f32> = match m {
+            Some(m) => self.spec.forward(self.member(m), &rows, n, false).0,
+            None => {
+                let per: Vec<Vec<f32>> = (0..self.members)
+                    .into_par_iter()
+                    .map(|m| self.spec.forward(self.member(m), &rows, n, false).0)
+                    .collect();
+                mean_rows(&per)
+            }
+        };
+        segment_returns(&r, labels.k())
+    }
+
+    /// The training loss on `labels`: per member the mean over pairs of
+    /// `BCEWithLogits(R₁ − R₂, μ)`, summed over members.
+    pub fn loss(&self, labels: &PrefLabels) -> Result<f64, RewardError> {
+        self.check_labels(labels)?;
+        let mut total = 0.0;
+        for m in 0..self.members {
+            let ret = self.returns(labels, Some(m));
+            total += ret
+                .iter()
+                .zip(labels.mus())
+                .map(|(&(r1, r2), &mu)| bce_with_logits(r1 - r2, f64::from(mu)))
+                .sum::<f64>()
+                / labels.len() as f64;
+        }
+        Ok(total)
+    }
+
+    /// Loss and gradient (flat, like [`PrefEnsemble::params`]) of one step in which member m
+    /// sees the pairs `batches[m]`; the loss is the sum over members of each one's batch mean.
+    pub fn loss_and_grad(&self, labels: &PrefLabels, batches: &[Vec<usize>]) -> (f64, Vec<f32>) {
+        let count = self.spec.param_count();
+        let threads = rayon::current_num_threads().max(1);
+        // (member, chunk of that member's batch): one task each, so two cores stay busy.
+        let mut tasks = Vec::new();
+        for (m, idx) in batches.iter().enumerate() {
+            let chunk = idx.len().div_ceil(threads).max(1);
+            for c in idx.chunks(chunk) {
+                tasks.push((m, c.to_vec(), idx.len()));
+            }
+        }
+        let parts: Vec<(usize, f64, Vec<f32>)> = tasks
+            .into_par_iter()
+            .map(|(m, idx, batch)| {
+                let (loss, grad) = self.member_loss_grad(m, labels, &idx, batch);
+                (m, loss, grad)
+            })
+            .collect();
+        let mut grad = vec![0f32; self.params.len()];
+        let mut loss = 0.0;
+        for (m, l, g) in parts {
+            loss += l;
+            for (a, b) in grad[m * count..(m + 1) * count].iter_mut().zip(&g) {
+                *a += b;
+            }
+        }
+        (loss, grad)
+    }
+
+    /// Member `m`'s loss and parameter gradient over the pairs `idx`, part of a minibatch of
+    /// `batch` pairs (the mean divides by `batch`).
+    fn member_loss_grad(
+        &self,
+        m: usize,
+        labels: &PrefLabels,
+        idx: &[usize],
+        batch: usize,
+    ) -> (f64, Vec<f32>) {
+        let k = labels.k();
+        let p = self.member(m);
+        let (rows, n) = pair_rows(labels, idx);
+        let (out, tape) = self.spec.forward(p, &rows, n, true);
+        let ret = segment_returns(&out, k);
+        let mut d_out = vec![0f32; n];
+        let mut loss = 0.0;
+        for (j, (&(r1, r2), &i)) in ret.iter().zip(idx).enumerate() {
+            let mu = f64::from(labels.mus()[i]);
+            let x = r1 - r2;
+            loss += bce_with_logits(x, mu);
+            let g = ((sigmoid(x) - mu) / batch as f64) as f32;
+            d_out[j * 2 * k..j * 2 * k + k].fill(g);
+            d_out[j * 2 * k + k..(j + 1) * 2 * k].fill(-g);
+        }
+        let mut grad = vec![0f32; p.len()];
+        self.spec.backward(p, &tape, &out, &d_out, &mut grad, false);
+        (loss / batch as f64, grad)
+    }
+
+    fn check_labels(&self, labels: &PrefLabels) -> Result<(), RewardError> {
+        if labels.is_empty() {
+            return Err(RewardError::Empty);
+        }
+        if labels.dim() != self.input() {
+            return Err(RewardError::RowSize {
+                what: "label set".into(),
+                expected: self.input(),
+                got: labels.dim(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Trains on `labels` as the paper does (see the module docs), calling `on_epoch(epoch,
+    /// mean loss)` after each epoch.
+    pub fn train(
+        &mut self,
+        labels: &PrefLabels,
+        cfg: &PrefTrainConfig,
+        mut on_epoch: impl FnMut(usize, f64),
+    ) -> Result<PrefTrainReport, RewardError> {
+        self.check_labels(labels)?;
+        if cfg.batch == 0 || cfg.lr.is_nan() || cfg.lr <= 0.0 {
+            return Err(RewardError::Config(format!(
+                "batch {} and learning rate {} must be positive",
+                cfg.batch, cfg.lr
+            )));
+        }
+        let mut adam = pytorch_adam(self.params.len());
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let n = labels.len();
+        let mut report = PrefTrainReport {
+            steps: 0,
+            epoch_loss: Vec::new(),
+        };
+        for epoch in 0..cfg.epochs {
+            let perms: Vec<Vec<usize>> = (0..self.members)
+                .map(|_| {
+                    let mut p: Vec<usize> = (0..n).collect();
+                    p.shuffle(&mut rng);
+                    p
+                })
+                .collect();
+            let steps = n.div_ceil(cfg.batch);
+            let mut sum = 0.0;
+            for s in 0..steps {
+                let lo = s * cfg.batch;
+                let hi = (lo + cfg.batch).min(n);
+                let batches: Vec<Vec<usize>> = perms.iter().map(|p| p[lo..hi].to_vec()).collect();
+                let (loss, grad) = self.loss_and_grad(labels, &batches);
+                adam.step(&mut self.params, &grad, cfg.lr);
+                sum += loss;
+                report.steps += 1;
+            }
+            let mean = sum / steps as f64;
+            report.epoch_loss.push(mean);
+            on_epoch(epoch, mean);
+        }
+        Ok(report)
+    }
+
+    /// Held-out accuracy with the ensemble-mean returns.
+    pub fn accuracy(&self, labels: &PrefLabels) -> Result<PrefAccuracy, RewardError> {
+        self.check_labels(labels)?;
+        Ok(accuracy_of(&self.returns(labels, None), labels.mus()))
+    }
+}
+
+/// The paper's two accuracies from segment returns and labels.
+pub fn accuracy_of(returns: &[(f64, f64)], mus: &[f32]) -> PrefAccuracy {
+    let (mut hard, mut hard_ok, mut all_ok) = (0usize, 0usize, 0usize);
+    for (&(r1, r2), &mu) in returns.iter().zip(mus) {
+        // label class: 0 first, 1 second, 2 equal
+        let label = if mu > 0.5 {
+            0
+        } else if mu < 0.5 {
+            1
+        } else {
+            2
+        };
+        if label != 2 {
+            hard += 1;
+            hard_ok += usize::from((r1 > r2) == (label == 0));
+        }
+        let p0 = sigmoid(r1 - r2);
+        let p1 = 1.0 - p0;
+        let pred = if (p0 - p1).abs() <= EQUAL_MARGIN {
+            2
+        } else if p0 > p1 {
+            0
+        } else {
+            1
+        };
+        all_ok += usize::from(pred == label);
+    }
+    PrefAccuracy {
+        pairs: returns.len(),
+        argmax: hard_ok as f64 / hard as f64,
+        with_equal: all_ok as f64 / returns.len() as f64,
+    }
+}
+
+/// Adam as `torch.optim.Adam` defaults it (β 0.9/0.999, ε 1e-8).
+pub(crate) fn pytorch_adam(n: usize) -> Adam {
+    let mut a = Adam::new(n, None);
+    a.eps = 1e-8;
+    a
+}
+
+/// Rows of the pairs `idx`: pair j's segment a at rows `2jk..2jk+k`, its segment b after.
+fn pair_rows(labels: &PrefLabels, idx: &[usize]) -> (Vec<f32>, usize) {
+    let seg = labels.k() * labels.dim();
+    let mut rows = Vec::with_capacity(idx.len() * 2 * seg);
+    for &i in idx {
+        let (a, b, _) = labels.pair(i);
+        rows.extend_from_slice(a);
+        rows.extend_from_slice(b);
+    }
+    (rows, idx.len() * 2 * labels.k())
+}
+
+/// (R₁, R₂) per pair from per-row rewards laid out by [`pair_rows`].
+fn segment_returns(r: &[f32], k: usize) -> Vec<(f64, f64)> {
+    r.chunks_exact(2 * k)
+        .map(|p| {
+            let s = |v: &[f32]| v.iter().map(|&x| f64::from(x)).sum::<f64>();
+            (s(&p[..k]), s(&p[k..]))
+        })
+        .collect()
+}
+
+fn mean_rows(per: &[Vec<f32>]) -> Vec<f32> {
+    let m = per.len() as f32;
+    let mut out = vec![0f32; per.first().map_or(0, Vec::len)];
+    for r in per {
+        for (o, v) in out.iter_mut().zip(r) {
+            *o += v / m;
+        }
+    }
+    out
+}
