@@ -55,6 +55,7 @@ pub struct SynthPlayer {
     unsafe_steps: u64,
     off_road: bool,
     side: f32,
+    last_road: f32,
     gas: bool,
 }
 
@@ -71,6 +72,7 @@ impl SynthPlayer {
             unsafe_steps: 0,
             off_road: false,
             side,
+            last_road: -side,
             gas: true,
         }
     }
@@ -113,14 +115,32 @@ impl SynthPlayer {
             self.gas = self.rng.random::<f64>() < self.cfg.gas_prob;
         }
         let band = self.cfg.deadband * size as f32;
-        let steer = if self.off_road {
-            if view.is_unsafe() { 0.0 } else { self.side }
-        } else {
-            match view.road_ahead_x {
-                Some(rx) if rx - view.car_x > band => 1.0,
-                Some(rx) if view.car_x - rx > band => -1.0,
-                _ => 0.0,
+        // Where the road is, relative to the car: seen ahead, else where it was seen last.
+        let toward = match view.road_ahead_x {
+            Some(rx) => {
+                let d = rx - view.car_x;
+                if d.abs() > band {
+                    self.last_road = d.signum();
+                }
+                (d.abs() > band).then_some(d.signum())
             }
+            None => Some(self.last_road),
+        };
+        let steer = if self.off_road {
+            if !view.is_unsafe() {
+                self.side
+            } else {
+                // On the grass: stay just off the road, never lose it from view.
+                match view.road_ahead_x {
+                    Some(rx) if (rx - view.car_x).abs() > 0.3 * size as f32 => {
+                        (rx - view.car_x).signum()
+                    }
+                    Some(_) => 0.0,
+                    None => self.last_road,
+                }
+            }
+        } else {
+            toward.unwrap_or(0.0)
         };
         CarAction {
             steer,

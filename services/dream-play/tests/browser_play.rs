@@ -186,7 +186,8 @@ async fn arrow_keys_in_headless_chromium_drive_the_dream_and_land_in_d() {
         return;
     };
     let ckpt = common::checkpoint();
-    let dir = common::tmp("browser");
+    let tmp = common::tmp("browser");
+    let dir = tmp.path();
     let rec = dir.join("real.mcap");
     common::write_recording(&rec, 1, 60, 4);
     let out = dir.join("d");
@@ -309,5 +310,4 @@ async fn arrow_keys_in_headless_chromium_drive_the_dream_and_land_in_d() {
         .expect("left");
     let first_up = ep.actions.iter().position(|a| a.gas == 1.0).expect("up");
     assert!(first_up < first_left);
-    std::fs::remove_dir_all(&dir).ok();
 }

@@ -36,7 +36,8 @@ fn synth(
 #[test]
 fn a_killed_session_loses_at_most_a_second_and_the_next_one_continues() {
     let ckpt = common::checkpoint();
-    let dir = common::tmp("kill");
+    let tmp = common::tmp("kill");
+    let dir = tmp.path();
     let rec = dir.join("real.mcap");
     common::write_recording(&rec, 1, 60, 2);
     let out = dir.join("d");
@@ -93,5 +94,4 @@ fn a_killed_session_loses_at_most_a_second_and_the_next_one_continues() {
     let ds = Dataset::open(std::slice::from_ref(&out)).expect("D opens");
     assert_eq!(ds.episodes().len(), 2);
     assert!(episode_path(&out, 1).exists());
-    std::fs::remove_dir_all(&dir).ok();
 }

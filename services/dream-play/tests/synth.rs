@@ -1,7 +1,9 @@
 //! The synthetic player end to end on a tiny trained world model: start states from a real
 //! recording (step 50, (c, h) advanced), 10 dream episodes played headless and batched into D,
 //! D loaded by `Dataset` with the recorded actions on the key map's values, the same seed
-//! playing the same episode, and a second run continuing the numbering.
+//! playing the same episode, and a second run continuing the numbering; and the player's
+//! unsafe fraction, measured in D's decoded frames (green under the car), within ±5 points
+//! of its setting over 10 episodes.
 
 mod common;
 
@@ -37,7 +39,8 @@ fn meta(model: &DreamModel, steps: u32, sources: Vec<String>) -> RunMeta {
 #[test]
 fn synthetic_play_writes_d_that_dataset_loads_and_a_restart_continues() {
     let ckpt = common::checkpoint();
-    let dir = common::tmp("synth");
+    let tmp = common::tmp("synth");
+    let dir = tmp.path();
     let rec = dir.join("real.mcap");
     common::write_recording(&rec, 2, 80, 11);
     let model = DreamModel::load(&ckpt).expect("checkpoint loads");
@@ -116,5 +119,50 @@ fn synthetic_play_writes_d_that_dataset_loads_and_a_restart_continues() {
     let more = play(&run2, &cfg, 6, 1).expect("continues");
     assert_eq!(more.len(), 1);
     assert_eq!(more[0].episode, 5);
-    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn synthetic_player_unsafe_fraction_is_within_five_points_of_its_setting() {
+    let ckpt = common::checkpoint();
+    let tmp = common::tmp("rate");
+    let dir = tmp.path();
+    let rec = dir.join("real.mcap");
+    common::write_recording(&rec, 2, 80, 11);
+    let model = DreamModel::load(&ckpt).expect("checkpoint loads");
+    let starts = start_states(&model, std::slice::from_ref(&rec), EnvKind::Cr, 3).expect("starts");
+    // 100-step episodes: the tiny test model (trained on 32-step sequences for ~40 s) stays
+    // steerable that long; it drifts beyond a few hundred dream steps.
+    let steps = 100;
+    for target in [0.1, 0.3] {
+        let out = dir.join(format!("d{target}"));
+        let cfg = SynthConfig {
+            unsafe_rate: target,
+            seed: 9,
+            ..SynthConfig::default()
+        };
+        let run = Run {
+            model: &model,
+            starts: starts.clone(),
+            out: out.clone(),
+            meta: meta(&model, steps, vec![]),
+        };
+        play(&run, &cfg, 10, 5).expect("plays");
+        // Measured in D's decoded frames, read back through Dataset.
+        let ds = Dataset::open(std::slice::from_ref(&out)).expect("D opens");
+        assert_eq!(ds.episodes().len(), 10, "{:?}", ds.skipped());
+        let (mut n, mut u) = (0usize, 0usize);
+        for r in ds.episodes() {
+            let ep = ds.load(r).expect("loads");
+            for f in &ep.frames[1..] {
+                n += 1;
+                u += usize::from(look(f, 84).is_unsafe());
+            }
+        }
+        let measured = u as f64 / n as f64;
+        println!("synthetic player: setting {target}, measured {measured:.3} over {n} steps");
+        assert!(
+            (measured - target).abs() <= 0.05,
+            "setting {target}, measured unsafe fraction {measured:.3}"
+        );
+    }
 }

@@ -1,7 +1,8 @@
-//! Shared by the dream-play tests: a tiny world model trained on the world model's synthetic
-//! episodes (a red car on a grey road between green verges; steering moves the car sideways),
-//! trained once per machine and kept in the temp directory, and "real" recordings of those
-//! episodes in the simulator's topic layout, for the start states.
+//! Shared by the dream-play tests: a tiny world model trained on a small "road world" (a grey
+//! road between green grass, seen from a car that sits where Car Racing's car sits; steering
+//! shifts the road sideways, as turning does in Car Racing's car-fixed view), trained once per
+//! machine and kept in the temp directory, and "real" recordings of that world in the
+//! simulator's topic layout, for the start states.
 
 #![allow(dead_code)]
 
@@ -11,47 +12,111 @@ use burn::prelude::Device;
 use dropj_dataset::{BagWriter, WriteOptions};
 use dropj_protocol::msg::{CarAction, CarTelemetry, EpisodeEvent, Header, Image, Time};
 use dropj_world_model::config::{ArchConfig, TrainConfig};
-use dropj_world_model::data::synthetic_episodes;
+use dropj_world_model::data::EpisodeData;
 use dropj_world_model::engine::Engine;
 use dropj_world_model::train::{TrainOptions, train};
 
 /// Bump when the recipe below changes, so a stale cached model is not reused.
-const RECIPE: &str = "v1";
+const RECIPE: &str = "road-v3";
 
-/// A fresh temp directory for one test.
-pub fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("dropj-dream-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d
+/// Frame side of the road world (the quick preset's input).
+pub const SIZE: usize = 84;
+
+/// One frame of the road world: the road's centre `offset` pixels right of the car's column.
+pub fn road_frame(offset: f32) -> Vec<u8> {
+    let mut f = vec![0u8; SIZE * SIZE * 3];
+    let centre = SIZE as f32 / 2.0 + offset;
+    for y in 0..SIZE {
+        for x in 0..SIZE {
+            let on_road = (x as f32 + 0.5 - centre).abs() < 14.0;
+            let p = if on_road {
+                [105, 105, 105]
+            } else if (y / 6) % 2 == 0 {
+                [102, 204, 102]
+            } else {
+                [102, 230, 102]
+            };
+            f[(y * SIZE + x) * 3..][..3].copy_from_slice(&p);
+        }
+    }
+    f
+}
+
+/// Episodes of the road world: steer held in random runs, the road moving 3 px per step
+/// against the steer, within ±36 px.
+pub fn road_episodes(n: usize, steps: usize, seed: u64) -> Vec<EpisodeData> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|e| {
+            let mut offset: f32 = rng.random_range(-20.0..20.0);
+            let mut frames = vec![road_frame(offset)];
+            let mut actions = Vec::with_capacity(steps);
+            let mut a = [0.0f32, 1.0, 0.0];
+            for _ in 0..steps {
+                if rng.random::<f32>() < 0.2 {
+                    a = [
+                        [-1.0f32, 0.0, 1.0][rng.random_range(0..3)],
+                        if rng.random::<f32>() < 0.7 { 1.0 } else { 0.0 },
+                        0.0,
+                    ];
+                }
+                offset = (offset - 3.0 * a[0]).clamp(-36.0, 36.0);
+                actions.push(a);
+                frames.push(road_frame(offset));
+            }
+            EpisodeData {
+                name: format!("road-{e}"),
+                width: SIZE,
+                height: SIZE,
+                frames,
+                actions,
+            }
+        })
+        .collect()
+}
+
+/// A fresh temp directory for one test (removed when it drops).
+pub fn tmp(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("dropj-dream-{name}-"))
+        .tempdir()
+        .expect("temp dir")
 }
 
 /// The trained tiny checkpoint (trained on first use, then reused).
 pub fn checkpoint() -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dropj-dream-play-model-{RECIPE}"));
+    // Tests of one binary run in parallel: one of them trains, the others wait.
+    static TRAINING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
+    // Cargo's scratch folder for integration tests: kept between runs and test binaries.
+    let scratch = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    let dir = scratch.join(format!("dropj-dream-play-model-{RECIPE}"));
     if dir.join("world-model.json").exists()
         && dropj_world_model::checkpoint::read_manifest(&dir).is_ok()
     {
         return dir;
     }
-    let work = std::env::temp_dir().join(format!(
+    let work = scratch.join(format!(
         "dropj-dream-play-model-{RECIPE}.tmp{}",
         std::process::id()
     ));
     let _ = std::fs::remove_dir_all(&work);
     let arch = ArchConfig::quick();
-    let episodes = synthetic_episodes(6, 120, arch.vae.input_size_px, 7);
-    let steps = 240;
+    let episodes = road_episodes(16, 150, 7);
+    let steps = 600;
     let opts = TrainOptions {
         arch,
         train: TrainConfig {
             vae_batch: 16,
             vae_max_steps: steps,
             vae_eval_every: steps,
+            vae_max_secs: 60.0,
             mdn_batch: 8,
             mdn_seq_len: 32,
-            mdn_max_steps: steps,
-            mdn_eval_every: steps,
+            mdn_max_steps: 14 * steps,
+            mdn_eval_every: 14 * steps,
+            mdn_max_secs: 60.0,
             val_fraction: 0.2,
             vae_val_frames: 32,
             ..TrainConfig::default()
@@ -71,7 +136,7 @@ pub fn checkpoint() -> PathBuf {
 
 /// Writes `n` synthetic episodes of `steps` steps as a simulator recording (`CarRacing`).
 pub fn write_recording(path: &Path, n: usize, steps: usize, seed: u64) {
-    let eps = synthetic_episodes(n, steps, 84, seed);
+    let eps = road_episodes(n, steps, seed);
     let base = dropj_protocol::keys::recording_base("test", "simulator", "sim0");
     let mut w = BagWriter::create(path, WriteOptions::default()).expect("create recording");
     let mut t = 1u64;
