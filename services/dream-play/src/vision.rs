@@ -32,6 +32,12 @@ pub fn is_red(p: [u8; 3]) -> bool {
     r >= 140 && g < 90 && b < 90
 }
 
+/// The car's own pixels (red body, dark wheels and their blur): little green. Grass and road
+/// both have green ≥ 95 in the palettes.
+pub fn is_car(p: [u8; 3]) -> bool {
+    is_red(p) || p[1] < 80
+}
+
 /// Where the car is and what is under it, in one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct View {
@@ -41,7 +47,7 @@ pub struct View {
     pub car_y: f32,
     /// Whether the car was found by colour (else the default place).
     pub car_seen: bool,
-    /// Fraction of green among the non-red pixels of the car's box.
+    /// Fraction of green among the pixels of the car's box that are not the car's.
     pub green_under: f32,
     /// Mean column of the road pixels ahead, when there are any.
     pub road_ahead_x: Option<f32>,
@@ -83,7 +89,8 @@ pub fn look(frame: &[u8], size: usize) -> View {
         // Car Racing's car sits at the centre column, 5/6 down the 84-row view.
         (size as f32 / 2.0, size as f32 * 0.83, false)
     };
-    // The car's box: about 1/12 of the view wide, 1/10 high.
+    // The car's box: about 1/12 of the view wide, 1/10 high (the car's own pixels inside it
+    // are left out).
     let hw = (size as f32 / 24.0).max(2.0);
     let hh = (size as f32 / 20.0).max(2.0);
     let clamp = |v: f32| (v.max(0.0) as usize).min(size - 1);
@@ -93,7 +100,7 @@ pub fn look(frame: &[u8], size: usize) -> View {
     for y in y0..=y1 {
         for x in x0..=x1 {
             let p = px(frame, size, x, y);
-            if is_red(p) {
+            if is_car(p) {
                 continue;
             }
             if is_green(p) {
