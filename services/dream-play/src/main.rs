@@ -8,8 +8,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+mod serve;
+
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
+use dropj_bus::BusArgs;
 use dropj_dream_play::model::DreamModel;
 use dropj_dream_play::record::{RunMeta, next_episode};
 use dropj_dream_play::session::Run;
@@ -85,12 +88,13 @@ struct Common {
     /// its episodes, the frames can be decoded again from z).
     #[arg(long)]
     no_frames: bool,
-    /// Group and instance in D's topic names (`/dropj/<group>/dream-play/<instance>/…`).
-    #[arg(long, default_value = "demo")]
-    group: String,
-    /// Instance name.
-    #[arg(long, default_value = "dream0")]
-    instance: String,
+    /// Before playing, compare the checkpoint's hash with the model-version of every live
+    /// world-model service of the group, and refuse a mismatch.
+    #[arg(long)]
+    check_bus: bool,
+    /// The group (also names D's topics: `/dropj/<group>/dream-play/<instance>/…`).
+    #[command(flatten)]
+    bus: BusArgs,
 }
 
 #[derive(Args, Debug)]
@@ -128,8 +132,8 @@ fn prepare<'m>(
     Ok(Run {
         model,
         meta: RunMeta {
-            group: c.group.clone(),
-            instance: c.instance.clone(),
+            group: c.bus.group.clone(),
+            instance: c.bus.instance.clone().unwrap_or_else(|| "dream0".into()),
             model_hash: model.hash().to_string(),
             checkpoint: c.checkpoint.display().to_string(),
             env: c.env,
@@ -148,12 +152,29 @@ fn prepare<'m>(
     })
 }
 
+/// `--check-bus`: the model-version comparison (on the runtime, from this blocking thread).
+fn check(c: &Common, model: &DreamModel) -> anyhow::Result<()> {
+    if !c.check_bus {
+        return Ok(());
+    }
+    let agreed = tokio::runtime::Handle::current().block_on(serve::check_model_version(
+        &c.bus,
+        &c.checkpoint.display().to_string(),
+        model.hash(),
+    ))?;
+    if !agreed.is_empty() {
+        tracing::info!(?agreed, "world-model services serve the same model");
+    }
+    Ok(())
+}
+
 fn synth_cmd(a: SynthArgs) -> anyhow::Result<()> {
     let c = &a.common;
     if !(0.0..=1.0).contains(&a.unsafe_rate) {
         anyhow::bail!("--unsafe-rate must be in 0..1, got {}", a.unsafe_rate);
     }
     let model = DreamModel::load(&c.checkpoint)?;
+    check(c, &model)?;
     let cfg = SynthConfig {
         unsafe_rate: a.unsafe_rate,
         seed: c.seed,
@@ -201,6 +222,7 @@ fn play_cmd(a: PlayArgs, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
         );
     }
     let model = DreamModel::load(&c.checkpoint)?;
+    check(c, &model)?;
     let run = prepare(
         c,
         &model,
