@@ -32,10 +32,12 @@ pub fn is_red(p: [u8; 3]) -> bool {
     r >= 140 && g < 90 && b < 90
 }
 
-/// The car's own pixels (red body, dark wheels and their blur): little green. Grass and road
-/// both have green ≥ 95 in the palettes.
+/// The car's own pixels: its red body, and the dark red of its blur in decoded frames (red
+/// well above green, little green). Grass and road have green ≥ 95 in the palettes; a dark
+/// decoded road stays grey, so it is not taken for the car.
 pub fn is_car(p: [u8; 3]) -> bool {
-    is_red(p) || p[1] < 80
+    let [r, g, _] = p.map(i32::from);
+    is_red(p) || (g < 90 && r > g + 25)
 }
 
 /// Where the car is and what is under it, in one frame.
@@ -173,5 +175,13 @@ mod tests {
         let on_grass = look(&frame(84, 20..64, 10), 84);
         assert!(on_grass.is_unsafe(), "{on_grass:?}");
         assert!(!look(&[], 84).is_unsafe());
+    }
+
+    #[test]
+    fn a_blurred_car_is_the_car_and_a_dark_road_is_not() {
+        assert!(is_car([204, 0, 0]));
+        assert!(is_car([102, 49, 78]), "decoded car blur");
+        assert!(!is_car([60, 60, 60]), "dark decoded road");
+        assert!(!is_car([102, 204, 102]) && !is_car([105, 105, 105]));
     }
 }
