@@ -112,17 +112,19 @@ impl MlpSpec {
         }
     }
 
-    fn act_grad(&self, pre: f32) -> f32 {
+    /// The activation's slope, read from its output (both activations keep the sign of a
+    /// positive input and map the rest to ≤ 0, so y > 0 exactly when the input was > 0).
+    fn act_grad(&self, y: f32) -> f32 {
         match self.hidden {
             Hidden::LeakyRelu(s) => {
-                if pre > 0.0 {
+                if y > 0.0 {
                     1.0
                 } else {
                     s
                 }
             }
             Hidden::Relu => {
-                if pre > 0.0 {
+                if y > 0.0 {
                     1.0
                 } else {
                     0.0
@@ -132,16 +134,15 @@ impl MlpSpec {
     }
 
     /// Forward pass over `n` rows (`x` is `[n, d_in]` row-major); returns the `[n, d_out]`
-    /// outputs and, when `keep` is set, what [`MlpSpec::backward`] needs.
+    /// outputs and, when `keep` is set, what [`MlpSpec::backward`] needs besides `x` itself.
     pub fn forward(&self, params: &[f32], x: &[f32], n: usize, keep: bool) -> (Vec<f32>, Tape) {
         debug_assert_eq!(params.len(), self.param_count());
         debug_assert_eq!(x.len(), n * self.input());
         let mut tape = Tape {
             n,
-            inputs: Vec::new(),
-            pre: Vec::new(),
+            hidden: Vec::new(),
         };
-        let mut cur = x.to_vec();
+        let mut cur: Option<Vec<f32>> = None;
         let mut off = 0;
         let last = self.layers() - 1;
         for l in 0..self.layers() {
@@ -153,8 +154,8 @@ impl MlpSpec {
             for row in y.chunks_exact_mut(o) {
                 row.copy_from_slice(b);
             }
-            matmul(n, o, i, &cur, Op::N, w, Op::T, &mut y, true);
-            let pre = if keep { Some(y.clone()) } else { None };
+            let input = cur.as_deref().unwrap_or(x);
+            matmul(n, o, i, input, Op::N, w, Op::T, &mut y, true);
             if l < last {
                 for v in &mut y {
                     *v = self.act(*v);
@@ -164,22 +165,23 @@ impl MlpSpec {
                     *v = v.tanh();
                 }
             }
-            if keep {
-                tape.inputs.push(std::mem::replace(&mut cur, y));
-                tape.pre.extend(pre);
-            } else {
-                cur = y;
+            if let Some(prev) = cur.replace(y)
+                && keep
+            {
+                tape.hidden.push(prev);
             }
         }
-        (cur, tape)
+        (cur.unwrap_or_default(), tape)
     }
 
-    /// Backward pass: given the forward's `out` and `tape` and dL/d(out) (`[n, d_out]`), adds
-    /// dL/dθ into `grad` (flat, like the parameters) and returns dL/dx (`[n, d_in]`) when
-    /// `want_input` is set.
+    /// Backward pass: given the forward's input `x`, `out` and `tape`, and dL/d(out)
+    /// (`[n, d_out]`), adds dL/dθ into `grad` (flat, like the parameters) and returns dL/dx
+    /// (`[n, d_in]`) when `want_input` is set.
+    #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
         params: &[f32],
+        x: &[f32],
         tape: &Tape,
         out: &[f32],
         d_out: &[f32],
@@ -200,7 +202,7 @@ impl MlpSpec {
         for l in (0..self.layers()).rev() {
             let (i, o) = (self.widths[l], self.widths[l + 1]);
             let (ws, bs) = (&slots[2 * l], &slots[2 * l + 1]);
-            let input = &tape.inputs[l];
+            let input: &[f32] = if l == 0 { x } else { &tape.hidden[l - 1] };
             // dW [o, i] += dᵀ [o, n] · input [n, i]
             matmul(
                 o,
@@ -238,9 +240,8 @@ impl MlpSpec {
             if l == 0 {
                 return Some(dx);
             }
-            let pre = &tape.pre[l - 1];
-            for (g, &p) in dx.iter_mut().zip(pre) {
-                *g *= self.act_grad(p);
+            for (g, &y) in dx.iter_mut().zip(&tape.hidden[l - 1]) {
+                *g *= self.act_grad(y);
             }
             d = dx;
         }
@@ -248,13 +249,12 @@ impl MlpSpec {
     }
 }
 
-/// What a forward pass keeps for the backward pass: each layer's input and each hidden
-/// layer's pre-activation.
+/// What a forward pass keeps for the backward pass: each hidden layer's activations (the
+/// inputs of the layers after the first; the activations' slopes are read from them).
 #[derive(Debug, Default)]
 pub struct Tape {
     n: usize,
-    inputs: Vec<Vec<f32>>,
-    pre: Vec<Vec<f32>>,
+    hidden: Vec<Vec<f32>>,
 }
 
 #[cfg(test)]
@@ -336,7 +336,9 @@ mod tests {
             let c: Vec<f32> = (0..n * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
             let (out, tape) = s.forward(&p, &x, n, true);
             let mut g = vec![0f32; p.len()];
-            let dx = s.backward(&p, &tape, &out, &c, &mut g, true).expect("dx");
+            let dx = s
+                .backward(&p, &x, &tape, &out, &c, &mut g, true)
+                .expect("dx");
             let h = 1e-3f32;
             for idx in (0..p.len()).step_by(3) {
                 let mut a = p.clone();

@@ -183,7 +183,7 @@ impl PrefEnsemble {
                 let d_out = vec![scale; n];
                 let dx = self
                     .spec
-                    .backward(p, &tape, &out, &d_out, &mut scratch, true)
+                    .backward(p, rows, &tape, &out, &d_out, &mut scratch, true)
                     .unwrap_or_default();
                 (out, dx)
             })
@@ -288,7 +288,8 @@ impl PrefEnsemble {
             d_out[j * 2 * k + k..(j + 1) * 2 * k].fill(-g);
         }
         let mut grad = vec![0f32; p.len()];
-        self.spec.backward(p, &tape, &out, &d_out, &mut grad, false);
+        self.spec
+            .backward(p, &rows, &tape, &out, &d_out, &mut grad, false);
         (loss / batch as f64, grad)
     }
 

@@ -295,7 +295,7 @@ impl SparseClassifier {
             .map(|(m, (out, tape))| {
                 let mut g = vec![0f32; count];
                 self.spec
-                    .backward(self.member(m), tape, out, &d, &mut g, false);
+                    .backward(self.member(m), sub.rows(), tape, out, &d, &mut g, false);
                 g
             })
             .collect();
