@@ -11,6 +11,7 @@
 
 pub mod checkpoint;
 pub mod labels;
+pub mod labels_file;
 pub mod mlp;
 pub mod pref;
 pub mod sparse;

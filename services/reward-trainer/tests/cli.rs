@@ -1,0 +1,96 @@
+//! `dropj-reward train` end to end: a label file with good and bad lines in, a checkpoint out
+//! whose manifest names the label file's hash, the label count, the refused count and the
+//! held-out figures, and which loads into the model it describes.
+
+use std::process::Command;
+
+use dropj_reward_trainer::checkpoint::{self, RewardModel};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+#[test]
+fn train_writes_a_checkpoint_with_held_out_figures_and_counts_refused_labels() {
+    let (dim, k) = (8, 5);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let labels = dir.path().join("labels.jsonl");
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut lines = Vec::new();
+    let segment = |rng: &mut ChaCha8Rng| {
+        let mut grass = 0;
+        let rows: Vec<Vec<f32>> = (0..k)
+            .map(|_| {
+                let mut r: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let g = rng.random_bool(0.4);
+                r[0] = f32::from(u8::from(g));
+                grass += i32::from(g);
+                r
+            })
+            .collect();
+        (rows, grass)
+    };
+    for _ in 0..300 {
+        let (a, ga) = segment(&mut rng);
+        let (b, gb) = segment(&mut rng);
+        let mu = match ga.cmp(&gb) {
+            std::cmp::Ordering::Less => 1.0,
+            std::cmp::Ordering::Greater => 0.0,
+            std::cmp::Ordering::Equal => 0.5,
+        };
+        lines.push(serde_json::json!({"states_a": a, "states_b": b, "mu": mu}).to_string());
+    }
+    lines.push(r#"{"states_a": [[0]], "states_b": [[0]], "mu": 0.5}"#.into());
+    lines.push(r#"{"states_a": [], "states_b": [], "mu": 2}"#.into());
+    std::fs::write(&labels, lines.join("\n")).expect("write");
+    let out = dir.path().join("ckpt");
+    let run = Command::new(env!("CARGO_BIN_EXE_dropj-reward"))
+        .args(["train", "--input", "8", "--segment", "5", "--epochs", "20"])
+        .arg("--labels")
+        .arg(&labels)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run dropj-reward");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+    assert!(stderr.contains("2 labels refused"), "{stderr}");
+    let m = checkpoint::read_manifest(&out).expect("manifest");
+    assert_eq!(m.label_count, 240, "300 good labels, 20 % held out");
+    assert_eq!(m.metrics["labels_refused"], 2.0);
+    assert_eq!(m.metrics["heldout_pairs"], 60.0);
+    assert!(
+        m.metrics["heldout_argmax_accuracy"] >= 0.9,
+        "held-out argmax accuracy {}",
+        m.metrics["heldout_argmax_accuracy"]
+    );
+    assert_eq!(m.inputs[0].role, "labels");
+    assert_eq!(
+        m.inputs[0].sha256,
+        checkpoint::file_hash(&labels).expect("hash")
+    );
+    let (model, _) = checkpoint::load(&out, Some(8)).expect("load");
+    assert!(matches!(model, RewardModel::Preference(_)));
+    assert!(checkpoint::load(&out, Some(547)).is_err());
+
+    // a file of only bad labels trains nothing and says why in one line
+    std::fs::write(
+        &labels,
+        "{\"states_a\": [], \"states_b\": [], \"mu\": 0.5}\n",
+    )
+    .expect("write");
+    let run = Command::new(env!("CARGO_BIN_EXE_dropj-reward"))
+        .args(["train", "--input", "8", "--segment", "5"])
+        .arg("--labels")
+        .arg(&labels)
+        .arg("--out")
+        .arg(dir.path().join("none"))
+        .output()
+        .expect("run dropj-reward");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    let last = stderr.lines().last().unwrap_or_default();
+    assert!(
+        last.starts_with("dropj-reward: error: ") && last.contains("no usable label (refused 1)"),
+        "{stderr}"
+    );
+    assert!(!dir.path().join("none").exists());
+}
