@@ -362,6 +362,56 @@ impl PrefEnsemble {
     }
 }
 
+/// The ensemble's view of one answered query, for the paper's answer-error rule.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AnswerCheck {
+    /// Mean over members of μ̂_m = σ(R₁ − R₂) under member m.
+    pub mu_hat_mean: f64,
+    /// Standard deviation of μ̂_m over members (population, as NumPy's default).
+    pub mu_hat_std: f64,
+    /// |μ − μ̂_mean| ≤ τ_mean and μ̂_std ≤ τ_std: the label is taken; otherwise the query goes
+    /// back to the broker as a re-check request.
+    pub accept: bool,
+}
+
+impl PrefEnsemble {
+    /// The paper's answer-error detection (its robustness section): accept a label when
+    /// |μ − μ̂_mean| ≤ `tau_mean` and μ̂_std ≤ `tau_std` over the members' predicted labels
+    /// (the paper found thresholds in 0.01–0.1 useful).
+    pub fn check_answers(
+        &self,
+        labels: &PrefLabels,
+        tau_mean: f64,
+        tau_std: f64,
+    ) -> Result<Vec<AnswerCheck>, RewardError> {
+        self.check_labels(labels)?;
+        let per: Vec<Vec<f64>> = (0..self.members)
+            .map(|m| {
+                self.returns(labels, Some(m))
+                    .iter()
+                    .map(|&(r1, r2)| sigmoid(r1 - r2))
+                    .collect()
+            })
+            .collect();
+        let m = self.members as f64;
+        Ok(labels
+            .mus()
+            .iter()
+            .enumerate()
+            .map(|(i, &mu)| {
+                let mean = per.iter().map(|p| p[i]).sum::<f64>() / m;
+                let var = per.iter().map(|p| (p[i] - mean).powi(2)).sum::<f64>() / m;
+                let std = var.sqrt();
+                AnswerCheck {
+                    mu_hat_mean: mean,
+                    mu_hat_std: std,
+                    accept: (f64::from(mu) - mean).abs() <= tau_mean && std <= tau_std,
+                }
+            })
+            .collect())
+    }
+}
+
 /// The paper's two accuracies from segment returns and labels.
 pub fn accuracy_of(returns: &[(f64, f64)], mus: &[f32]) -> PrefAccuracy {
     let (mut hard, mut hard_ok, mut all_ok) = (0usize, 0usize, 0usize);

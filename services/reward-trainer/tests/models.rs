@@ -369,3 +369,55 @@ fn bad_input_is_refused_with_one_clear_line() {
         .expect_err("empty");
     assert_eq!(err, RewardError::Empty);
 }
+
+#[test]
+fn the_answer_error_rule_flags_corrupted_answers() {
+    let (dim, k) = (16, 20);
+    let train = grass_labels(384, dim, k, 21);
+    let mut e = PrefEnsemble::new(dim, 5);
+    let cfg = PrefTrainConfig {
+        epochs: 20,
+        ..PrefTrainConfig::default()
+    };
+    e.train(&train, &cfg, |_, _| {}).expect("train");
+    // new answers from the synthetic labeller, every fifth hard answer corrupted (flipped)
+    let clean = grass_labels(200, dim, k, 22);
+    let mut answered = PrefLabels::new(dim, k);
+    let mut corrupted = Vec::new();
+    for i in 0..clean.len() {
+        let (a, b, mu) = clean.pair(i);
+        let flip = i % 5 == 0 && mu != 0.5;
+        answered
+            .push(a, b, if flip { 1.0 - mu } else { mu })
+            .expect("label");
+        corrupted.push(flip);
+    }
+    let mut table = Vec::new();
+    for tau in [0.05, 0.1, 0.2, 0.3] {
+        let checks = e.check_answers(&answered, tau, tau).expect("checks");
+        let flagged: Vec<bool> = checks.iter().map(|c| !c.accept).collect();
+        let tp = flagged
+            .iter()
+            .zip(&corrupted)
+            .filter(|(f, c)| **f && **c)
+            .count();
+        let fp = flagged
+            .iter()
+            .zip(&corrupted)
+            .filter(|(f, c)| **f && !**c)
+            .count();
+        let positives = corrupted.iter().filter(|c| **c).count();
+        let precision = tp as f64 / (tp + fp).max(1) as f64;
+        let recall = tp as f64 / positives as f64;
+        table.push((tau, precision, recall, tp + fp));
+    }
+    for (tau, p, r, n) in &table {
+        eprintln!("τ_mean = τ_std = {tau}: {n} flagged, precision {p:.3}, recall {r:.3}");
+    }
+    // every corrupted answer contradicts a confident model: all are caught at every τ
+    assert!(table.iter().all(|&(_, _, r, _)| r >= 0.95), "{table:?}");
+    // a looser threshold flags fewer clean answers (measured: precision 0.34 at 0.05, 0.92 at
+    // 0.3, recall 1.0 at all four)
+    assert!(table[3].1 >= table[0].1, "{table:?}");
+    assert!(table[3].1 >= 0.8, "precision at τ = 0.3: {table:?}");
+}
