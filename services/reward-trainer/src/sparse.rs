@@ -215,6 +215,54 @@ impl SparseClassifier {
         Ok(out)
     }
 
+    /// The soft reward of each row and its gradient with respect to the row (`[B, D]`), for
+    /// ReQueST's trajectory optimisation: ∂soft/∂logit_{m,c} = p_{m,c}·(r_c − soft_m) / M.
+    pub fn soft_reward_with_input_grad(
+        &self,
+        rows: &[f32],
+    ) -> Result<(Vec<f32>, Vec<f32>), RewardError> {
+        let n = check_rows("rows", rows, self.input())?;
+        let m_count = self.members as f64;
+        let parts: Vec<(Vec<f64>, Vec<f32>)> = (0..self.members)
+            .into_par_iter()
+            .map(|m| {
+                let p = self.member(m);
+                let (out, tape) = self.spec.forward(p, rows, n, true);
+                let mut soft = Vec::with_capacity(n);
+                let mut d = vec![0f32; out.len()];
+                for (row, drow) in out.chunks_exact(CLASSES).zip(d.chunks_exact_mut(CLASSES)) {
+                    let probs = log_softmax(row).map(f64::exp);
+                    let s: f64 = probs
+                        .iter()
+                        .zip(CLASS_REWARDS)
+                        .map(|(p, r)| p * f64::from(r))
+                        .sum();
+                    for c in 0..CLASSES {
+                        drow[c] = (probs[c] * (f64::from(CLASS_REWARDS[c]) - s) / m_count) as f32;
+                    }
+                    soft.push(s / m_count);
+                }
+                let mut scratch = vec![0f32; p.len()];
+                let dx = self
+                    .spec
+                    .backward(p, rows, &tape, &out, &d, &mut scratch, true)
+                    .unwrap_or_default();
+                (soft, dx)
+            })
+            .collect();
+        let mut soft = vec![0f32; n];
+        let mut grad = vec![0f32; rows.len()];
+        for (s, dx) in &parts {
+            for (o, v) in soft.iter_mut().zip(s) {
+                *o += *v as f32;
+            }
+            for (g, v) in grad.iter_mut().zip(dx) {
+                *g += v;
+            }
+        }
+        Ok((soft, grad))
+    }
+
     /// The disagreement of each row: mean over members of KL(p_m ‖ p̄), p̄ the mean softmax.
     pub fn disagreement(&self, rows: &[f32]) -> Result<Vec<f32>, RewardError> {
         let per = self.member_logits(rows)?;

@@ -421,3 +421,89 @@ fn the_answer_error_rule_flags_corrupted_answers() {
     assert!(table[3].1 >= table[0].1, "{table:?}");
     assert!(table[3].1 >= 0.8, "precision at τ = 0.3: {table:?}");
 }
+
+/// One sparse member's logits in f64 from PyTorch's formula (ReLU hidden, linear output).
+fn sparse_member64(spec: &MlpSpec, p: &[f32], rows: &[f32]) -> Vec<f64> {
+    let slots = spec.slots();
+    let n = rows.len() / spec.input();
+    let mut cur: Vec<f64> = rows.iter().map(|&v| f64::from(v)).collect();
+    for l in 0..spec.layers() {
+        let (w, b) = (&slots[2 * l], &slots[2 * l + 1]);
+        let (o, i) = (w.shape[0], w.shape[1]);
+        let mut y = vec![0f64; n * o];
+        for r in 0..n {
+            for j in 0..o {
+                let mut acc = f64::from(p[b.offset + j]);
+                for k in 0..i {
+                    acc += f64::from(p[w.offset + j * i + k]) * cur[r * i + k];
+                }
+                y[r * o + j] = if l + 1 < spec.layers() {
+                    acc.max(0.0)
+                } else {
+                    acc
+                };
+            }
+        }
+        cur = y;
+    }
+    cur
+}
+
+#[test]
+fn the_sparse_soft_reward_and_its_input_gradient_match_f64_and_finite_differences() {
+    let dim = 5;
+    let c = SparseClassifier::new(dim, 9);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let rows: Vec<f32> = (0..3 * dim).map(|_| rng.random_range(-2.0..2.0)).collect();
+    let count = c.spec().param_count();
+    let soft64 = |x: &[f32]| -> Vec<f64> {
+        let n = x.len() / dim;
+        let mut out = vec![0f64; n];
+        for m in 0..c.members() {
+            let l = sparse_member64(c.spec(), &c.params()[m * count..(m + 1) * count], x);
+            for (i, o) in out.iter_mut().enumerate() {
+                let row = &l[i * 3..i * 3 + 3];
+                let z: f64 = row.iter().map(|v| v.exp()).sum();
+                let s: f64 = row
+                    .iter()
+                    .zip([-1.0, 0.0, 10.0])
+                    .map(|(v, r)| v.exp() / z * r)
+                    .sum();
+                *o += s / c.members() as f64;
+            }
+        }
+        out
+    };
+    let (soft, dx) = c.soft_reward_with_input_grad(&rows).expect("grad");
+    let plain = c.soft_reward(&rows).expect("soft");
+    for (i, (a, b)) in soft.iter().zip(soft64(&rows)).enumerate() {
+        assert!((f64::from(*a) - b).abs() < 1e-4, "soft[{i}] {a} vs {b}");
+        assert!((a - plain[i]).abs() < 1e-5);
+    }
+    let fdx = |idx: usize, h: f32| {
+        let mut up = rows.clone();
+        up[idx] += h;
+        let mut down = rows.clone();
+        down[idx] -= h;
+        (soft64(&up)[idx / dim] - soft64(&down)[idx / dim])
+            / (f64::from(up[idx]) - f64::from(down[idx]))
+    };
+    let (mut checked, mut kinks) = (0, 0);
+    for (idx, &an) in dx.iter().enumerate() {
+        let (fd, fd_small) = (fdx(idx, 1e-4), fdx(idx, 1e-5));
+        let tol = |v: f64| 1e-3 * v.abs().max(0.01);
+        if (fd - fd_small).abs() > tol(fd) {
+            kinks += 1;
+            continue;
+        }
+        assert!(
+            (fd - f64::from(an)).abs() <= tol(fd),
+            "∂soft/∂x[{idx}]: analytic {an} vs finite difference {fd}"
+        );
+        checked += 1;
+    }
+    assert!(
+        kinks * 5 <= checked,
+        "{kinks} kinks against {checked} checks"
+    );
+}
