@@ -3,7 +3,7 @@
 //! members) and its inference on 225 rows (MPC's 15 candidates × 15 steps), on this crate's
 //! engine (hand-written passes on `gemm`) and on burn's flex CPU backend with autodiff (the same
 //! architecture and loss), medians over `RW_BENCH_REPS` (default 10) after 2 warm-up calls,
-//! printed as a markdown table. PyTorch is printed as "not measured": no PyTorch reference of
+//! printed as a markdown table (`RW_BENCH_SKIP_BURN=1` leaves burn out, for profiling). PyTorch is printed as "not measured": no PyTorch reference of
 //! this bench is in the repository yet.
 
 use std::time::Instant;
@@ -124,7 +124,26 @@ fn main() {
         std::hint::black_box(ens.reward(&rows).expect("reward"));
     });
 
-    // burn (flex, autodiff)
+    let (burn_step, burn_infer) = if std::env::var("RW_BENCH_SKIP_BURN").is_ok() {
+        (f64::NAN, f64::NAN)
+    } else {
+        burn_figures(reps, d)
+    };
+
+    println!("preference ensemble, Car Racing (D = 547), {threads} threads, median of {reps}:\n");
+    println!("| what | dropj-reward-trainer (gemm) | burn flex | PyTorch |");
+    println!("|---|---|---|---|");
+    println!(
+        "| training step, 128 pairs × 2 × 20 | {ours_step:.1} ms | {burn_step:.1} ms | not measured |"
+    );
+    println!("| inference, 225 rows | {ours_infer:.2} ms | {burn_infer:.2} ms | not measured |");
+    println!(
+        "\nPyTorch: not measured (no PyTorch reference of this bench in scripts/reference/ yet)."
+    );
+}
+
+/// burn (flex, autodiff): (training step, inference) in ms.
+fn burn_figures(reps: usize, d: usize) -> (f64, f64) {
     let ad = Device::flex().autodiff();
     let mut e = Ensemble {
         members: (0..3).map(|_| Member::new(d, &ad)).collect(),
@@ -154,15 +173,5 @@ fn main() {
         }
         let _ = (acc.expect("members") / 3.0).into_data();
     });
-
-    println!("preference ensemble, Car Racing (D = 547), {threads} threads, median of {reps}:\n");
-    println!("| what | dropj-reward-trainer (gemm) | burn flex | PyTorch |");
-    println!("|---|---|---|---|");
-    println!(
-        "| training step, 128 pairs × 2 × 20 | {ours_step:.1} ms | {burn_step:.1} ms | not measured |"
-    );
-    println!("| inference, 225 rows | {ours_infer:.2} ms | {burn_infer:.2} ms | not measured |");
-    println!(
-        "\nPyTorch: not measured (no PyTorch reference of this bench in scripts/reference/ yet)."
-    );
+    (burn_step, burn_infer)
 }
