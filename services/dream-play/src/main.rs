@@ -300,6 +300,73 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
+const NAME: &str = "dropj-dream-play";
+
+impl Common {
+    /// The checks of `--check-args` that every playing command shares.
+    fn problems(&self) -> Vec<String> {
+        let mut p = self.bus.problems();
+        if let Err(e) = dropj_world_model::checkpoint::read_manifest(&self.checkpoint) {
+            p.push(format!(
+                "--checkpoint {}: not a readable checkpoint: {e:#}",
+                self.checkpoint.display()
+            ));
+        }
+        for r in self.recordings.iter().filter(|r| !r.exists()) {
+            p.push(format!(
+                "--recordings {}: no such file or directory",
+                r.display()
+            ));
+        }
+        if !(self.temperature.is_finite() && self.temperature > 0.0) {
+            p.push(format!("--temperature {}: must be > 0", self.temperature));
+        }
+        if self.steps == 0 || self.episodes == 0 {
+            p.push("--steps and --episodes must be at least 1".into());
+        }
+        p
+    }
+}
+
+impl Cli {
+    /// What `--check-args` (`dropj validate`) reports, without loading a model or binding a port.
+    fn problems(&self) -> Vec<String> {
+        match &self.cmd {
+            Cmd::Synth(a) => {
+                let mut p = a.common.problems();
+                if !(0.0..=1.0).contains(&a.unsafe_rate) {
+                    p.push(format!("--unsafe-rate {}: must be in 0..1", a.unsafe_rate));
+                }
+                if a.batch == 0 {
+                    p.push("--batch 0: must be at least 1".into());
+                }
+                p
+            }
+            Cmd::Play(a) => {
+                let mut p = a.common.problems();
+                if !(a.rate > 0.0 && a.rate <= web::MAX_RATE_HZ) {
+                    p.push(format!(
+                        "--rate {}: must be in (0, {}] steps/s",
+                        a.rate,
+                        web::MAX_RATE_HZ
+                    ));
+                }
+                p
+            }
+            Cmd::Repair { files } => files
+                .iter()
+                .filter(|f| !f.is_file())
+                .map(|f| format!("{}: no such file", f.display()))
+                .collect(),
+        }
+    }
+}
+
 fn main() -> std::process::ExitCode {
-    dropj_bus::app::main_async("dropj-dream-play", run(Cli::parse()))
+    let (args, check) = dropj_bus::app::check_args_mode();
+    let cli = Cli::parse_from(args);
+    if check {
+        return dropj_bus::app::check_report(NAME, &cli.problems());
+    }
+    dropj_bus::app::main_async(NAME, run(cli))
 }
