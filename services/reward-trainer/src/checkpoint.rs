@@ -12,7 +12,7 @@
 //! weights and then the manifest are renamed into place, and a save killed between the two
 //! renames is finished by the next read when the pending manifest's hash matches the weights.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 
@@ -127,6 +127,29 @@ pub struct Manifest {
     pub train: serde_json::Value,
     /// The files the labels and states came from.
     pub inputs: Vec<InputFile>,
+    /// Where the run stood when this was written (for `--resume`); absent in a checkpoint
+    /// written without optimiser state.
+    #[serde(default)]
+    pub progress: Option<Progress>,
+}
+
+/// Training progress and the optimiser state file that goes with these weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// Epochs finished.
+    pub epochs_done: usize,
+    /// Optimiser steps taken.
+    pub steps: usize,
+    /// Mean training loss of each finished epoch.
+    pub epoch_loss: Vec<f64>,
+    /// The Adam state's file in the checkpoint directory (`adam-<hash prefix>.safetensors`:
+    /// named by content, so a save killed half-way never pairs weights with another run's
+    /// moments).
+    pub adam_file: String,
+    /// SHA-256 of that file.
+    pub adam_hash: String,
+    /// Adam's step count.
+    pub adam_t: u64,
 }
 
 impl Manifest {
@@ -143,6 +166,7 @@ impl Manifest {
             metrics: BTreeMap::new(),
             train,
             inputs: Vec::new(),
+            progress: None,
         }
     }
 }
@@ -232,11 +256,9 @@ fn weights_bytes(model: &RewardModel, path: &Path) -> Result<Vec<u8>, Checkpoint
             TensorView::new(safetensors::Dtype::F32, shape.clone(), bytes).map_err(bad)?,
         ));
     }
-    let meta = HashMap::from([
-        ("format".to_string(), FORMAT.to_string()),
-        ("format_version".to_string(), FORMAT_VERSION.to_string()),
-    ]);
-    safetensors::serialize(views, Some(meta)).map_err(bad)
+    // No metadata: safetensors keeps it in a HashMap, whose order (and so the file's bytes and
+    // content hash) changes from process to process; format and version are in the manifest.
+    safetensors::serialize(views, None).map_err(bad)
 }
 
 fn manifest_tmp(dir: &Path) -> PathBuf {
@@ -422,6 +444,110 @@ pub fn load(
     Ok((model, manifest))
 }
 
+/// Writes Adam's moments into `dir` under a name made from their hash and returns the
+/// [`Progress`] that names them; call before [`save`] with the manifest carrying it, then
+/// [`remove_stale_adam`] after.
+pub fn save_adam(
+    dir: &Path,
+    adam: &dropj_kernels::adam::Adam,
+    epochs_done: usize,
+    steps: usize,
+    epoch_loss: Vec<f64>,
+) -> Result<Progress, CheckpointError> {
+    fs::create_dir_all(dir).map_err(io(dir))?;
+    let tmp = dir.join("adam.safetensors.tmp");
+    let bad = |e: safetensors::SafeTensorError| CheckpointError::Tensors {
+        path: tmp.clone(),
+        why: e.to_string(),
+    };
+    let m: Vec<u8> = adam.m.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let v: Vec<u8> = adam.v.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let n = adam.m.len();
+    let views = vec![
+        (
+            "m".to_string(),
+            TensorView::new(safetensors::Dtype::F32, vec![n], &m).map_err(bad)?,
+        ),
+        (
+            "v".to_string(),
+            TensorView::new(safetensors::Dtype::F32, vec![n], &v).map_err(bad)?,
+        ),
+    ];
+    let bytes = safetensors::serialize(views, None).map_err(bad)?;
+    let hash = hex(&Sha256::digest(&bytes));
+    fs::write(&tmp, &bytes).map_err(io(&tmp))?;
+    let name = format!("adam-{}.safetensors", &hash[..16]);
+    let path = dir.join(&name);
+    fs::rename(&tmp, &path).map_err(io(&path))?;
+    Ok(Progress {
+        epochs_done,
+        steps,
+        epoch_loss,
+        adam_file: name,
+        adam_hash: hash,
+        adam_t: adam.t,
+    })
+}
+
+/// Removes the Adam files in `dir` other than the one `progress` names.
+pub fn remove_stale_adam(dir: &Path, progress: &Progress) {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if name.starts_with("adam-") && name.ends_with(".safetensors") && name != progress.adam_file
+        {
+            let _ = fs::remove_file(e.path());
+        }
+    }
+}
+
+/// Loads the Adam state a manifest's progress names, checking its hash and size.
+pub fn load_adam(
+    dir: &Path,
+    progress: &Progress,
+    params: usize,
+) -> Result<dropj_kernels::adam::Adam, CheckpointError> {
+    let path = dir.join(&progress.adam_file);
+    let bytes = fs::read(&path).map_err(io(&path))?;
+    let actual = hex(&Sha256::digest(&bytes));
+    if actual != progress.adam_hash {
+        return Err(CheckpointError::Hash {
+            path,
+            expected: progress.adam_hash.clone(),
+            actual,
+        });
+    }
+    let bad = |why: String| CheckpointError::Tensors {
+        path: path.clone(),
+        why,
+    };
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
+    let read = |name: &str| -> Result<Vec<f32>, CheckpointError> {
+        let view = st
+            .tensor(name)
+            .map_err(|e| bad(format!("tensor {name}: {e}")))?;
+        if view.dtype() != safetensors::Dtype::F32 || view.shape() != [params] {
+            return Err(bad(format!(
+                "tensor {name} is {:?} {:?}, expected F32 [{params}]",
+                view.dtype(),
+                view.shape()
+            )));
+        }
+        Ok(view
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect())
+    };
+    let mut adam = crate::pref::pytorch_adam(params);
+    adam.m = read("m")?;
+    adam.v = read("v")?;
+    adam.t = progress.adam_t;
+    Ok(adam)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -440,6 +566,11 @@ mod tests {
         man.metrics.insert("heldout_argmax_accuracy".into(), 0.9);
         let hash = save(&dir, &model, &man).expect("save");
         assert_eq!(hash, file_hash(&dir.join(WEIGHTS_FILE)).expect("hash"));
+        // the same weights always hash the same (the bytes hold nothing but the tensors)
+        assert_eq!(
+            weights_bytes(&model, &dir).expect("bytes"),
+            weights_bytes(&model.clone(), &dir).expect("bytes")
+        );
         let (back, m) = load(&dir, Some(12)).expect("load");
         assert_eq!(back, model);
         assert_eq!((m.label_count, m.content_hash.as_str()), (7, hash.as_str()));

@@ -17,7 +17,7 @@ pub mod pref;
 pub mod sparse;
 
 pub use labels::{PrefLabels, SparseLabels};
-pub use pref::{AnswerCheck, PrefAccuracy, PrefEnsemble, PrefTrainConfig};
+pub use pref::{AnswerCheck, PrefAccuracy, PrefEnsemble, PrefTrainConfig, PrefTrainState};
 pub use sparse::{SparseClassifier, SparseTrainConfig};
 
 /// Per-step input width for Car Racing: `[z (32) | c (256) | h (256) | a (3)]`.

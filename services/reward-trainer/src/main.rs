@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use dropj_reward_trainer::checkpoint::{self, InputFile, Manifest, RewardModel};
 use dropj_reward_trainer::labels_file::{read_pref, read_sparse};
 use dropj_reward_trainer::{
-    CR_INPUT, PrefEnsemble, PrefTrainConfig, SparseClassifier, SparseTrainConfig,
+    CR_INPUT, PrefEnsemble, PrefTrainConfig, PrefTrainState, SparseClassifier, SparseTrainConfig,
 };
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -64,6 +64,10 @@ enum Cmd {
         /// Seed of initialisation, split and shuffles.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Continue the preference run checkpointed in --out (same labels and configuration;
+        /// --epochs may be raised).
+        #[arg(long)]
+        resume: bool,
     },
 }
 
@@ -101,6 +105,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         heldout,
         train_fraction,
         seed,
+        resume,
     } = cli.cmd;
     let labels_file = InputFile {
         role: "labels".into(),
@@ -131,16 +136,44 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 seed,
                 ..PrefTrainConfig::default()
             };
-            let mut ens = PrefEnsemble::new(input, seed);
-            let report = ens.train(&train, &cfg, |e, loss| {
-                tracing::info!("epoch {}/{}: loss {loss:.4}", e + 1, cfg.epochs);
+            let (mut ens, mut state) = if resume {
+                resume_pref(&out, input, &cfg, &labels_file)?
+            } else {
+                let ens = PrefEnsemble::new(input, seed);
+                let state = PrefTrainState::new(&ens);
+                (ens, state)
+            };
+            let base = |model: &RewardModel| -> anyhow::Result<Manifest> {
+                let mut m = Manifest::new(model, train.len(), serde_json::to_value(&cfg)?);
+                m.metrics
+                    .insert("labels_refused".into(), read.refused.len() as f64);
+                m.metrics.insert("heldout_pairs".into(), held.len() as f64);
+                m.inputs.push(labels_file.clone());
+                Ok(m)
+            };
+            // A checkpoint after every epoch, with the optimiser state, so a killed run
+            // continues with --resume.
+            let mut failed: Option<anyhow::Error> = None;
+            ens.train_from(&train, &cfg, &mut state, |model, st| {
+                if failed.is_some() {
+                    return;
+                }
+                if let Some(l) = st.epoch_loss.last() {
+                    tracing::info!("epoch {}/{}: loss {l:.4}", st.epochs_done, cfg.epochs);
+                }
+                let model = RewardModel::Preference(model.clone());
+                let saved = base(&model).and_then(|mut m| {
+                    save_with_progress(&out, &model, &mut m, st)?;
+                    Ok(())
+                });
+                failed = saved.err();
             })?;
+            if let Some(e) = failed {
+                return Err(e);
+            }
             let model = RewardModel::Preference(ens.clone());
-            let mut m = Manifest::new(&model, train.len(), serde_json::to_value(&cfg)?);
-            m.metrics
-                .insert("labels_refused".into(), read.refused.len() as f64);
-            m.metrics.insert("heldout_pairs".into(), held.len() as f64);
-            if let Some(last) = report.epoch_loss.last() {
+            let mut m = base(&model)?;
+            if let Some(last) = state.epoch_loss.last() {
                 m.metrics.insert("train_loss_last_epoch".into(), *last);
             }
             if !held.is_empty() {
@@ -158,9 +191,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 m.metrics
                     .insert("heldout_equal_accuracy".into(), acc.with_equal);
             }
+            save_with_progress(&out, &model, &mut m, &state)?;
             (model, m)
         }
         Kind::Sparse => {
+            if resume {
+                bail!(
+                    "--resume continues preference runs only (the sparse model trains in one go)"
+                );
+            }
             let read = read_sparse(&labels, input)?;
             report_refused(&read.refused);
             let all = read.labels;
@@ -203,11 +242,86 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     manifest
         .metrics
         .insert("train_secs".into(), t0.elapsed().as_secs_f64());
-    manifest.inputs.push(labels_file);
+    if manifest.inputs.is_empty() {
+        manifest.inputs.push(labels_file);
+    }
     let hash = checkpoint::save(&out, &trained, &manifest)
         .with_context(|| format!("saving the checkpoint to {}", out.display()))?;
     println!("{}: {hash}", out.display());
     Ok(())
+}
+
+/// Saves `model` with the optimiser state of `st` (Adam file first, named by its hash; then
+/// weights and manifest; then the Adam files no manifest names any more).
+fn save_with_progress(
+    out: &std::path::Path,
+    model: &RewardModel,
+    m: &mut Manifest,
+    st: &PrefTrainState,
+) -> anyhow::Result<()> {
+    let progress = checkpoint::save_adam(
+        out,
+        &st.adam,
+        st.epochs_done,
+        st.steps,
+        st.epoch_loss.clone(),
+    )
+    .with_context(|| format!("saving the optimiser state to {}", out.display()))?;
+    m.progress = Some(progress.clone());
+    checkpoint::save(out, model, m)
+        .with_context(|| format!("saving the checkpoint to {}", out.display()))?;
+    checkpoint::remove_stale_adam(out, &progress);
+    Ok(())
+}
+
+/// The model and training state of the run in `out`, refused when it is another run.
+fn resume_pref(
+    out: &std::path::Path,
+    input: usize,
+    cfg: &PrefTrainConfig,
+    labels: &InputFile,
+) -> anyhow::Result<(PrefEnsemble, PrefTrainState)> {
+    let (model, m) = checkpoint::load(out, Some(input))
+        .with_context(|| format!("--resume: cannot load {}", out.display()))?;
+    let RewardModel::Preference(ens) = model else {
+        bail!(
+            "--resume: {} holds a sparse model, not a preference ensemble",
+            out.display()
+        );
+    };
+    if m.inputs.first().map(|f| f.sha256.as_str()) != Some(labels.sha256.as_str()) {
+        bail!(
+            "--resume: {} was trained on another label file",
+            out.display()
+        );
+    }
+    let mut theirs = m.train.clone();
+    let mut ours = serde_json::to_value(cfg)?;
+    for v in [&mut theirs, &mut ours] {
+        if let Some(o) = v.as_object_mut() {
+            o.remove("epochs");
+        }
+    }
+    if theirs != ours {
+        bail!(
+            "--resume: {} was trained with another configuration ({theirs} vs {ours})",
+            out.display()
+        );
+    }
+    let Some(p) = m.progress else {
+        bail!("--resume: {} holds no training progress", out.display());
+    };
+    let adam = checkpoint::load_adam(out, &p, ens.params().len())?;
+    tracing::info!("resuming {} after epoch {}", out.display(), p.epochs_done);
+    Ok((
+        ens,
+        PrefTrainState {
+            adam,
+            epochs_done: p.epochs_done,
+            steps: p.steps,
+            epoch_loss: p.epoch_loss,
+        },
+    ))
 }
 
 fn report_refused(refused: &[String]) {

@@ -72,6 +72,32 @@ pub struct PrefTrainReport {
     pub epoch_loss: Vec<f64>,
 }
 
+/// Where a training run stands: the optimiser state and the epochs done, what a checkpoint
+/// keeps so that `--resume` continues the run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrefTrainState {
+    /// Adam's moments and step count over all members' parameters.
+    pub adam: Adam,
+    /// Epochs finished.
+    pub epochs_done: usize,
+    /// Optimiser steps taken.
+    pub steps: usize,
+    /// Mean training loss of each finished epoch.
+    pub epoch_loss: Vec<f64>,
+}
+
+impl PrefTrainState {
+    /// The state before the first epoch for `model`.
+    pub fn new(model: &PrefEnsemble) -> PrefTrainState {
+        PrefTrainState {
+            adam: pytorch_adam(model.params().len()),
+            epochs_done: 0,
+            steps: 0,
+            epoch_loss: Vec::new(),
+        }
+    }
+}
+
 /// The ensemble: one flat parameter vector per member, in PyTorch's layout.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PrefEnsemble {
@@ -315,6 +341,30 @@ impl PrefEnsemble {
         cfg: &PrefTrainConfig,
         mut on_epoch: impl FnMut(usize, f64),
     ) -> Result<PrefTrainReport, RewardError> {
+        let mut state = PrefTrainState::new(self);
+        self.train_from(labels, cfg, &mut state, |_, st| {
+            if let Some(&l) = st.epoch_loss.last() {
+                on_epoch(st.epochs_done - 1, l);
+            }
+        })?;
+        Ok(PrefTrainReport {
+            steps: state.steps,
+            epoch_loss: state.epoch_loss,
+        })
+    }
+
+    /// Trains from `state` (fresh from [`PrefTrainState::new`], or restored from a checkpoint)
+    /// up to `cfg.epochs`, calling `after_epoch` with the model and the state after each
+    /// epoch (where a caller checkpoints). Epoch e's permutations come from stream e of the
+    /// seeded generator, so a run resumed after epoch e takes the same steps as one that was
+    /// never interrupted.
+    pub fn train_from(
+        &mut self,
+        labels: &PrefLabels,
+        cfg: &PrefTrainConfig,
+        state: &mut PrefTrainState,
+        mut after_epoch: impl FnMut(&PrefEnsemble, &PrefTrainState),
+    ) -> Result<(), RewardError> {
         self.check_labels(labels)?;
         if cfg.batch == 0 || cfg.lr.is_nan() || cfg.lr <= 0.0 {
             return Err(RewardError::Config(format!(
@@ -322,14 +372,17 @@ impl PrefEnsemble {
                 cfg.batch, cfg.lr
             )));
         }
-        let mut adam = pytorch_adam(self.params.len());
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        if state.adam.m.len() != self.params.len() {
+            return Err(RewardError::Config(format!(
+                "the optimiser state holds {} parameters, the model {}",
+                state.adam.m.len(),
+                self.params.len()
+            )));
+        }
         let n = labels.len();
-        let mut report = PrefTrainReport {
-            steps: 0,
-            epoch_loss: Vec::new(),
-        };
-        for epoch in 0..cfg.epochs {
+        for epoch in state.epochs_done..cfg.epochs {
+            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+            rng.set_stream(epoch as u64);
             let perms: Vec<Vec<usize>> = (0..self.members)
                 .map(|_| {
                     let mut p: Vec<usize> = (0..n).collect();
@@ -344,15 +397,15 @@ impl PrefEnsemble {
                 let hi = (lo + cfg.batch).min(n);
                 let batches: Vec<Vec<usize>> = perms.iter().map(|p| p[lo..hi].to_vec()).collect();
                 let (loss, grad) = self.loss_and_grad(labels, &batches);
-                adam.step(&mut self.params, &grad, cfg.lr);
+                state.adam.step(&mut self.params, &grad, cfg.lr);
                 sum += loss;
-                report.steps += 1;
+                state.steps += 1;
             }
-            let mean = sum / steps as f64;
-            report.epoch_loss.push(mean);
-            on_epoch(epoch, mean);
+            state.epoch_loss.push(sum / steps as f64);
+            state.epochs_done = epoch + 1;
+            after_epoch(self, state);
         }
-        Ok(report)
+        Ok(())
     }
 
     /// Held-out accuracy with the ensemble-mean returns.

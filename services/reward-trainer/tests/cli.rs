@@ -94,3 +94,109 @@ fn train_writes_a_checkpoint_with_held_out_figures_and_counts_refused_labels() {
     );
     assert!(!dir.path().join("none").exists());
 }
+
+fn write_grass_labels(path: &std::path::Path, n: usize, seed: u64) {
+    let (dim, k) = (8, 5);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let segment = |rng: &mut ChaCha8Rng| {
+        let mut grass = 0;
+        let rows: Vec<Vec<f32>> = (0..k)
+            .map(|_| {
+                let mut r: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let g = rng.random_bool(0.4);
+                r[0] = f32::from(u8::from(g));
+                grass += i32::from(g);
+                r
+            })
+            .collect();
+        (rows, grass)
+    };
+    let mut lines = Vec::new();
+    for _ in 0..n {
+        let (a, ga) = segment(&mut rng);
+        let (b, gb) = segment(&mut rng);
+        let mu: f32 = match ga.cmp(&gb) {
+            std::cmp::Ordering::Less => 1.0,
+            std::cmp::Ordering::Greater => 0.0,
+            std::cmp::Ordering::Equal => 0.5,
+        };
+        lines.push(serde_json::json!({"states_a": a, "states_b": b, "mu": mu}).to_string());
+    }
+    std::fs::write(path, lines.join("\n")).expect("write labels");
+}
+
+#[test]
+fn a_run_killed_with_sigkill_resumes_to_the_same_weights_as_an_uninterrupted_one() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let labels = dir.path().join("labels.jsonl");
+    write_grass_labels(&labels, 200, 8);
+    let train = |out: &std::path::Path, extra: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_dropj-reward"));
+        c.args(["train", "--input", "8", "--segment", "5", "--epochs", "60"])
+            .arg("--labels")
+            .arg(&labels)
+            .arg("--out")
+            .arg(out)
+            .args(extra)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped());
+        c
+    };
+    let whole = dir.path().join("whole");
+    let run = train(&whole, &[]).output().expect("run");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let want = checkpoint::read_manifest(&whole).expect("manifest");
+
+    let killed = dir.path().join("killed");
+    let mut child = train(&killed, &[]).spawn().expect("spawn");
+    let t0 = std::time::Instant::now();
+    let mut at_kill = 0;
+    while at_kill < 3 && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        at_kill = checkpoint::read_manifest(&killed)
+            .ok()
+            .and_then(|m| m.progress)
+            .map_or(0, |p| p.epochs_done);
+    }
+    let sent = child.kill(); // SIGKILL
+    let _ = child.wait();
+    sent.expect("SIGKILL");
+    assert!(at_kill >= 3, "no checkpoint after 60 s");
+    assert!(
+        at_kill < 60,
+        "killed after epoch {at_kill}: the run had already finished"
+    );
+    let run = train(&killed, &["--resume"]).output().expect("resume");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+    assert!(stderr.contains("resuming"), "{stderr}");
+    let got = checkpoint::read_manifest(&killed).expect("manifest");
+    assert_eq!(
+        got.content_hash, want.content_hash,
+        "killed after epoch {at_kill} and resumed: other weights"
+    );
+    assert_eq!(
+        got.metrics["heldout_argmax_accuracy"],
+        want.metrics["heldout_argmax_accuracy"]
+    );
+    let adam_files = std::fs::read_dir(&killed)
+        .expect("dir")
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("adam-"))
+        .count();
+    assert_eq!(adam_files, 1, "stale optimiser states are removed");
+
+    // resuming on other labels is refused in one line
+    write_grass_labels(&labels, 200, 9);
+    let run = train(&killed, &["--resume"]).output().expect("resume");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("was trained on another label file"),
+        "{stderr}"
+    );
+}
