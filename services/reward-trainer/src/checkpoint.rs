@@ -444,6 +444,33 @@ pub fn load(
     Ok((model, manifest))
 }
 
+/// Loads the preference ensemble in `dir` for callers that feed rows of `input` values (MPC);
+/// refuses another input size and a sparse checkpoint.
+pub fn load_pref(dir: &Path, input: usize) -> Result<(PrefEnsemble, Manifest), CheckpointError> {
+    match load(dir, Some(input))? {
+        (RewardModel::Preference(m), man) => Ok((m, man)),
+        (RewardModel::Sparse(_), _) => Err(CheckpointError::Manifest {
+            path: dir.join(MANIFEST_FILE),
+            why: "holds a sparse-label classifier, not a preference ensemble".into(),
+        }),
+    }
+}
+
+/// Loads the sparse-label classifier in `dir` (DROS, ReQueST); refuses another input size and
+/// a preference checkpoint.
+pub fn load_sparse(
+    dir: &Path,
+    input: usize,
+) -> Result<(SparseClassifier, Manifest), CheckpointError> {
+    match load(dir, Some(input))? {
+        (RewardModel::Sparse(m), man) => Ok((m, man)),
+        (RewardModel::Preference(_), _) => Err(CheckpointError::Manifest {
+            path: dir.join(MANIFEST_FILE),
+            why: "holds a preference ensemble, not a sparse-label classifier".into(),
+        }),
+    }
+}
+
 /// Writes Adam's moments into `dir` under a name made from their hash and returns the
 /// [`Progress`] that names them; call before [`save`] with the manifest carrying it, then
 /// [`remove_stale_adam`] after.
@@ -583,6 +610,16 @@ mod tests {
             "{e}"
         );
 
+        assert_eq!(
+            load_pref(&dir, 12).expect("typed load").0,
+            PrefEnsemble::new(12, 1)
+        );
+        let e = load_sparse(&dir, 12).expect_err("not a sparse model");
+        assert!(
+            e.to_string()
+                .ends_with("holds a preference ensemble, not a sparse-label classifier"),
+            "{e}"
+        );
         let sparse = RewardModel::Sparse(SparseClassifier::new(5, 2));
         let (_t2, sdir) = tmp();
         save(
