@@ -107,6 +107,13 @@ enum Cmd {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Reward model: `dropj reward train …` (runs `dropj-reward …`).
+    #[command(disable_help_flag = true)]
+    Reward {
+        /// Arguments for `dropj-reward`; try `dropj reward --help`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Simulator tools: `dropj sim serve|play|…` (runs `dropj-simulator …`).
     #[command(disable_help_flag = true)]
     Sim {
@@ -223,6 +230,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Collect { args } => dispatch("dropj-simulator", &["collect"], &args),
         Cmd::Wm { args } => dispatch("dropj-world-model", &[], &args),
         Cmd::Dream { args } => dispatch("dropj-dream-play", &[], &args),
+        Cmd::Reward { args } => dispatch("dropj-reward", &[], &args),
         Cmd::Sim { args } => dispatch("dropj-simulator", &[], &args),
     }
 }
