@@ -8,7 +8,11 @@
 //! never a bool.
 //!
 //! This crate knows nothing about the bus, rendering or physics: it only states the contract and
-//! offers a conformance checker ([`check_env`]) that every env we ship runs in its tests.
+//! offers a conformance checker ([`check_env`]) that every env we ship runs in its tests, and
+//! the action conventions every driver and model shares ([`keyboard`]: the reference key map and
+//! the [−1, 1] action scaling).
+
+pub mod keyboard;
 
 use dropj_protocol::msg::CarAction;
 use serde::{Deserialize, Serialize};
