@@ -276,10 +276,12 @@ fn manifest_tmp(dir: &Path) -> PathBuf {
 fn stage(dir: &Path, model: &WorldModel, manifest: &Manifest) -> Result<Staged, CheckpointError> {
     fs::create_dir_all(dir).map_err(io(dir))?;
     let tmp = dir.join(format!("{WEIGHTS_FILE}.tmp"));
+    // One metadata key only: safetensors writes its metadata map in a HashMap's order, which
+    // changes from save to save, so several keys made the file (and the content hash) of the
+    // same weights differ. The format version and the preset are in the manifest.
     let mut store = SafetensorsStore::from_file(&tmp)
-        .metadata("format", FORMAT)
-        .metadata("format_version", FORMAT_VERSION.to_string())
-        .metadata("preset", manifest.arch.name.clone());
+        .clear_metadata()
+        .metadata("format", FORMAT);
     model
         .save_into(&mut store)
         .map_err(|e| CheckpointError::Tensors {
@@ -436,6 +438,20 @@ mod tests {
 
     fn manifest(arch: &ArchConfig) -> Manifest {
         Manifest::new(arch.clone(), TrainConfig::default())
+    }
+
+    #[test]
+    fn the_same_weights_always_get_the_same_content_hash() {
+        let device = Device::flex();
+        let arch = tiny();
+        let model = WorldModel::new(&arch, &device).expect("model");
+        let hashes: Vec<String> = (0..4)
+            .map(|_| {
+                let tmp_dir = tempfile::tempdir().expect("temp dir");
+                save(tmp_dir.path(), &model, &manifest(&arch)).expect("save")
+            })
+            .collect();
+        assert!(hashes.iter().all(|h| *h == hashes[0]), "{hashes:?}");
     }
 
     #[test]
