@@ -2,6 +2,8 @@
 //! (built into the same target directory) on loopback with explicit endpoints, never rely on
 //! multicast, and end every process they start. This library only holds their shared helpers.
 
+pub mod browser;
+
 use std::path::PathBuf;
 
 /// Path of a workspace binary built next to the test executable (`target/<profile>/<name>`).

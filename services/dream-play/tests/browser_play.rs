@@ -14,35 +14,20 @@
 mod common;
 
 use std::io::{BufRead, BufReader};
-use std::net::TcpStream;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, ensure};
 use dropj_dataset::Dataset;
-use dropj_tests::{Kill, free_port, skip_unless_ci};
+use dropj_tests::Kill;
+use fantoccini::Client;
 use fantoccini::actions::{InputSource, KeyAction, KeyActions};
 use fantoccini::key::Key;
-use fantoccini::{Client, ClientBuilder};
-use hyper_util::client::legacy::connect::HttpConnector;
 use serde_json::{Value, json};
 
 const DEADLINE: Duration = Duration::from_secs(20);
 const POLL: Duration = Duration::from_millis(50);
 const RATE: f64 = 33.0;
-
-fn tool(var: &str, default: &str) -> Option<String> {
-    let path = std::env::var(var).unwrap_or_else(|_| default.into());
-    if std::path::Path::new(&path).exists() {
-        return Some(path);
-    }
-    skip_unless_ci(
-        "dream browser_play",
-        &format!("{path} (or set {var})"),
-        "apt-get install -y chromium chromium-driver",
-    );
-    None
-}
 
 async fn page(client: &Client) -> anyhow::Result<Value> {
     Ok(client
@@ -179,10 +164,7 @@ async fn drive(client: &Client, url: &str) -> anyhow::Result<()> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn arrow_keys_in_headless_chromium_drive_the_dream_and_land_in_d() {
-    let Some(chromium) = tool("DROPJ_CHROMIUM", "/usr/bin/chromium") else {
-        return;
-    };
-    let Some(chromedriver) = tool("DROPJ_CHROMEDRIVER", "/usr/bin/chromedriver") else {
+    let Some(browser) = dropj_tests::browser::headless_chromium("dream browser_play").await else {
         return;
     };
     let ckpt = common::checkpoint();
@@ -225,40 +207,7 @@ async fn arrow_keys_in_headless_chromium_drive_the_dream_and_land_in_d() {
         }
     };
 
-    let port = free_port();
-    let _chromedriver = Kill(
-        Command::new(&chromedriver)
-            .arg(format!("--port={port}"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start chromedriver"),
-    );
-    let t0 = Instant::now();
-    while TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(t0.elapsed() < DEADLINE, "chromedriver did not listen");
-        tokio::time::sleep(POLL).await;
-    }
-    let profile = tempfile::tempdir().expect("a fresh Chromium profile folder");
-    let caps = json!({
-        "browserName": "chrome",
-        "goog:chromeOptions": {
-            "binary": chromium,
-            "args": ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                     "--no-first-run", "--disable-background-networking",
-                     "--disable-component-update", "--disable-sync",
-                     "--disable-dev-shm-usage", "--window-size=800,700",
-                     format!("--user-data-dir={}", profile.path().display())]
-        }
-    });
-    let Value::Object(caps) = caps else {
-        unreachable!("a JSON object literal")
-    };
-    let client = ClientBuilder::new(HttpConnector::new())
-        .capabilities(caps)
-        .connect(&format!("http://127.0.0.1:{port}"))
-        .await
-        .expect("a WebDriver session in headless Chromium");
+    let client = browser.client.clone();
     let outcome = drive(&client, &url).await;
     let closed = client.close().await;
     if let Err(e) = outcome {

@@ -12,12 +12,11 @@
 //! test the page's looks.
 
 use anyhow::{Context, bail, ensure};
-use dropj_tests::{Kill, free_port, skip_unless_ci};
+use dropj_tests::Kill;
+use fantoccini::Client;
 use fantoccini::actions::{InputSource, KeyAction, KeyActions};
 use fantoccini::key::Key;
-use fantoccini::{Client, ClientBuilder};
-use hyper_util::client::legacy::connect::HttpConnector;
-use serde_json::{Value, json};
+use serde_json::Value;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::process::{Command, Stdio};
@@ -35,20 +34,6 @@ const FRAME_HASH_JS: &str = "const v=document.getElementById('v');\
  const g=c.getContext('2d'); g.drawImage(v,0,0);\
  const d=g.getImageData(0,0,c.width,c.height).data; let h=0;\
  for(let i=0;i<d.length;i+=5){h=(Math.imul(h,31)+d[i])|0;} return [c.width,h];";
-
-/// The path of a tool, or `None` (after `skip_unless_ci`) when it is not installed.
-fn tool(var: &str, default: &str) -> Option<String> {
-    let path = std::env::var(var).unwrap_or_else(|_| default.into());
-    if std::path::Path::new(&path).exists() {
-        return Some(path);
-    }
-    skip_unless_ci(
-        "browser_play",
-        &format!("{path} (or set {var})"),
-        "apt-get install -y chromium chromium-driver",
-    );
-    None
-}
 
 /// `GET /status` of the play server (it answers and closes the connection).
 fn status_text(play: &str) -> anyhow::Result<String> {
@@ -187,10 +172,7 @@ async fn drive(client: &Client, url: &str, play: &str) -> anyhow::Result<()> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn arrow_up_in_headless_chromium_drives_the_car() {
-    let Some(chromium) = tool("DROPJ_CHROMIUM", "/usr/bin/chromium") else {
-        return;
-    };
-    let Some(chromedriver) = tool("DROPJ_CHROMEDRIVER", "/usr/bin/chromedriver") else {
+    let Some(browser) = dropj_tests::browser::headless_chromium("browser_play").await else {
         return;
     };
     // The play server on a free loopback port (it prints the address it bound).
@@ -221,43 +203,7 @@ async fn arrow_up_in_headless_chromium_drives_the_car() {
         .to_string();
     let play = url.trim_start_matches("http://").to_string();
 
-    let port = free_port();
-    let _chromedriver = Kill(
-        Command::new(&chromedriver)
-            .arg(format!("--port={port}"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start chromedriver"),
-    );
-    let t0 = Instant::now();
-    while TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            t0.elapsed() < DEADLINE,
-            "chromedriver did not listen in {DEADLINE:?}"
-        );
-        tokio::time::sleep(POLL).await;
-    }
-    let profile = tempfile::tempdir().expect("a fresh Chromium profile folder");
-    let caps = json!({
-        "browserName": "chrome",
-        "goog:chromeOptions": {
-            "binary": chromium,
-            "args": ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                     "--no-first-run", "--disable-background-networking",
-                     "--disable-component-update", "--disable-sync",
-                     "--disable-dev-shm-usage", "--window-size=800,700",
-                     format!("--user-data-dir={}", profile.path().display())]
-        }
-    });
-    let serde_json::Value::Object(caps) = caps else {
-        unreachable!("a JSON object literal")
-    };
-    let client = ClientBuilder::new(HttpConnector::new())
-        .capabilities(caps)
-        .connect(&format!("http://127.0.0.1:{port}"))
-        .await
-        .expect("a WebDriver session in headless Chromium");
+    let client = browser.client.clone();
     let outcome = drive(&client, &url, &play).await;
     let closed = client.close().await;
     if let Err(e) = outcome {
