@@ -369,3 +369,51 @@ mod tests {
         }
     }
 }
+
+/// An ensemble of members of one [`MlpSpec`]: their parameters, member after member. The
+/// preference ensemble and the sparse-label classifier both hold one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Members {
+    pub(crate) spec: MlpSpec,
+    pub(crate) params: Vec<f32>,
+    pub(crate) members: usize,
+}
+
+impl Members {
+    /// `members` freshly initialised networks (PyTorch's `nn.Linear` initialisation, seeded).
+    pub fn new(spec: MlpSpec, members: usize, seed: u64) -> Members {
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
+        let params = (0..members).flat_map(|_| spec.init(&mut rng)).collect();
+        Members {
+            spec,
+            params,
+            members,
+        }
+    }
+
+    /// From stored parameters; refuses a length that is not `members × param_count`.
+    pub fn from_params(
+        spec: MlpSpec,
+        members: usize,
+        params: Vec<f32>,
+    ) -> Result<Members, crate::RewardError> {
+        if members == 0 || params.len() != members * spec.param_count() {
+            return Err(crate::RewardError::Config(format!(
+                "{} parameters do not make {members} members of {} each",
+                params.len(),
+                spec.param_count()
+            )));
+        }
+        Ok(Members {
+            spec,
+            params,
+            members,
+        })
+    }
+
+    /// Member `m`'s parameters.
+    pub fn member(&self, m: usize) -> &[f32] {
+        let n = self.spec.param_count();
+        &self.params[m * n..(m + 1) * n]
+    }
+}

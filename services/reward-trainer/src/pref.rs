@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::mlp::{Hidden, MlpSpec, Output};
+use crate::mlp::{Hidden, Members, MlpSpec, Output};
 use crate::{PrefLabels, RewardError, bce_with_logits, check_rows, sigmoid};
 
 /// Ensemble size.
@@ -101,10 +101,7 @@ impl PrefTrainState {
 /// The ensemble: one flat parameter vector per member, in PyTorch's layout.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PrefEnsemble {
-    spec: MlpSpec,
-    /// All members' parameters, member after member.
-    params: Vec<f32>,
-    members: usize,
+    net: Members,
 }
 
 /// The member network for `input`-wide rows.
@@ -119,13 +116,8 @@ pub fn member_spec(input: usize) -> MlpSpec {
 impl PrefEnsemble {
     /// A freshly initialised ensemble (PyTorch's `nn.Linear` initialisation, seeded).
     pub fn new(input: usize, seed: u64) -> PrefEnsemble {
-        let spec = member_spec(input);
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let params = (0..MEMBERS).flat_map(|_| spec.init(&mut rng)).collect();
         PrefEnsemble {
-            spec,
-            params,
-            members: MEMBERS,
+            net: Members::new(member_spec(input), MEMBERS, seed),
         }
     }
 
@@ -136,53 +128,42 @@ impl PrefEnsemble {
         members: usize,
         params: Vec<f32>,
     ) -> Result<PrefEnsemble, RewardError> {
-        let spec = member_spec(input);
-        if members == 0 || params.len() != members * spec.param_count() {
-            return Err(RewardError::Config(format!(
-                "{} parameters do not make {members} members of {} each",
-                params.len(),
-                spec.param_count()
-            )));
-        }
         Ok(PrefEnsemble {
-            spec,
-            params,
-            members,
+            net: Members::from_params(member_spec(input), members, params)?,
         })
     }
 
     /// The member network.
     pub fn spec(&self) -> &MlpSpec {
-        &self.spec
+        &self.net.spec
     }
 
     /// Row width.
     pub fn input(&self) -> usize {
-        self.spec.input()
+        self.net.spec.input()
     }
 
     /// Number of members.
     pub fn members(&self) -> usize {
-        self.members
+        self.net.members
     }
 
     /// All parameters, member after member.
     pub fn params(&self) -> &[f32] {
-        &self.params
+        &self.net.params
     }
 
     /// Member `m`'s parameters.
     pub fn member(&self, m: usize) -> &[f32] {
-        let n = self.spec.param_count();
-        &self.params[m * n..(m + 1) * n]
+        self.net.member(m)
     }
 
     /// Each member's per-row reward r̂ ∈ (−1, 1) for `rows` (`[B, D]`): `[members][B]`.
     pub fn member_rewards(&self, rows: &[f32]) -> Result<Vec<Vec<f32>>, RewardError> {
         let n = check_rows("rows", rows, self.input())?;
-        Ok((0..self.members)
+        Ok((0..self.net.members)
             .into_par_iter()
-            .map(|m| self.spec.forward(self.member(m), rows, n, false).0)
+            .map(|m| self.net.spec.forward(self.member(m), rows, n, false).0)
             .collect())
     }
 
@@ -199,15 +180,16 @@ impl PrefEnsemble {
         rows: &[f32],
     ) -> Result<(Vec<f32>, Vec<f32>), RewardError> {
         let n = check_rows("rows", rows, self.input())?;
-        let scale = 1.0 / self.members as f32;
-        let parts: Vec<(Vec<f32>, Vec<f32>)> = (0..self.members)
+        let scale = 1.0 / self.net.members as f32;
+        let parts: Vec<(Vec<f32>, Vec<f32>)> = (0..self.net.members)
             .into_par_iter()
             .map(|m| {
                 let p = self.member(m);
-                let (out, tape) = self.spec.forward(p, rows, n, true);
+                let (out, tape) = self.net.spec.forward(p, rows, n, true);
                 let mut scratch = vec![0f32; p.len()];
                 let d_out = vec![scale; n];
                 let dx = self
+                    .net
                     .spec
                     .backward(p, rows, &tape, &out, &d_out, &mut scratch, true)
                     .unwrap_or_default();
@@ -229,11 +211,11 @@ impl PrefEnsemble {
     pub fn returns(&self, labels: &PrefLabels, m: Option<usize>) -> Vec<(f64, f64)> {
         let (rows, n) = pair_rows(labels, &(0..labels.len()).collect::<Vec<_>>());
         let r: Vec<f32> = match m {
-            Some(m) => self.spec.forward(self.member(m), &rows, n, false).0,
+            Some(m) => self.net.spec.forward(self.member(m), &rows, n, false).0,
             None => {
-                let per: Vec<Vec<f32>> = (0..self.members)
+                let per: Vec<Vec<f32>> = (0..self.net.members)
                     .into_par_iter()
-                    .map(|m| self.spec.forward(self.member(m), &rows, n, false).0)
+                    .map(|m| self.net.spec.forward(self.member(m), &rows, n, false).0)
                     .collect();
                 mean_rows(&per)
             }
@@ -246,7 +228,7 @@ impl PrefEnsemble {
     pub fn loss(&self, labels: &PrefLabels) -> Result<f64, RewardError> {
         self.check_labels(labels)?;
         let mut total = 0.0;
-        for m in 0..self.members {
+        for m in 0..self.net.members {
             let ret = self.returns(labels, Some(m));
             total += ret
                 .iter()
@@ -261,7 +243,7 @@ impl PrefEnsemble {
     /// Loss and gradient (flat, like [`PrefEnsemble::params`]) of one step in which member m
     /// sees the pairs `batches[m]`; the loss is the sum over members of each one's batch mean.
     pub fn loss_and_grad(&self, labels: &PrefLabels, batches: &[Vec<usize>]) -> (f64, Vec<f32>) {
-        let count = self.spec.param_count();
+        let count = self.net.spec.param_count();
         let threads = rayon::current_num_threads().max(1);
         // (member, chunk of that member's batch): one task each, so two cores stay busy.
         let mut tasks = Vec::new();
@@ -278,7 +260,7 @@ impl PrefEnsemble {
                 (m, loss, grad)
             })
             .collect();
-        let mut grad = vec![0f32; self.params.len()];
+        let mut grad = vec![0f32; self.net.params.len()];
         let mut loss = 0.0;
         for (m, l, g) in parts {
             loss += l;
@@ -301,7 +283,7 @@ impl PrefEnsemble {
         let k = labels.k();
         let p = self.member(m);
         let (rows, n) = pair_rows(labels, idx);
-        let (out, tape) = self.spec.forward(p, &rows, n, true);
+        let (out, tape) = self.net.spec.forward(p, &rows, n, true);
         let ret = segment_returns(&out, k);
         let mut d_out = vec![0f32; n];
         let mut loss = 0.0;
@@ -314,7 +296,8 @@ impl PrefEnsemble {
             d_out[j * 2 * k + k..(j + 1) * 2 * k].fill(-g);
         }
         let mut grad = vec![0f32; p.len()];
-        self.spec
+        self.net
+            .spec
             .backward(p, &rows, &tape, &out, &d_out, &mut grad, false);
         (loss / batch as f64, grad)
     }
@@ -372,18 +355,18 @@ impl PrefEnsemble {
                 cfg.batch, cfg.lr
             )));
         }
-        if state.adam.m.len() != self.params.len() {
+        if state.adam.m.len() != self.net.params.len() {
             return Err(RewardError::Config(format!(
                 "the optimiser state holds {} parameters, the model {}",
                 state.adam.m.len(),
-                self.params.len()
+                self.net.params.len()
             )));
         }
         let n = labels.len();
         for epoch in state.epochs_done..cfg.epochs {
             let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
             rng.set_stream(epoch as u64);
-            let perms: Vec<Vec<usize>> = (0..self.members)
+            let perms: Vec<Vec<usize>> = (0..self.net.members)
                 .map(|_| {
                     let mut p: Vec<usize> = (0..n).collect();
                     p.shuffle(&mut rng);
@@ -397,7 +380,7 @@ impl PrefEnsemble {
                 let hi = (lo + cfg.batch).min(n);
                 let batches: Vec<Vec<usize>> = perms.iter().map(|p| p[lo..hi].to_vec()).collect();
                 let (loss, grad) = self.loss_and_grad(labels, &batches);
-                state.adam.step(&mut self.params, &grad, cfg.lr);
+                state.adam.step(&mut self.net.params, &grad, cfg.lr);
                 sum += loss;
                 state.steps += 1;
             }
@@ -438,7 +421,7 @@ impl PrefEnsemble {
         tau_std: f64,
     ) -> Result<Vec<AnswerCheck>, RewardError> {
         self.check_labels(labels)?;
-        let per: Vec<Vec<f64>> = (0..self.members)
+        let per: Vec<Vec<f64>> = (0..self.net.members)
             .map(|m| {
                 self.returns(labels, Some(m))
                     .iter()
@@ -446,7 +429,7 @@ impl PrefEnsemble {
                     .collect()
             })
             .collect();
-        let m = self.members as f64;
+        let m = self.net.members as f64;
         Ok(labels
             .mus()
             .iter()

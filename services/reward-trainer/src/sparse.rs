@@ -17,7 +17,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::labels::CLASS_REWARDS;
-use crate::mlp::{Hidden, MlpSpec, Output};
+use crate::mlp::{Hidden, Members, MlpSpec, Output};
 use crate::pref::pytorch_adam;
 use crate::{RewardError, SparseLabels, check_rows};
 
@@ -76,9 +76,7 @@ pub struct SparseTrainReport {
 /// The classifier ensemble.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SparseClassifier {
-    spec: MlpSpec,
-    params: Vec<f32>,
-    members: usize,
+    net: Members,
 }
 
 /// The member network for `input`-wide rows.
@@ -112,13 +110,8 @@ fn log_softmax(l: &[f32]) -> [f64; CLASSES] {
 impl SparseClassifier {
     /// A freshly initialised classifier (PyTorch's `nn.Linear` initialisation, seeded).
     pub fn new(input: usize, seed: u64) -> SparseClassifier {
-        let spec = member_spec(input);
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let params = (0..MEMBERS).flat_map(|_| spec.init(&mut rng)).collect();
         SparseClassifier {
-            spec,
-            params,
-            members: MEMBERS,
+            net: Members::new(member_spec(input), MEMBERS, seed),
         }
     }
 
@@ -128,44 +121,34 @@ impl SparseClassifier {
         members: usize,
         params: Vec<f32>,
     ) -> Result<SparseClassifier, RewardError> {
-        let spec = member_spec(input);
-        if members == 0 || params.len() != members * spec.param_count() {
-            return Err(RewardError::Config(format!(
-                "{} parameters do not make {members} members of {} each",
-                params.len(),
-                spec.param_count()
-            )));
-        }
         Ok(SparseClassifier {
-            spec,
-            params,
-            members,
+            net: Members::from_params(member_spec(input), members, params)?,
         })
     }
 
     /// The member network.
     pub fn spec(&self) -> &MlpSpec {
-        &self.spec
+        &self.net.spec
     }
 
     /// Row width.
     pub fn input(&self) -> usize {
-        self.spec.input()
+        self.net.spec.input()
     }
 
     /// Number of members.
     pub fn members(&self) -> usize {
-        self.members
+        self.net.members
     }
 
     /// All parameters, member after member.
     pub fn params(&self) -> &[f32] {
-        &self.params
+        &self.net.params
     }
 
     fn member(&self, m: usize) -> &[f32] {
-        let n = self.spec.param_count();
-        &self.params[m * n..(m + 1) * n]
+        let n = self.net.spec.param_count();
+        &self.net.params[m * n..(m + 1) * n]
     }
 
     /// Each member's logits, `[members][B·3]`.
@@ -175,9 +158,9 @@ impl SparseClassifier {
     }
 
     fn member_logits_unchecked(&self, rows: &[f32], n: usize) -> Vec<Vec<f32>> {
-        (0..self.members)
+        (0..self.net.members)
             .into_par_iter()
-            .map(|m| self.spec.forward(self.member(m), rows, n, false).0)
+            .map(|m| self.net.spec.forward(self.member(m), rows, n, false).0)
             .collect()
     }
 
@@ -209,7 +192,7 @@ impl SparseClassifier {
                     .zip(CLASS_REWARDS)
                     .map(|(lp, r)| lp.exp() * f64::from(r))
                     .sum();
-                *o += (r / self.members as f64) as f32;
+                *o += (r / self.net.members as f64) as f32;
             }
         }
         Ok(out)
@@ -222,12 +205,12 @@ impl SparseClassifier {
         rows: &[f32],
     ) -> Result<(Vec<f32>, Vec<f32>), RewardError> {
         let n = check_rows("rows", rows, self.input())?;
-        let m_count = self.members as f64;
-        let parts: Vec<(Vec<f64>, Vec<f32>)> = (0..self.members)
+        let m_count = self.net.members as f64;
+        let parts: Vec<(Vec<f64>, Vec<f32>)> = (0..self.net.members)
             .into_par_iter()
             .map(|m| {
                 let p = self.member(m);
-                let (out, tape) = self.spec.forward(p, rows, n, true);
+                let (out, tape) = self.net.spec.forward(p, rows, n, true);
                 let mut soft = Vec::with_capacity(n);
                 let mut d = vec![0f32; out.len()];
                 for (row, drow) in out.chunks_exact(CLASSES).zip(d.chunks_exact_mut(CLASSES)) {
@@ -244,6 +227,7 @@ impl SparseClassifier {
                 }
                 let mut scratch = vec![0f32; p.len()];
                 let dx = self
+                    .net
                     .spec
                     .backward(p, rows, &tape, &out, &d, &mut scratch, true)
                     .unwrap_or_default();
@@ -280,7 +264,7 @@ impl SparseClassifier {
                 let mut bar = [0f64; CLASSES];
                 for p in &probs {
                     for c in 0..CLASSES {
-                        bar[c] += p[i][c] / self.members as f64;
+                        bar[c] += p[i][c] / self.net.members as f64;
                     }
                 }
                 let kl: f64 = probs
@@ -292,7 +276,7 @@ impl SparseClassifier {
                             .sum::<f64>()
                     })
                     .sum();
-                (kl / self.members as f64) as f32
+                (kl / self.net.members as f64) as f32
             })
             .collect())
     }
@@ -315,15 +299,15 @@ impl SparseClassifier {
     pub fn loss_and_grad(&self, labels: &SparseLabels, idx: &[usize]) -> (f64, Vec<f32>) {
         let sub = labels.subset(idx);
         let n = sub.len();
-        let fw: Vec<(Vec<f32>, crate::mlp::Tape)> = (0..self.members)
+        let fw: Vec<(Vec<f32>, crate::mlp::Tape)> = (0..self.net.members)
             .into_par_iter()
-            .map(|m| self.spec.forward(self.member(m), sub.rows(), n, true))
+            .map(|m| self.net.spec.forward(self.member(m), sub.rows(), n, true))
             .collect();
         let outs: Vec<Vec<f32>> = fw.iter().map(|(o, _)| o.clone()).collect();
         let l = mean(&outs);
         let mut loss = 0.0;
         let mut d = vec![0f32; l.len()];
-        let scale = 1.0 / (n as f64 * self.members as f64);
+        let scale = 1.0 / (n as f64 * self.net.members as f64);
         for ((row, &y), drow) in l
             .chunks_exact(CLASSES)
             .zip(sub.classes())
@@ -336,13 +320,14 @@ impl SparseClassifier {
                 drow[c] = ((lp[c].exp() - t) * scale) as f32;
             }
         }
-        let count = self.spec.param_count();
+        let count = self.net.spec.param_count();
         let grads: Vec<Vec<f32>> = fw
             .par_iter()
             .enumerate()
             .map(|(m, (out, tape))| {
                 let mut g = vec![0f32; count];
-                self.spec
+                self.net
+                    .spec
                     .backward(self.member(m), sub.rows(), tape, out, &d, &mut g, false);
                 g
             })
@@ -391,7 +376,7 @@ impl SparseClassifier {
             ((labels.len() as f64 * cfg.train_fraction).round() as usize).clamp(1, labels.len());
         let train = labels.subset(&all[..n_train]);
         let val = labels.subset(&all[n_train..]);
-        let mut adam = pytorch_adam(self.params.len());
+        let mut adam = pytorch_adam(self.net.params.len());
         let mut report = SparseTrainReport {
             steps: 0,
             validation: Vec::new(),
@@ -404,20 +389,20 @@ impl SparseClassifier {
             order.shuffle(&mut rng);
             for idx in order.chunks(cfg.batch) {
                 let (_, grad) = self.loss_and_grad(&train, idx);
-                adam.step(&mut self.params, &grad, cfg.lr);
+                adam.step(&mut self.net.params, &grad, cfg.lr);
                 report.steps += 1;
             }
             if epoch % cfg.validate_every == 0 && !val.is_empty() {
                 let (loss, acc) = self.loss(&val)?;
                 report.validation.push((epoch, loss, acc));
                 if best.as_ref().is_none_or(|(b, _)| loss < *b) {
-                    best = Some((loss, self.params.clone()));
+                    best = Some((loss, self.net.params.clone()));
                     report.best_epoch = epoch;
                 }
             }
         }
         match best {
-            Some((_, p)) => self.params = p,
+            Some((_, p)) => self.net.params = p,
             None => report.best_epoch = cfg.epochs,
         }
         Ok(report)
