@@ -114,6 +114,34 @@ enum Cmd {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Feedback broker: `dropj feedback serve|export|…` (runs `dropj-feedback …`).
+    #[command(disable_help_flag = true)]
+    Feedback {
+        /// Arguments for `dropj-feedback`; try `dropj feedback --help`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+    /// Synthetic labeller: `dropj label …` (runs `dropj-labeller …`).
+    #[command(disable_help_flag = true)]
+    Label {
+        /// Arguments for `dropj-labeller`; try `dropj label --help`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+    /// MPC controller: `dropj mpc …` (runs `dropj-mpc …`).
+    #[command(disable_help_flag = true)]
+    Mpc {
+        /// Arguments for `dropj-mpc`; try `dropj mpc --help`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+    /// Evaluation: `dropj eval …` (runs `dropj-mpc eval …`).
+    #[command(disable_help_flag = true)]
+    Eval {
+        /// Arguments for `dropj-mpc eval`; try `dropj eval --help`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Simulator tools: `dropj sim serve|play|…` (runs `dropj-simulator …`).
     #[command(disable_help_flag = true)]
     Sim {
@@ -232,6 +260,10 @@ async fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Dream { args } => dispatch("dropj-dream-play", &[], &args),
         Cmd::Reward { args } => dispatch("dropj-reward", &[], &args),
         Cmd::Sim { args } => dispatch("dropj-simulator", &[], &args),
+        Cmd::Feedback { args } => dispatch("dropj-feedback", &[], &args),
+        Cmd::Label { args } => dispatch("dropj-labeller", &[], &args),
+        Cmd::Mpc { args } => dispatch("dropj-mpc", &[], &args),
+        Cmd::Eval { args } => dispatch("dropj-mpc", &["eval"], &args),
     }
 }
 

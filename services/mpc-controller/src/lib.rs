@@ -1,0 +1,1 @@
+//! Sample-based MPC through the world model and the reward model; deployment over the bus and evaluation with the paper's statistics
