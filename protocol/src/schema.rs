@@ -197,7 +197,11 @@ macro_rules! all_messages {
             $crate::msg::world_model::WmDreamReset,
             $crate::msg::world_model::WmDreamStep,
             $crate::msg::world_model::WmDreamState,
-            $crate::msg::world_model::WmModelVersion
+            $crate::msg::world_model::WmModelVersion,
+            $crate::msg::feedback::LabelSegment,
+            $crate::msg::feedback::FeedbackLabel,
+            $crate::msg::feedback::LabelsRequest,
+            $crate::msg::feedback::LabelBatch
         )
     };
 }

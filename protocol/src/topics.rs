@@ -133,6 +133,22 @@ pub mod world_model {
         Topic::new("model-version", Reliability::MustNotLose);
 }
 
+/// Topics of the `feedback-broker` service (per instance): committed labels out.
+pub mod feedback {
+    use super::*;
+    use crate::msg::{FeedbackLabel, LabelsRequest};
+    /// Every committed label, published once after its commit. Must not lose: a label is a
+    /// person's time.
+    pub const LABELS: Topic<FeedbackLabel> = Topic::new("labels", Reliability::MustNotLose);
+    /// Queryable: [`LabelsRequest`] → `LabelBatch`, a page of committed labels in `label_id`
+    /// order (the whole set, read again at any time, e.g. by a reward trainer at start). Must
+    /// not lose: a request/reply pair.
+    pub const LABELS_ALL: Topic<LabelsRequest> = Topic::new("labels-all", Reliability::MustNotLose);
+    /// The most labels the broker puts in one `LabelBatch` (a preference label of k = 20 rows of
+    /// 547 values per side is about 88 KB).
+    pub const LABELS_PAGE_MAX: u32 = 64;
+}
+
 /// What a kind of service publishes and subscribes to, for `dropj validate`.
 #[derive(Debug, Clone)]
 pub struct ServiceDef {

@@ -2,12 +2,14 @@
 //! laid out exactly as its ROS 2 message so that CDR bytes match what ROS 2 writes.
 
 pub mod diag;
+pub mod feedback;
 pub mod recorder;
 pub mod sim;
 pub mod std_msgs;
 pub mod world_model;
 
 pub use diag::{Ping, ServiceStatus};
+pub use feedback::{FeedbackLabel, LabelBatch, LabelKind, LabelSegment, LabelsRequest};
 pub use recorder::{RecorderCommand, RecorderCommandKind, RecorderState};
 pub use sim::{CarAction, CarTelemetry, EpisodeEvent, EpisodeEventKind};
 pub use std_msgs::{Header, Image, Time};

@@ -34,6 +34,20 @@ episode = {"header": header, "kind": 1, "env_index": 0, "env_id": "CarRacing-dro
            "seed": 7, "steps": 1000, "end_reason": "time_limit", "episode_return": 812.0,
            "grass_rate": 0.125, "chuckhole_rate": 0.0, "car_rate": 0.0, "tiles_visited": 250}
 
+segment_a = {"file": "dream-0007.mcap", "episode": 0, "start": 130, "length": 2}
+segment_b = {"file": "dream-0002.mcap", "episode": 1, "start": 979, "length": 2}
+label = {"header": header, "label_id": 42, "query_id": "q000123", "protocol": "dropj",
+         "labeller": "synth-0", "mu": 0.75, "kind": 0, "segment_a": segment_a,
+         "segment_b": segment_b, "wm_hash": "ab12", "k": 2, "dim": 3,
+         "rows_a": [0.5, -1.25, 3.0, 0.0, 1.0, -1.0], "rows_b": [0.25, 0.5, -0.5, 2.0, -1.0, 0.6],
+         "reward": 0.0}
+sparse_label = {"header": header, "label_id": 43, "query_id": "q000124-t07", "protocol": "sparse",
+                "labeller": "synth-0", "mu": 0.0, "kind": 1,
+                "segment_a": {"file": "dream-0003.mcap", "episode": 0, "start": 206, "length": 1},
+                "segment_b": {"file": "", "episode": 0, "start": 0, "length": 0},
+                "wm_hash": "ab12", "k": 1, "dim": 3, "rows_a": [0.5, 0.0, 0.8], "rows_b": [],
+                "reward": -1.0}
+
 VALUES = {
     "builtin_interfaces/msg/Time": {"sec": -3, "nanosec": 999},
     "std_msgs/msg/Header": header,
@@ -77,6 +91,11 @@ VALUES = {
                                       "checkpoint": "runs/wm-quick", "preset": "quick",
                                       "arch_json": "{}", "train_json": "{\"seed\":0}",
                                       "metrics_json": "{}", "answered": 10, "refused": 2},
+    "dropj_msgs/msg/LabelSegment": segment_a,
+    "dropj_msgs/msg/FeedbackLabel": label,
+    "dropj_msgs/msg/LabelsRequest": {"after_label_id": 41, "max_labels": 64},
+    "dropj_msgs/msg/LabelBatch": {"header": header, "labels": [label, sparse_label],
+                                  "last_label_id": 43, "more": True, "total": 100},
 }
 
 store = get_typestore(Stores.ROS2_HUMBLE)
