@@ -201,7 +201,9 @@ macro_rules! all_messages {
             $crate::msg::feedback::LabelSegment,
             $crate::msg::feedback::FeedbackLabel,
             $crate::msg::feedback::LabelsRequest,
-            $crate::msg::feedback::LabelBatch
+            $crate::msg::feedback::LabelBatch,
+            $crate::msg::reward::RewardModelVersion,
+            $crate::msg::reward::LabelRecheck
         )
     };
 }

@@ -149,6 +149,19 @@ pub mod feedback {
     pub const LABELS_PAGE_MAX: u32 = 64;
 }
 
+/// Topics of the `reward-trainer` service (per instance).
+pub mod reward {
+    use super::*;
+    use crate::msg::{LabelRecheck, RewardModelVersion};
+    /// The reward model trained last (content hash, labels, held-out figures), after every
+    /// retraining and periodically. Must not lose: MPC and the broker load the same weights by it.
+    pub const MODEL_VERSION: Topic<RewardModelVersion> =
+        Topic::new("reward-model-version", Reliability::MustNotLose);
+    /// Answers the ensemble disputes, sent back to the broker to be asked again. Must not
+    /// lose: each is a label in doubt.
+    pub const RECHECK: Topic<LabelRecheck> = Topic::new("recheck", Reliability::MustNotLose);
+}
+
 /// What a kind of service publishes and subscribes to, for `dropj validate`.
 #[derive(Debug, Clone)]
 pub struct ServiceDef {
@@ -198,6 +211,18 @@ pub fn services() -> Vec<ServiceDef> {
                 world_model::DREAM_RESET.info(),
                 world_model::DREAM_STEP.info(),
             ],
+        },
+        ServiceDef {
+            name: "feedback-broker",
+            binary: "dropj-feedback",
+            outputs: vec![feedback::LABELS.info()],
+            inputs: vec![feedback::LABELS_ALL.info(), reward::RECHECK.info()],
+        },
+        ServiceDef {
+            name: "reward-trainer",
+            binary: "dropj-reward",
+            outputs: vec![reward::MODEL_VERSION.info(), reward::RECHECK.info()],
+            inputs: vec![feedback::LABELS.info(), feedback::LABELS_ALL.info()],
         },
     ]
 }

@@ -4,6 +4,7 @@
 pub mod diag;
 pub mod feedback;
 pub mod recorder;
+pub mod reward;
 pub mod sim;
 pub mod std_msgs;
 pub mod world_model;
@@ -11,6 +12,7 @@ pub mod world_model;
 pub use diag::{Ping, ServiceStatus};
 pub use feedback::{FeedbackLabel, LabelBatch, LabelKind, LabelSegment, LabelsRequest};
 pub use recorder::{RecorderCommand, RecorderCommandKind, RecorderState};
+pub use reward::{LabelRecheck, RewardModelVersion};
 pub use sim::{CarAction, CarTelemetry, EpisodeEvent, EpisodeEventKind};
 pub use std_msgs::{Header, Image, Time};
 pub use world_model::{

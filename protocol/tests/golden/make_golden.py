@@ -96,6 +96,18 @@ VALUES = {
     "dropj_msgs/msg/LabelsRequest": {"after_label_id": 41, "max_labels": 64},
     "dropj_msgs/msg/LabelBatch": {"header": header, "labels": [label, sparse_label],
                                   "last_label_id": 43, "more": True, "total": 100},
+    "dropj_msgs/msg/RewardModelVersion": {"header": header, "content_hash": "cd34",
+                                          "checkpoint": "runs/reward/serve/v0003", "kind": "pref",
+                                          "wm_hash": "ab12", "dim": 547, "label_count": 300,
+                                          "last_label_id": 312, "labels_refused": 2,
+                                          "heldout_argmax_accuracy": 0.875,
+                                          "heldout_equal_accuracy": -1.0,
+                                          "metrics_json": "{\"train_secs\":4.5}",
+                                          "train_json": "{\"epochs\":60}"},
+    "dropj_msgs/msg/LabelRecheck": {"header": header, "label_id": 42, "query_id": "q000123",
+                                    "labeller": "synth-0", "mu": 1.0, "mu_hat_mean": 0.125,
+                                    "mu_hat_std": 0.0625, "tau_mean": 0.1, "tau_std": 0.05,
+                                    "reward_hash": "cd34"},
 }
 
 store = get_typestore(Stores.ROS2_HUMBLE)
