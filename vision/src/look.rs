@@ -1,4 +1,4 @@
-//! What a player can see in a decoded dream frame, and nothing else (a dream has no simulator
+//! Dream play's view of a decoded dream frame, and nothing else (a dream has no simulator
 //! state): where the car is (its red pixels in the lower part of the view, or the fixed place
 //! of Car Racing's car when none is visible), whether there is green under it (an unsafe state:
 //! grass), and where the road is ahead of it (grey pixels in the rows above the car).

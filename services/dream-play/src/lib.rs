@@ -4,8 +4,8 @@
 //!
 //! The world model is embedded (`model.rs`, on `dropj-world-model`'s in-process API); start
 //! states come from real recordings (`start.rs`); `session.rs` opens episodes and steps them in
-//! batches; `record.rs` writes D as ROS 2 MCAP; `vision.rs` is what a player may see in a
-//! decoded frame; `synth.rs` is the synthetic player; `keys.rs` the reference key map and the
+//! batches; `record.rs` writes D as ROS 2 MCAP; `vision` (the `dropj-vision` crate's
+//! `look`) is what a player may see in a decoded frame; `synth.rs` is the synthetic player; `keys.rs` the reference key map and the
 //! [−1, 1] action scaling; `web.rs` the browser page. Nothing here opens the bus: the binary's
 //! `serve.rs` checks a running world-model service's model version.
 
@@ -15,7 +15,7 @@ pub mod record;
 pub mod session;
 pub mod start;
 pub mod synth;
-pub mod vision;
+pub use dropj_vision::look as vision;
 pub mod web;
 
 use std::path::PathBuf;
