@@ -1,0 +1,2 @@
+//! The broker bench (being written).
+fn main() {}

@@ -1,0 +1,1 @@
+//! The axum server and its page (being written).
