@@ -1,11 +1,12 @@
-//! Headless data collection: the scripted driver plays N episodes and every frame, telemetry and
-//! episode boundary is written to an MCAP recording through `dropj_dataset::BagWriter`, following
+//! Headless data collection: the scripted driver (or the driver mix of [`crate::mix`]) plays N
+//! episodes and every frame, telemetry and episode boundary is written to an MCAP recording through `dropj_dataset::BagWriter`, following
 //! the recording conventions (base `dropj/<group>/simulator/<instance>`, topics with a leading
 //! `/`, log time = simulated time). The CLI (progress bar, paths) is in `main.rs`.
 
 use crate::config::{EnvKind, SimConfig};
 use crate::driver::{DriverConfig, ScriptedDriver};
 use crate::env::{CarEnv, EpisodeMetrics};
+use crate::mix::{MixConfig, MixDriver};
 use crate::record::{self, SimClock};
 use dropj_dataset::{BagSummary, BagWriter, WriteOptions};
 use dropj_env::Env;
@@ -13,13 +14,47 @@ use dropj_protocol::msg::CarAction;
 use std::collections::BTreeMap;
 use std::path::Path;
 
+/// Which driver plays the episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DriverKind {
+    /// The scripted driver alone (one random stream over all episodes).
+    #[default]
+    Scripted,
+    /// The driver mix: the scripted driver with seeded behaviours and grass excursions,
+    /// seeded per episode.
+    Mix,
+}
+
+impl DriverKind {
+    /// `scripted` or `mix`.
+    pub fn parse(s: &str) -> Option<DriverKind> {
+        match s {
+            "scripted" => Some(DriverKind::Scripted),
+            "mix" => Some(DriverKind::Mix),
+            _ => None,
+        }
+    }
+
+    /// The name `parse` reads.
+    pub fn name(self) -> &'static str {
+        match self {
+            DriverKind::Scripted => "scripted",
+            DriverKind::Mix => "mix",
+        }
+    }
+}
+
 /// What to collect.
 #[derive(Debug, Clone)]
 pub struct CollectPlan {
     /// Env configuration.
     pub sim: SimConfig,
-    /// Driver configuration.
+    /// Which driver.
+    pub driver_kind: DriverKind,
+    /// Scripted-driver configuration (the `scripted` driver).
     pub driver: DriverConfig,
+    /// Driver-mix configuration (the `mix` driver).
+    pub mix: MixConfig,
     /// Episodes to play.
     pub episodes: u32,
     /// Seed of the first episode; episode k uses `seed + k`.
@@ -63,10 +98,21 @@ pub fn collect(
         "sim_config".to_string(),
         toml::to_string(&plan.sim).unwrap_or_default(),
     );
-    meta.insert(
-        "driver_config".to_string(),
-        toml::to_string(&plan.driver).unwrap_or_default(),
-    );
+    match plan.driver_kind {
+        DriverKind::Scripted => {
+            meta.insert(
+                "driver_config".to_string(),
+                toml::to_string(&plan.driver).unwrap_or_default(),
+            );
+        }
+        DriverKind::Mix => {
+            meta.insert("driver".to_string(), "mix".to_string());
+            meta.insert(
+                "mix_config".to_string(),
+                toml::to_string(&plan.mix).unwrap_or_default(),
+            );
+        }
+    }
     let mut bag = BagWriter::create(
         path,
         WriteOptions {
@@ -81,12 +127,18 @@ pub fn collect(
         format!("{base}/episode"),
     );
     let mut env = CarEnv::new(plan.sim.clone());
-    let mut driver = ScriptedDriver::new(plan.driver.clone(), plan.seed ^ 0xD21E);
+    let mut driver = match plan.driver_kind {
+        DriverKind::Scripted => Driver::Scripted(Box::new(ScriptedDriver::new(
+            plan.driver.clone(),
+            plan.seed ^ 0xD21E,
+        ))),
+        DriverKind::Mix => Driver::Mix(Box::new(MixDriver::new(plan.mix.clone(), plan.seed))),
+    };
     let mut clock = SimClock::new(plan.sim.dt_secs);
     for k in 0..plan.episodes {
         let seed = plan.seed + k as u64;
         let (obs, info) = env.reset(Some(seed))?;
-        driver.reset();
+        driver.reset(seed);
         let t = clock.tick();
         bag.write(&t_ep, t, &record::episode_start(kind, seed, t, 0))?;
         bag.write(&t_obs, t, &record::image(&obs, t, 0))?;
@@ -120,6 +172,28 @@ pub fn collect(
     Ok(bag.finish()?)
 }
 
+/// The driver of a collection run.
+enum Driver {
+    Scripted(Box<ScriptedDriver>),
+    Mix(Box<MixDriver>),
+}
+
+impl Driver {
+    fn reset(&mut self, episode_seed: u64) {
+        match self {
+            Driver::Scripted(d) => d.reset(),
+            Driver::Mix(d) => d.reset(episode_seed),
+        }
+    }
+
+    fn act(&mut self, env: &CarEnv) -> CarAction {
+        match self {
+            Driver::Scripted(d) => d.act(env),
+            Driver::Mix(d) => d.act(env),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -133,7 +207,9 @@ mod tests {
                 max_episode_steps: 40,
                 ..SimConfig::for_kind(EnvKind::Cr)
             },
+            driver_kind: DriverKind::Scripted,
             driver: DriverConfig::default(),
+            mix: MixConfig::default(),
             episodes: 2,
             seed: 3,
             group: "collect".into(),
@@ -169,5 +245,73 @@ mod tests {
         assert_eq!(ds.episodes()[1].seed, 4);
         let ep = ds.load(&ds.episodes()[0]).expect("load");
         assert_eq!(ep.actions.len(), 40);
+    }
+
+    fn plan(kind: DriverKind, seed: u64, episodes: u32, steps: u32) -> CollectPlan {
+        CollectPlan {
+            sim: SimConfig {
+                max_episode_steps: steps,
+                ..SimConfig::for_kind(EnvKind::Cr)
+            },
+            driver_kind: kind,
+            driver: DriverConfig::default(),
+            mix: MixConfig::default(),
+            episodes,
+            seed,
+            group: "collect".into(),
+            instance: "sim0".into(),
+        }
+    }
+
+    /// FNV-1a over the bits of every recorded action of every episode.
+    fn action_digest(path: &Path) -> (u64, Vec<CarAction>) {
+        let ds = dropj_dataset::Dataset::open(&[path.to_path_buf()]).expect("open");
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut all = Vec::new();
+        for ep in ds.episodes() {
+            let e = ds.load(ep).expect("load");
+            for a in &e.actions {
+                for v in [a.steer, a.gas, a.brake] {
+                    for b in v.to_bits().to_le_bytes() {
+                        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+                    }
+                }
+            }
+            all.extend(e.actions);
+        }
+        (h, all)
+    }
+
+    #[test]
+    fn the_scripted_path_records_the_same_actions_as_before_the_mix() {
+        // Measured with the scripted driver before the driver mix existed (seed 7, two
+        // episodes of 300 steps): the default path must stay the same trace.
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = dir.path().join("s.mcap");
+        collect(&plan(DriverKind::Scripted, 7, 2, 300), &path, |_, _| {}).expect("collect");
+        let (digest, actions) = action_digest(&path);
+        assert_eq!(actions.len(), 600);
+        assert_eq!(digest, SCRIPTED_DIGEST, "{digest:#x}");
+    }
+
+    const SCRIPTED_DIGEST: u64 = 0x2c4f_b0d8_b467_4a25;
+
+    #[test]
+    fn the_mix_is_deterministic_and_covers_grass_hard_steer_and_braking() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+        collect(&plan(DriverKind::Mix, 11, 2, 500), &a, |_, _| {}).expect("collect a");
+        collect(&plan(DriverKind::Mix, 11, 2, 500), &b, |_, _| {}).expect("collect b");
+        let (da, acts) = action_digest(&a);
+        assert_eq!(da, action_digest(&b).0, "same seed, same actions");
+        assert_ne!(da, SCRIPTED_DIGEST);
+        assert!(!acts.is_empty());
+        let r = crate::coverage::coverage_of(&[a], 15, 0.2).expect("coverage");
+        assert_eq!(r.episodes, 2);
+        assert!(r.off_road_share() > 0.05, "{r}");
+        assert!(r.hard_runs_at_least(10) >= 3, "{r}");
+        assert!(r.brake_steps > 0, "{r}");
+        let seen = r.patterns.iter().filter(|p| p.windows > 0).count();
+        assert!(seen >= 10, "{seen} of 15 candidate patterns seen: {r}");
     }
 }

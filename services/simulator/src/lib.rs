@@ -4,17 +4,20 @@
 //! Library modules: [`track`] (the original generator), [`car`] (car dynamics on rapier2d),
 //! [`render`] (reference camera, CPU rasterisers, CR pre-processing), [`config`] (`SimConfig`),
 //! [`env`] (`CarEnv`, the `dropj_env::Env` implementation, metrics, snapshots), [`driver`]
-//! (scripted human-like driver), [`record`] (protocol messages), [`collect`] (MCAP recordings),
+//! (scripted human-like driver), [`mix`] (the driver mix of `collect --driver mix`),
+//! [`coverage`] (coverage figures of recordings), [`record`] (protocol messages), [`collect`] (MCAP recordings),
 //! [`lockstep`] (the request handling of the lockstep service, without the bus).
 //! This library never opens a Zenoh session; the binary's bus code does.
 
 pub mod car;
 pub mod collect;
 pub mod config;
+pub mod coverage;
 pub mod driver;
 pub mod env;
 pub mod keyboard;
 pub mod lockstep;
+pub mod mix;
 pub mod play;
 pub mod record;
 pub mod render;

@@ -1,5 +1,5 @@
 //! `dropj-simulator`: the simulator service and its tools. `collect` plays the scripted driver
-//! into an MCAP recording, `serve` answers lockstep `reset`/`step` queries for several envs (or,
+//! (or the driver mix) into an MCAP recording, `coverage` prints what a recording covers, `serve` answers lockstep `reset`/`step` queries for several envs (or,
 //! with `--realtime`, runs a 50 Hz loop publishing obs/telemetry/episode and holding the latest
 //! `action`), `play` serves keyboard play in the browser on loopback. Domain logic lives in the
 //! library; this file only parses arguments and wires the bus.
@@ -10,9 +10,11 @@ use dropj_bus::{Bus, BusArgs};
 use dropj_protocol::msg::sim::{SimReset, SimResetReply, SimStep, SimStepReply};
 use dropj_protocol::msg::{CarAction, CarTelemetry, EpisodeEvent, Image};
 use dropj_protocol::topics;
-use dropj_simulator::collect::{CollectPlan, collect};
+use dropj_simulator::collect::{CollectPlan, DriverKind, collect};
+use dropj_simulator::coverage::coverage_of;
 use dropj_simulator::driver::DriverConfig;
 use dropj_simulator::lockstep::{Lockstep, Realtime};
+use dropj_simulator::mix::MixConfig;
 use dropj_simulator::{EnvKind, SimConfig};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -29,7 +31,13 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Cmd {
-    /// Record scripted-driver episodes to an MCAP file (headless "real-world" data).
+    /// Record driver episodes to an MCAP file (headless "real-world" data).
+    ///
+    /// `--driver scripted` (the default) is the scripted driver alone: it follows the road with
+    /// keyboard-like keys and rarely leaves it. `--driver mix` layers seeded behaviours on it so
+    /// that the data shows what the MPC's candidates do: hard steer held 5-25 steps, braking
+    /// bursts, coasting, weaving, partial throttle, and excursions onto the grass with recovery
+    /// (about 15-30 % off-road steps). `--report` prints the coverage figures afterwards.
     Collect {
         /// Environment: cr, ocr-chuck or ocr-cars.
         #[arg(long, default_value = "cr")]
@@ -46,9 +54,36 @@ enum Cmd {
         /// A SimConfig TOML file (its `kind` is replaced by --env).
         #[arg(long)]
         config: Option<PathBuf>,
-        /// Deliberate grass excursions per simulated minute.
+        /// Deliberate grass excursions per simulated minute (scripted driver only).
         #[arg(long)]
         excursions_per_min: Option<f32>,
+        /// Driver: `scripted` or `mix`.
+        #[arg(long, default_value = "scripted")]
+        driver: String,
+        /// A MixConfig TOML file for `--driver mix` (behaviour rates and weights, hold and
+        /// grass lengths, share of analogue-input episodes).
+        #[arg(long)]
+        mix_config: Option<PathBuf>,
+        /// Print the coverage figures of the new recording (as the `coverage` command does).
+        #[arg(long)]
+        report: bool,
+    },
+    /// Coverage figures of recordings: off-road share, steer/gas/brake histograms, runs of hard
+    /// steering by length, braking share, and how often each of the MPC's 15 candidate patterns
+    /// (6 constant, 9 two-stage, over its 15-step horizon) appears in the data.
+    Coverage {
+        /// MCAP files or directories of them.
+        #[arg(required = true)]
+        paths: Vec<PathBuf>,
+        /// Window length of the candidate patterns (the planner's horizon).
+        #[arg(long, default_value_t = 15)]
+        window: usize,
+        /// Per-component tolerance of a step matching a candidate action.
+        #[arg(long, default_value_t = 0.2)]
+        tolerance: f32,
+        /// Print JSON instead of the text table.
+        #[arg(long)]
+        json: bool,
     },
     /// Serve the simulator on the bus (lockstep queryables, or a 50 Hz real-time loop).
     Serve {
@@ -87,6 +122,20 @@ enum Cmd {
     },
 }
 
+fn mix_config(path: Option<&PathBuf>) -> anyhow::Result<MixConfig> {
+    match path {
+        Some(p) => toml::from_str(
+            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+        )
+        .with_context(|| format!("parsing {}", p.display())),
+        None => Ok(MixConfig::default()),
+    }
+}
+
+fn driver_kind(name: &str) -> anyhow::Result<DriverKind> {
+    DriverKind::parse(name).with_context(|| format!("unknown driver `{name}` (scripted, mix)"))
+}
+
 fn sim_config(env: &str, path: Option<&PathBuf>) -> anyhow::Result<SimConfig> {
     let kind = EnvKind::parse(env)
         .with_context(|| format!("unknown env `{env}` (cr, ocr-chuck, ocr-cars)"))?;
@@ -106,16 +155,39 @@ impl Cli {
     /// bus flags, the counts and addresses — without starting anything.
     fn problems(&self) -> Vec<String> {
         let mut p = Vec::new();
-        let (env, config) = match &self.cmd {
+        let env_config = match &self.cmd {
             Cmd::Collect { env, config, .. } | Cmd::Serve { env, config, .. } => {
-                (env, config.as_ref())
+                Some((env, config.as_ref()))
             }
-            Cmd::Play { env, .. } => (env, None),
+            Cmd::Play { env, .. } => Some((env, None)),
+            Cmd::Coverage { .. } => None,
         };
-        if let Err(e) = sim_config(env, config) {
+        if let Some((env, config)) = env_config
+            && let Err(e) = sim_config(env, config)
+        {
             p.push(format!("{e:#}"));
         }
         match &self.cmd {
+            Cmd::Collect {
+                driver,
+                mix_config: mc,
+                ..
+            } => {
+                if let Err(e) = driver_kind(driver) {
+                    p.push(format!("{e:#}"));
+                }
+                if let Err(e) = mix_config(mc.as_ref()) {
+                    p.push(format!("{e:#}"));
+                }
+            }
+            Cmd::Coverage { paths, window, .. } => {
+                for path in paths.iter().filter(|p| !p.exists()) {
+                    p.push(format!("{} does not exist", path.display()));
+                }
+                if *window < 2 {
+                    p.push("--window must be at least 2".into());
+                }
+            }
             Cmd::Serve { envs, bus, .. } => {
                 p.extend(bus.problems());
                 if *envs == 0 {
@@ -149,15 +221,22 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             config,
             excursions_per_min,
+            driver: driver_name,
+            mix_config: mix_path,
+            report,
         } => {
             let sim = sim_config(&env, config.as_ref())?;
+            let driver_kind = driver_kind(&driver_name)?;
+            let mix = mix_config(mix_path.as_ref())?;
             let mut driver = DriverConfig::default();
             if let Some(r) = excursions_per_min {
                 driver.excursions_per_min = r;
             }
             let plan = CollectPlan {
                 sim,
+                driver_kind,
                 driver,
+                mix,
                 episodes,
                 seed,
                 group: "collect".into(),
@@ -196,6 +275,27 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 (summary.end_ns - summary.start_ns) as f64 / 1e9,
                 per_topic.join(", ")
             );
+            if report {
+                let path = summary.path.clone();
+                let r =
+                    tokio::task::spawn_blocking(move || coverage_of(&[path], 15, 0.2)).await??;
+                print!("{r}");
+            }
+            Ok(())
+        }
+        Cmd::Coverage {
+            paths,
+            window,
+            tolerance,
+            json,
+        } => {
+            let r = tokio::task::spawn_blocking(move || coverage_of(&paths, window, tolerance))
+                .await??;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                print!("{r}");
+            }
             Ok(())
         }
         Cmd::Serve {
