@@ -26,6 +26,9 @@ pub enum StatsError {
     /// Report use: a metric, method or value that does not fit the table.
     #[error("{0}")]
     Report(String),
+    /// Writing a report file failed.
+    #[error("cannot write {path}: {message}")]
+    Io { path: String, message: String },
 }
 
 /// Checks that `x` is non-empty and finite; `what` names it in the error.
