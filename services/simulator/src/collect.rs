@@ -313,5 +313,7 @@ mod tests {
         assert!(r.brake_steps > 0, "{r}");
         let seen = r.patterns.iter().filter(|p| p.windows > 0).count();
         assert!(seen >= 10, "{seen} of 15 candidate patterns seen: {r}");
+        let hard_on_grass: u64 = r.patterns[1..3].iter().map(|p| p.windows_off_road).sum();
+        assert!(hard_on_grass > 0, "hard steer held into the grass: {r}");
     }
 }

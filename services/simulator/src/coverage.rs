@@ -109,6 +109,9 @@ pub struct PatternCount {
     pub name: String,
     /// Windows of `window` steps that match (overlapping windows all count).
     pub windows: u64,
+    /// Matching windows with at least one off-road step (the pattern's effect on the grass, or
+    /// its way there, is in the data).
+    pub windows_off_road: u64,
     /// Episodes with at least one matching window.
     pub episodes: u64,
 }
@@ -173,6 +176,7 @@ impl Coverage {
             patterns.push(PatternCount {
                 name: format!("const {}", STAGE_NAMES[k]),
                 windows: 0,
+                windows_off_road: 0,
                 episodes: 0,
             });
         }
@@ -180,6 +184,7 @@ impl Coverage {
             patterns.push(PatternCount {
                 name: format!("two-stage {name} → any"),
                 windows: 0,
+                windows_off_road: 0,
                 episodes: 0,
             });
         }
@@ -253,10 +258,10 @@ impl Coverage {
             }
         }
         close(len);
-        self.add_patterns(kind, actions);
+        self.add_patterns(kind, actions, off_road);
     }
 
-    fn add_patterns(&mut self, kind: EnvKind, actions: &[CarAction]) {
+    fn add_patterns(&mut self, kind: EnvKind, actions: &[CarAction], off_road: &[bool]) {
         let r = &mut self.report;
         let h = r.window;
         let n = actions.len();
@@ -277,19 +282,31 @@ impl Coverage {
             }
         }
         let held = |t: usize, k: usize, len: usize| fwd[t][k] as usize >= len;
+        // off[t]: off-road steps among the first t (flags missing at the end count as on-road).
+        let mut off = vec![0u32; n + 1];
+        for t in 0..n {
+            off[t + 1] = off[t] + off_road.get(t).copied().unwrap_or(false) as u32;
+        }
         let mut hits = [0u64; 15];
+        let mut hits_off = [0u64; 15];
         for t in 0..=n - h {
+            let grass = off[t + h] > off[t];
+            let mut count = |p: usize, found: bool| {
+                hits[p] += found as u64;
+                hits_off[p] += (found && grass) as u64;
+            };
             for (p, &k) in CONSTANT_CANDIDATES.iter().enumerate() {
-                hits[p] += held(t, k, h) as u64;
+                count(p, held(t, k, h));
             }
             for i in 0..9 {
                 let found = (1..h).any(|l| held(t, i, l) && (0..9).any(|j| held(t + l, j, h - l)));
-                hits[6 + i] += found as u64;
+                count(6 + i, found);
             }
         }
         r.total_windows += (n + 1 - h) as u64;
-        for (p, c) in r.patterns.iter_mut().zip(hits) {
+        for ((p, c), g) in r.patterns.iter_mut().zip(hits).zip(hits_off) {
             p.windows += c;
+            p.windows_off_road += g;
             p.episodes += (c > 0) as u64;
         }
     }
@@ -435,10 +452,11 @@ impl fmt::Display for CoverageReport {
         for p in &self.patterns {
             writeln!(
                 f,
-                "    {:<40} {:8} windows {:7.3} %  in {:4} episodes",
+                "    {:<40} {:8} windows {:7.3} %  {:7} touching grass  in {:4} episodes",
                 p.name,
                 p.windows,
                 pct(p.windows, self.total_windows),
+                p.windows_off_road,
                 p.episodes
             )?;
         }
@@ -517,6 +535,8 @@ mod tests {
         assert_eq!(right.name, "two-stage right gas 0.1 → any");
         // Windows starting at 0..=5 (the straight tail must be ≥ 15 - prefix).
         assert_eq!(right.windows, 6);
+        // Off-road steps 0..5: the windows starting at 0..=4 touch them.
+        assert_eq!(right.windows_off_road, 5);
         let straight = &r.patterns[6];
         assert_eq!(
             straight.windows, 0,
