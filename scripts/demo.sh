@@ -17,8 +17,10 @@ sleep 3
 kill -TERM $UP; wait $UP || true
 trap - EXIT
 
-echo "== 2. collect a small Car Racing dataset with the scripted driver (MCAP, ROS 2 profile)"
-"$BIN/dropj" collect --env cr --episodes "${DEMO_EPISODES:-30}" --out "$OUT/data/cr"
+echo "== 2. collect a small Car Racing dataset with the driver mix (MCAP, ROS 2 profile) and print its coverage"
+echo "   (the scripted driver with held hard steering, braking, coasting, weaving and grass excursions,"
+echo "    so that the world model sees what the MPC's candidates do; --driver scripted records the plain driver)"
+"$BIN/dropj" collect --env cr --episodes "${DEMO_EPISODES:-30}" --driver mix --report --out "$OUT/data/cr"
 "$BIN/dropj" bag info "$OUT"/data/cr/*.mcap
 
 # The quick config's own budgets train a usable model in 7-8 minutes on 2 cores
