@@ -1,0 +1,2 @@
+//! `dropj-ros2-bridge`: placeholder main while the crate is built.
+fn main() {}
