@@ -150,6 +150,13 @@ pub struct Progress {
     pub adam_hash: String,
     /// Adam's step count.
     pub adam_t: u64,
+    /// Sparse runs: (epoch, loss, accuracy) of each validation pass so far.
+    #[serde(default)]
+    pub validation: Vec<(usize, f64, f64)>,
+    /// Sparse runs: the epoch and validation loss of the best weights so far (the weights file
+    /// holds them; the run's current weights are the tensor `current` of the Adam file).
+    #[serde(default)]
+    pub best: Option<(usize, f64)>,
 }
 
 impl Manifest {
@@ -481,6 +488,19 @@ pub fn save_adam(
     steps: usize,
     epoch_loss: Vec<f64>,
 ) -> Result<Progress, CheckpointError> {
+    save_adam_with(dir, adam, &[], epochs_done, steps, epoch_loss)
+}
+
+/// As [`save_adam`], with more named f32 vectors in the same file (a sparse run's `current`
+/// weights), read back with [`load_progress_tensor`].
+pub fn save_adam_with(
+    dir: &Path,
+    adam: &dropj_kernels::adam::Adam,
+    extra: &[(&str, &[f32])],
+    epochs_done: usize,
+    steps: usize,
+    epoch_loss: Vec<f64>,
+) -> Result<Progress, CheckpointError> {
     fs::create_dir_all(dir).map_err(io(dir))?;
     let tmp = dir.join("adam.safetensors.tmp");
     let bad = |e: safetensors::SafeTensorError| CheckpointError::Tensors {
@@ -490,7 +510,17 @@ pub fn save_adam(
     let m: Vec<u8> = adam.m.iter().flat_map(|v| v.to_le_bytes()).collect();
     let v: Vec<u8> = adam.v.iter().flat_map(|v| v.to_le_bytes()).collect();
     let n = adam.m.len();
-    let views = vec![
+    let extra_bytes: Vec<(String, Vec<u8>, usize)> = extra
+        .iter()
+        .map(|(name, v)| {
+            (
+                name.to_string(),
+                v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+                v.len(),
+            )
+        })
+        .collect();
+    let mut views = vec![
         (
             "m".to_string(),
             TensorView::new(safetensors::Dtype::F32, vec![n], &m).map_err(bad)?,
@@ -500,6 +530,12 @@ pub fn save_adam(
             TensorView::new(safetensors::Dtype::F32, vec![n], &v).map_err(bad)?,
         ),
     ];
+    for (name, bytes, len) in &extra_bytes {
+        views.push((
+            name.clone(),
+            TensorView::new(safetensors::Dtype::F32, vec![*len], bytes).map_err(bad)?,
+        ));
+    }
     let bytes = safetensors::serialize(views, None).map_err(bad)?;
     let hash = hex(&Sha256::digest(&bytes));
     fs::write(&tmp, &bytes).map_err(io(&tmp))?;
@@ -513,6 +549,8 @@ pub fn save_adam(
         adam_file: name,
         adam_hash: hash,
         adam_t: adam.t,
+        validation: Vec::new(),
+        best: None,
     })
 }
 
@@ -573,6 +611,52 @@ pub fn load_adam(
     adam.v = read("v")?;
     adam.t = progress.adam_t;
     Ok(adam)
+}
+
+/// A named f32 vector of `len` values from the Adam file of `progress` (see
+/// [`save_adam_with`]); the file's hash is checked.
+pub fn load_progress_tensor(
+    dir: &Path,
+    progress: &Progress,
+    name: &str,
+    len: usize,
+) -> Result<Vec<f32>, CheckpointError> {
+    let path = dir.join(&progress.adam_file);
+    let bytes = fs::read(&path).map_err(io(&path))?;
+    let actual = hex(&Sha256::digest(&bytes));
+    if actual != progress.adam_hash {
+        return Err(CheckpointError::Hash {
+            path,
+            expected: progress.adam_hash.clone(),
+            actual,
+        });
+    }
+    let bad = |why: String| CheckpointError::Tensors {
+        path: path.clone(),
+        why,
+    };
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
+    let view = st
+        .tensor(name)
+        .map_err(|e| bad(format!("tensor {name}: {e}")))?;
+    if view.dtype() != safetensors::Dtype::F32 || view.shape() != [len] {
+        return Err(bad(format!(
+            "tensor {name} is {:?} {:?}, expected F32 [{len}]",
+            view.dtype(),
+            view.shape()
+        )));
+    }
+    let v: Vec<f32> = view
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(bad(format!(
+            "tensor {name} holds a non-finite value at index {i}"
+        )));
+    }
+    Ok(v)
 }
 
 #[cfg(test)]

@@ -10,15 +10,17 @@
 //! over burn). This library knows nothing of the bus.
 
 pub mod checkpoint;
+pub mod curves;
 pub mod labels;
 pub mod labels_file;
 pub mod mlp;
+pub mod online;
 pub mod pref;
 pub mod sparse;
 
 pub use labels::{PrefLabels, SparseLabels};
 pub use pref::{AnswerCheck, PrefAccuracy, PrefEnsemble, PrefTrainConfig, PrefTrainState};
-pub use sparse::{SparseClassifier, SparseTrainConfig};
+pub use sparse::{SparseClassifier, SparseTrainConfig, SparseTrainState};
 
 /// Per-step input width for Car Racing: `[z (32) | c (256) | h (256) | a (3)]`.
 pub const CR_INPUT: usize = 547;
@@ -26,7 +28,7 @@ pub const CR_INPUT: usize = 547;
 pub const OCR_INPUT: usize = 2115;
 
 /// Why a request or a label set was refused. Every message is one line meant for people.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
 pub enum RewardError {
     /// Rows of another width than the model's input.
     #[error("{what}: {got} values are not whole rows of the model's input size {expected}")]

@@ -1,15 +1,26 @@
 //! `dropj-reward`: the reward trainer's command line. `train` does one training run from a
 //! label file (the interim JSON-lines format of `labels_file.rs`) and writes a checkpoint with
-//! the held-out figures; bad labels are refused one line each, counted, and never trained on.
+//! the held-out figures and training-curve PNGs; bad labels are refused one line each, counted,
+//! and never trained on. `serve` is the online trainer on the bus (`serve.rs`): every label of
+//! the feedback broker, a new checkpoint every N new labels, announced as
+//! `reward-model-version`.
 
 use std::path::PathBuf;
+use std::time::Duration;
+
+mod serve;
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand, ValueEnum};
-use dropj_reward_trainer::checkpoint::{self, InputFile, Manifest, RewardModel};
+use dropj_bus::BusArgs;
+use dropj_reward_trainer::checkpoint::{self, InputFile, Manifest, ModelKind, RewardModel};
+use dropj_reward_trainer::curves::{Curves, write_curves};
 use dropj_reward_trainer::labels_file::{read_pref, read_sparse};
+use dropj_reward_trainer::online::{OnlineConfig, Thresholds};
+use dropj_reward_trainer::sparse::SparseBest;
 use dropj_reward_trainer::{
     CR_INPUT, PrefEnsemble, PrefTrainConfig, PrefTrainState, SparseClassifier, SparseTrainConfig,
+    SparseTrainState,
 };
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -18,7 +29,16 @@ use rand_chacha::ChaCha8Rng;
 const NAME: &str = "dropj-reward";
 
 #[derive(Parser, Debug)]
-#[command(name = NAME, about = "Train the reward models of DROP/DROPe/DROPJ and DROS/ReQueST")]
+#[command(
+    name = NAME,
+    version,
+    about = "Train the reward models of DROP/DROPe/DROPJ and DROS/ReQueST",
+    long_about = "Train the reward models of DROP/DROPe/DROPJ (the preference ensemble) and \
+                  DROS/ReQueST (the sparse-label classifier): `train` does one run from a label \
+                  file, `serve` trains online from the feedback broker's labels on the bus. \
+                  Every run writes a checkpoint directory (reward-model.safetensors + \
+                  reward-model.json with its content hash, loss.png, heldout-accuracy.png)."
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -64,22 +84,170 @@ enum Cmd {
         /// Seed of initialisation, split and shuffles.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Continue the preference run checkpointed in --out (same labels and configuration;
-        /// --epochs may be raised).
+        /// Continue the run checkpointed in --out (same labels and configuration; --epochs may
+        /// be raised). Preference runs checkpoint every epoch, sparse runs at every validation
+        /// (every 5 epochs).
         #[arg(long)]
         resume: bool,
     },
+    /// Train online from the feedback broker's labels on the bus: read every committed label
+    /// at start (the broker's labels-all queryable), subscribe to new ones, retrain every
+    /// --retrain-every new labels into a new checkpoint <out>/v<NNNN> and publish its
+    /// reward-model-version. Labels of another world model, another width or the other kind
+    /// are refused (logged, counted). With --tau-mean/--tau-std, a preference label the
+    /// current model disputes (the paper's answer-error rule) is held back and its query sent
+    /// to the broker on `recheck`, once; the re-answer is taken as verified.
+    Serve(ServeCli),
+}
+
+#[derive(clap::Args, Debug)]
+struct ServeCli {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// Directory of the versions (v0001, v0002, …; a restarted trainer continues the numbering).
+    #[arg(long)]
+    out: PathBuf,
+    /// Which model.
+    #[arg(long, value_enum, default_value = "preference")]
+    model: Kind,
+    /// Values per input row (547 Car Racing, 2115 Obstacle Car Racing).
+    #[arg(long, default_value_t = CR_INPUT)]
+    input: usize,
+    /// Steps per segment (preference labels).
+    #[arg(long, default_value_t = 20)]
+    segment: usize,
+    /// Content hash of the world model the labels' rows must come from (default: the first
+    /// label's).
+    #[arg(long)]
+    wm_hash: Option<String>,
+    /// Instance name of the feedback broker in the group.
+    #[arg(long, default_value = "feedback-broker")]
+    broker: String,
+    /// Retrain after this many new labels.
+    #[arg(long, default_value_t = 50)]
+    retrain_every: usize,
+    /// Start each retraining from the current weights (a fresh optimiser) instead of a fresh
+    /// seeded initialisation (the default: each version is a function of its labels alone).
+    #[arg(long)]
+    warm: bool,
+    /// Epochs per retraining (default: the paper's, 60 preference / 200 sparse).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Share of the preference queries held out for the accuracy figures (by a hash of the
+    /// query id: the same queries in every version).
+    #[arg(long, default_value_t = 0.2)]
+    heldout: f64,
+    /// Share of the sparse labels trained on (0.8 DROS, 0.99 ReQueST).
+    #[arg(long, default_value_t = 0.8)]
+    train_fraction: f64,
+    /// Seed of initialisation and shuffles.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The answer-error rule's τ_mean (with --tau-std; the paper: 0.01–0.1).
+    #[arg(long, requires = "tau_std")]
+    tau_mean: Option<f64>,
+    /// The answer-error rule's τ_std (with --tau-mean).
+    #[arg(long, requires = "tau_mean")]
+    tau_std: Option<f64>,
+    /// Seconds to wait for one reply of the broker's labels-all queryable.
+    #[arg(long, default_value_t = 10.0)]
+    query_timeout: f64,
+}
+
+impl ServeCli {
+    fn problems(&self) -> Vec<String> {
+        let mut p = self.bus.problems();
+        if self.input == 0 || self.segment == 0 {
+            p.push("--input and --segment must be positive".into());
+        }
+        if self.retrain_every == 0 {
+            p.push("--retrain-every must be at least 1".into());
+        }
+        if self.epochs == Some(0) {
+            p.push("--epochs must be at least 1".into());
+        }
+        if !(0.0..1.0).contains(&self.heldout) {
+            p.push(format!("--heldout {} is not in [0, 1)", self.heldout));
+        }
+        if !(self.train_fraction > 0.0 && self.train_fraction <= 1.0) {
+            p.push(format!(
+                "--train-fraction {} is not in (0, 1]",
+                self.train_fraction
+            ));
+        }
+        for (flag, v) in [("--tau-mean", self.tau_mean), ("--tau-std", self.tau_std)] {
+            if let Some(v) = v
+                && !(v.is_finite() && v >= 0.0)
+            {
+                p.push(format!("{flag} {v} must be a number ≥ 0"));
+            }
+        }
+        if self.tau_mean.is_some() && matches!(self.model, Kind::Sparse) {
+            p.push("--tau-mean/--tau-std apply to preference labels only".into());
+        }
+        if !(self.query_timeout.is_finite() && self.query_timeout > 0.0) {
+            p.push(format!(
+                "--query-timeout {} must be positive",
+                self.query_timeout
+            ));
+        }
+        if let Err(e) = dropj_protocol::keys::check_name("--broker", &self.broker) {
+            p.push(e.to_string());
+        }
+        if self.out.is_file() {
+            p.push(format!(
+                "--out {}: is a file, not a directory",
+                self.out.display()
+            ));
+        }
+        p
+    }
+
+    fn config(&self) -> OnlineConfig {
+        let kind = match self.model {
+            Kind::Preference => ModelKind::Preference,
+            Kind::Sparse => ModelKind::Sparse,
+        };
+        OnlineConfig {
+            model: kind,
+            dim: self.input,
+            k: self.segment,
+            wm_hash: self.wm_hash.clone(),
+            retrain_every: self.retrain_every,
+            warm: self.warm,
+            heldout: self.heldout,
+            seed: self.seed,
+            pref: PrefTrainConfig {
+                epochs: self.epochs.unwrap_or(60),
+                seed: self.seed,
+                ..PrefTrainConfig::default()
+            },
+            sparse: SparseTrainConfig {
+                epochs: self.epochs.unwrap_or(200),
+                train_fraction: self.train_fraction,
+                seed: self.seed,
+                ..SparseTrainConfig::default()
+            },
+            recheck: match (self.tau_mean, self.tau_std) {
+                (Some(tau_mean), Some(tau_std)) => Some(Thresholds { tau_mean, tau_std }),
+                _ => None,
+            },
+        }
+    }
 }
 
 impl Cli {
     fn problems(&self) -> Vec<String> {
-        let Cmd::Train {
-            labels,
-            input,
-            segment,
-            heldout,
-            ..
-        } = &self.cmd;
+        let (labels, input, segment, heldout) = match &self.cmd {
+            Cmd::Serve(s) => return s.problems(),
+            Cmd::Train {
+                labels,
+                input,
+                segment,
+                heldout,
+                ..
+            } => (labels, input, segment, heldout),
+        };
         let mut p = Vec::new();
         if !labels.is_file() {
             p.push(format!("--labels {}: no such file", labels.display()));
@@ -95,6 +263,10 @@ impl Cli {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
+    let cmd = match cli.cmd {
+        Cmd::Serve(_) => bail!("serve runs on the bus runtime"),
+        train => train,
+    };
     let Cmd::Train {
         labels,
         out,
@@ -106,7 +278,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         train_fraction,
         seed,
         resume,
-    } = cli.cmd;
+    } = cmd
+    else {
+        bail!("not a training command");
+    };
     let labels_file = InputFile {
         role: "labels".into(),
         path: labels.display().to_string(),
@@ -154,16 +329,27 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             // A checkpoint after every epoch, with the optimiser state, so a killed run
             // continues with --resume.
             let mut failed: Option<anyhow::Error> = None;
+            let mut curves = pref_curves(&out, &state);
             ens.train_from(&train, &cfg, &mut state, |model, st| {
                 if failed.is_some() {
                     return;
                 }
-                if let Some(l) = st.epoch_loss.last() {
+                if let Some(&l) = st.epoch_loss.last() {
                     tracing::info!("epoch {}/{}: loss {l:.4}", st.epochs_done, cfg.epochs);
+                    curves.loss.push((st.epochs_done, l));
+                }
+                if !held.is_empty()
+                    && let Ok(a) = model.accuracy(&held)
+                {
+                    curves.heldout_accuracy.push((st.epochs_done, a.argmax));
+                    curves
+                        .heldout_equal_accuracy
+                        .push((st.epochs_done, a.with_equal));
                 }
                 let model = RewardModel::Preference(model.clone());
                 let saved = base(&model).and_then(|mut m| {
                     save_with_progress(&out, &model, &mut m, st)?;
+                    write_curves(&out, &curves)?;
                     Ok(())
                 });
                 failed = saved.err();
@@ -192,14 +378,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     .insert("heldout_equal_accuracy".into(), acc.with_equal);
             }
             save_with_progress(&out, &model, &mut m, &state)?;
+            write_curves(&out, &curves)?;
             (model, m)
         }
         Kind::Sparse => {
-            if resume {
-                bail!(
-                    "--resume continues preference runs only (the sparse model trains in one go)"
-                );
-            }
             let read = read_sparse(&labels, input)?;
             report_refused(&read.refused);
             let all = read.labels;
@@ -216,14 +398,49 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 seed,
                 ..SparseTrainConfig::default()
             };
-            let mut c = SparseClassifier::new(input, seed);
-            let report = c.train(&all, &cfg)?;
-            let model = RewardModel::Sparse(c);
-            let mut m = Manifest::new(&model, report.split.0, serde_json::to_value(&cfg)?);
-            m.metrics
-                .insert("labels_refused".into(), read.refused.len() as f64);
-            m.metrics
-                .insert("best_epoch".into(), report.best_epoch as f64);
+            let (mut c, mut state) = if resume {
+                resume_sparse(&out, input, &cfg, &labels_file)?
+            } else {
+                let c = SparseClassifier::new(input, seed);
+                let state = SparseTrainState::new(&c);
+                (c, state)
+            };
+            let base = |model: &RewardModel, st: &SparseTrainState| -> anyhow::Result<Manifest> {
+                let mut m = Manifest::new(model, st.split.0, serde_json::to_value(&cfg)?);
+                m.metrics
+                    .insert("labels_refused".into(), read.refused.len() as f64);
+                if let Some(b) = &st.best {
+                    m.metrics.insert("best_epoch".into(), b.epoch as f64);
+                    if let Some(&(_, loss, acc)) =
+                        st.validation.iter().find(|(e, _, _)| *e == b.epoch)
+                    {
+                        m.metrics.insert("heldout_loss".into(), loss);
+                        m.metrics.insert("heldout_accuracy".into(), acc);
+                    }
+                }
+                m.inputs.push(labels_file.clone());
+                Ok(m)
+            };
+            // A checkpoint at every validation (the best weights so far, with the current
+            // ones and Adam's state beside them), so a killed run continues with --resume.
+            let mut failed: Option<anyhow::Error> = None;
+            c.train_from(&all, &cfg, &mut state, |model, st| {
+                if failed.is_some() || st.epochs_done % cfg.validate_every != 0 {
+                    return;
+                }
+                if let Some(&(e, loss, acc)) = st.validation.last() {
+                    tracing::info!(
+                        "epoch {e}/{}: validation loss {loss:.4}, accuracy {acc:.3}",
+                        cfg.epochs
+                    );
+                }
+                failed = save_sparse(&out, model, st, &base).err();
+            })?;
+            if let Some(e) = failed {
+                return Err(e);
+            }
+            let m = save_sparse(&out, &c, &state, &base)?;
+            let report = c.finish(&cfg, &state);
             if let Some(&(_, loss, acc)) = report
                 .validation
                 .iter()
@@ -233,10 +450,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     "validation at epoch {}: loss {loss:.4}, accuracy {acc:.3}",
                     report.best_epoch
                 );
-                m.metrics.insert("heldout_loss".into(), loss);
-                m.metrics.insert("heldout_accuracy".into(), acc);
             }
-            (model, m)
+            let mut m = m;
+            m.metrics
+                .insert("best_epoch".into(), report.best_epoch as f64);
+            (RewardModel::Sparse(c), m)
         }
     };
     manifest
@@ -289,25 +507,7 @@ fn resume_pref(
             out.display()
         );
     };
-    if m.inputs.first().map(|f| f.sha256.as_str()) != Some(labels.sha256.as_str()) {
-        bail!(
-            "--resume: {} was trained on another label file",
-            out.display()
-        );
-    }
-    let mut theirs = m.train.clone();
-    let mut ours = serde_json::to_value(cfg)?;
-    for v in [&mut theirs, &mut ours] {
-        if let Some(o) = v.as_object_mut() {
-            o.remove("epochs");
-        }
-    }
-    if theirs != ours {
-        bail!(
-            "--resume: {} was trained with another configuration ({theirs} vs {ours})",
-            out.display()
-        );
-    }
+    check_same_run(out, &m, serde_json::to_value(cfg)?, labels)?;
     let Some(p) = m.progress else {
         bail!("--resume: {} holds no training progress", out.display());
     };
@@ -320,6 +520,142 @@ fn resume_pref(
             epochs_done: p.epochs_done,
             steps: p.steps,
             epoch_loss: p.epoch_loss,
+        },
+    ))
+}
+
+/// The curves of the epochs a resumed run already did (their losses; held-out figures of
+/// those epochs are read back from the curves file when it is there).
+fn pref_curves(out: &std::path::Path, st: &PrefTrainState) -> Curves {
+    let mut c: Curves =
+        std::fs::read_to_string(out.join(dropj_reward_trainer::curves::CURVES_JSON))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_default();
+    let done = st.epochs_done;
+    c.loss = st
+        .epoch_loss
+        .iter()
+        .enumerate()
+        .map(|(i, &l)| (i + 1, l))
+        .collect();
+    c.heldout_accuracy.retain(|&(e, _)| e <= done);
+    c.heldout_equal_accuracy.retain(|&(e, _)| e <= done);
+    c
+}
+
+/// The sparse run's checkpoint: the best weights so far (the current ones before the first
+/// validation) in the weights file, the current ones and Adam's state in the progress file,
+/// the curves beside them. Returns the manifest written.
+fn save_sparse(
+    out: &std::path::Path,
+    model: &SparseClassifier,
+    st: &SparseTrainState,
+    base: &dyn Fn(&RewardModel, &SparseTrainState) -> anyhow::Result<Manifest>,
+) -> anyhow::Result<Manifest> {
+    let best = match &st.best {
+        Some(b) => SparseClassifier::from_params(model.input(), model.members(), b.params.clone())?,
+        None => model.clone(),
+    };
+    let kept = RewardModel::Sparse(best);
+    let mut m = base(&kept, st)?;
+    let mut progress = checkpoint::save_adam_with(
+        out,
+        &st.adam,
+        &[("current", model.params())],
+        st.epochs_done,
+        st.steps,
+        st.epoch_loss.clone(),
+    )
+    .with_context(|| format!("saving the optimiser state to {}", out.display()))?;
+    progress.validation = st.validation.clone();
+    progress.best = st.best.as_ref().map(|b| (b.epoch, b.loss));
+    m.progress = Some(progress.clone());
+    checkpoint::save(out, &kept, &m)
+        .with_context(|| format!("saving the checkpoint to {}", out.display()))?;
+    checkpoint::remove_stale_adam(out, &progress);
+    let curves = Curves {
+        loss: st
+            .epoch_loss
+            .iter()
+            .enumerate()
+            .map(|(i, &l)| (i + 1, l))
+            .collect(),
+        heldout_accuracy: st.validation.iter().map(|&(e, _, a)| (e, a)).collect(),
+        heldout_equal_accuracy: Vec::new(),
+    };
+    write_curves(out, &curves)?;
+    Ok(m)
+}
+
+/// Refuses to resume `out` when it was trained on another label file or configuration.
+fn check_same_run(
+    out: &std::path::Path,
+    m: &Manifest,
+    cfg: serde_json::Value,
+    labels: &InputFile,
+) -> anyhow::Result<()> {
+    if m.inputs.first().map(|f| f.sha256.as_str()) != Some(labels.sha256.as_str()) {
+        bail!(
+            "--resume: {} was trained on another label file",
+            out.display()
+        );
+    }
+    let mut theirs = m.train.clone();
+    let mut ours = cfg;
+    for v in [&mut theirs, &mut ours] {
+        if let Some(o) = v.as_object_mut() {
+            o.remove("epochs");
+        }
+    }
+    if theirs != ours {
+        bail!(
+            "--resume: {} was trained with another configuration ({theirs} vs {ours})",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
+/// The sparse model and training state of the run in `out`, refused when it is another run.
+fn resume_sparse(
+    out: &std::path::Path,
+    input: usize,
+    cfg: &SparseTrainConfig,
+    labels: &InputFile,
+) -> anyhow::Result<(SparseClassifier, SparseTrainState)> {
+    let (model, m) = checkpoint::load(out, Some(input))
+        .with_context(|| format!("--resume: cannot load {}", out.display()))?;
+    let RewardModel::Sparse(kept) = model else {
+        bail!(
+            "--resume: {} holds a preference ensemble, not a sparse classifier",
+            out.display()
+        );
+    };
+    check_same_run(out, &m, serde_json::to_value(cfg)?, labels)?;
+    let Some(p) = m.progress else {
+        bail!("--resume: {} holds no training progress", out.display());
+    };
+    let n = kept.params().len();
+    let adam = checkpoint::load_adam(out, &p, n)?;
+    let current = checkpoint::load_progress_tensor(out, &p, "current", n)?;
+    let c = SparseClassifier::from_params(input, kept.members(), current)?;
+    let best = p.best.map(|(epoch, loss)| SparseBest {
+        epoch,
+        loss,
+        params: kept.params().to_vec(),
+    });
+    tracing::info!("resuming {} after epoch {}", out.display(), p.epochs_done);
+    Ok((
+        c,
+        SparseTrainState {
+            adam,
+            epochs_done: p.epochs_done,
+            steps: p.steps,
+            epoch_loss: p.epoch_loss,
+            validation: p.validation,
+            best,
+            split: (0, 0),
         },
     ))
 }
@@ -338,10 +674,22 @@ fn report_refused(refused: &[String]) {
 }
 
 fn main() -> std::process::ExitCode {
-    let (args, check) = dropj_app::check_args_mode();
+    let (args, check) = dropj_bus::app::check_args_mode();
     let cli = Cli::parse_from(args);
     if check {
-        return dropj_app::check_report(NAME, &cli.problems());
+        return dropj_bus::app::check_report(NAME, &cli.problems());
     }
-    dropj_app::main_sync(NAME, || run(cli))
+    match cli.cmd {
+        Cmd::Serve(s) => {
+            let cfg = s.config();
+            let args = serve::ServeArgs {
+                bus: s.bus,
+                out: s.out,
+                broker: s.broker,
+                query_timeout: Duration::from_secs_f64(s.query_timeout),
+            };
+            dropj_bus::app::main_async(NAME, serve::serve(args, cfg))
+        }
+        train => dropj_app::main_sync(NAME, || run(Cli { cmd: train })),
+    }
 }

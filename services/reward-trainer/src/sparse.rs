@@ -71,6 +71,8 @@ pub struct SparseTrainReport {
     pub best_epoch: usize,
     /// Rows trained on and validated on.
     pub split: (usize, usize),
+    /// Mean training loss of each epoch.
+    pub epoch_loss: Vec<f64>,
 }
 
 /// The classifier ensemble.
@@ -356,6 +358,24 @@ impl SparseClassifier {
         labels: &SparseLabels,
         cfg: &SparseTrainConfig,
     ) -> Result<SparseTrainReport, RewardError> {
+        let mut state = SparseTrainState::new(self);
+        self.train_from(labels, cfg, &mut state, |_, _| {})?;
+        Ok(self.finish(cfg, &state))
+    }
+
+    /// Trains from `state` (fresh from [`SparseTrainState::new`], or restored from a
+    /// checkpoint) up to `cfg.epochs`, calling `after_epoch` after each epoch with the model
+    /// (its current weights) and the state (where a caller checkpoints). The split comes from
+    /// stream 0 of the seeded generator and epoch e's shuffle from stream e, so a run resumed
+    /// after any epoch takes the same steps as one that was never interrupted. Call
+    /// [`SparseClassifier::finish`] afterwards to keep the best weights.
+    pub fn train_from(
+        &mut self,
+        labels: &SparseLabels,
+        cfg: &SparseTrainConfig,
+        state: &mut SparseTrainState,
+        mut after_epoch: impl FnMut(&SparseClassifier, &SparseTrainState),
+    ) -> Result<(), RewardError> {
         self.check_labels(labels)?;
         if cfg.batch == 0 || cfg.validate_every == 0 || cfg.lr.is_nan() || cfg.lr <= 0.0 {
             return Err(RewardError::Config(format!(
@@ -369,43 +389,125 @@ impl SparseClassifier {
                 cfg.train_fraction
             )));
         }
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let mut all: Vec<usize> = (0..labels.len()).collect();
-        all.shuffle(&mut rng);
-        let n_train =
-            ((labels.len() as f64 * cfg.train_fraction).round() as usize).clamp(1, labels.len());
-        let train = labels.subset(&all[..n_train]);
-        let val = labels.subset(&all[n_train..]);
-        let mut adam = pytorch_adam(self.net.params.len());
-        let mut report = SparseTrainReport {
-            steps: 0,
-            validation: Vec::new(),
-            best_epoch: 0,
-            split: (train.len(), val.len()),
-        };
-        let mut best: Option<(f64, Vec<f32>)> = None;
-        let mut order: Vec<usize> = (0..train.len()).collect();
-        for epoch in 1..=cfg.epochs {
+        if state.adam.m.len() != self.net.params.len() {
+            return Err(RewardError::Config(format!(
+                "the optimiser state holds {} parameters, the model {}",
+                state.adam.m.len(),
+                self.net.params.len()
+            )));
+        }
+        let (train, val) = split(labels, cfg);
+        state.split = (train.len(), val.len());
+        for epoch in state.epochs_done + 1..=cfg.epochs {
+            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+            rng.set_stream(epoch as u64);
+            let mut order: Vec<usize> = (0..train.len()).collect();
             order.shuffle(&mut rng);
+            let (mut sum, mut batches) = (0.0, 0usize);
             for idx in order.chunks(cfg.batch) {
-                let (_, grad) = self.loss_and_grad(&train, idx);
-                adam.step(&mut self.net.params, &grad, cfg.lr);
-                report.steps += 1;
+                let (loss, grad) = self.loss_and_grad(&train, idx);
+                state.adam.step(&mut self.net.params, &grad, cfg.lr);
+                state.steps += 1;
+                sum += loss;
+                batches += 1;
             }
+            state.epoch_loss.push(sum / batches.max(1) as f64);
             if epoch % cfg.validate_every == 0 && !val.is_empty() {
                 let (loss, acc) = self.loss(&val)?;
-                report.validation.push((epoch, loss, acc));
-                if best.as_ref().is_none_or(|(b, _)| loss < *b) {
-                    best = Some((loss, self.net.params.clone()));
-                    report.best_epoch = epoch;
+                state.validation.push((epoch, loss, acc));
+                if state.best.as_ref().is_none_or(|b| loss < b.loss) {
+                    state.best = Some(SparseBest {
+                        epoch,
+                        loss,
+                        params: self.net.params.clone(),
+                    });
                 }
             }
+            state.epochs_done = epoch;
+            after_epoch(self, state);
         }
-        match best {
-            Some((_, p)) => self.net.params = p,
-            None => report.best_epoch = cfg.epochs,
+        Ok(())
+    }
+
+    /// Ends a run: keeps the best validation weights of `state` (the current ones when
+    /// nothing was validated) and reports.
+    pub fn finish(
+        &mut self,
+        cfg: &SparseTrainConfig,
+        state: &SparseTrainState,
+    ) -> SparseTrainReport {
+        let best_epoch = match &state.best {
+            Some(b) => {
+                self.net.params.clone_from(&b.params);
+                b.epoch
+            }
+            None => state.epochs_done.min(cfg.epochs),
+        };
+        SparseTrainReport {
+            steps: state.steps,
+            validation: state.validation.clone(),
+            best_epoch,
+            split: state.split,
+            epoch_loss: state.epoch_loss.clone(),
         }
-        Ok(report)
+    }
+}
+
+/// The seeded train/validation split of a run (stream 0 of the seeded generator).
+fn split(labels: &SparseLabels, cfg: &SparseTrainConfig) -> (SparseLabels, SparseLabels) {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut all: Vec<usize> = (0..labels.len()).collect();
+    all.shuffle(&mut rng);
+    let n_train =
+        ((labels.len() as f64 * cfg.train_fraction).round() as usize).clamp(1, labels.len());
+    (
+        labels.subset(&all[..n_train]),
+        labels.subset(&all[n_train..]),
+    )
+}
+
+/// The best validation so far: its epoch, loss and weights.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SparseBest {
+    /// The epoch.
+    pub epoch: usize,
+    /// Its validation loss.
+    pub loss: f64,
+    /// The weights after it.
+    pub params: Vec<f32>,
+}
+
+/// Where a sparse training run stands (what a checkpoint keeps so that `--resume` continues).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SparseTrainState {
+    /// Adam's moments and step count.
+    pub adam: dropj_kernels::adam::Adam,
+    /// Epochs finished.
+    pub epochs_done: usize,
+    /// Optimiser steps taken.
+    pub steps: usize,
+    /// Mean training loss of each finished epoch.
+    pub epoch_loss: Vec<f64>,
+    /// (epoch, loss, accuracy) of each validation pass.
+    pub validation: Vec<(usize, f64, f64)>,
+    /// The best validation so far.
+    pub best: Option<SparseBest>,
+    /// Rows trained on and validated on.
+    pub split: (usize, usize),
+}
+
+impl SparseTrainState {
+    /// The state before the first epoch for `model`.
+    pub fn new(model: &SparseClassifier) -> SparseTrainState {
+        SparseTrainState {
+            adam: pytorch_adam(model.params().len()),
+            epochs_done: 0,
+            steps: 0,
+            epoch_loss: Vec::new(),
+            validation: Vec::new(),
+            best: None,
+            split: (0, 0),
+        }
     }
 }
 
