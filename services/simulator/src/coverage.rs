@@ -156,8 +156,12 @@ pub enum CoverageError {
     #[error("recordings: {0}")]
     Dataset(#[from] dropj_dataset::DatasetError),
     /// Nothing to report.
-    #[error("no usable episode in the recordings")]
-    Empty,
+    #[error("no usable episode in the recordings ({} skipped{})", skipped.len(),
+        skipped.first().map(|s| format!(", the first: {s}")).unwrap_or_default())]
+    Empty {
+        /// Why each episode found was skipped.
+        skipped: Vec<String>,
+    },
 }
 
 const RUN_BUCKETS: [(u32, u32); 6] = [(1, 4), (5, 9), (10, 14), (15, 24), (25, 49), (50, u32::MAX)];
@@ -322,8 +326,17 @@ impl Coverage {
     }
 }
 
-/// The env kind of an env id (`CarRacing-dropj-v1`, ...).
+/// The env kind of an env id: a simulator's (`CarRacing-dropj-v1`, ...) or a dream dataset's
+/// (`Dream-cr-<hash>`, `Dream-ocr-<hash>`; an OCR dream is counted with the chuckhole env's
+/// brake magnitude, since its id does not say which OCR env it dreams).
 pub fn kind_of_env_id(env_id: &str) -> Option<EnvKind> {
+    if let Some(rest) = env_id.strip_prefix("Dream-") {
+        return match rest.split('-').next() {
+            Some("cr") => Some(EnvKind::Cr),
+            Some("ocr") => Some(EnvKind::OcrChuck),
+            _ => None,
+        };
+    }
     [EnvKind::Cr, EnvKind::OcrChuck, EnvKind::OcrCars]
         .into_iter()
         .find(|k| k.env_id() == env_id)
@@ -363,7 +376,9 @@ pub fn coverage_of(
     }
     let report = cov.finish();
     if report.episodes == 0 {
-        return Err(CoverageError::Empty);
+        return Err(CoverageError::Empty {
+            skipped: report.skipped,
+        });
     }
     Ok(report)
 }
@@ -544,6 +559,29 @@ mod tests {
         );
         assert_eq!(r.hard_steer_runs[1].runs, 1, "one run of 5-9 steps");
         assert!(r.to_string().contains("never seen"));
+    }
+
+    #[test]
+    fn env_ids_of_the_simulator_and_of_dreams_are_known() {
+        assert_eq!(kind_of_env_id("CarRacing-dropj-v1"), Some(EnvKind::Cr));
+        assert_eq!(
+            kind_of_env_id("ObstCarRacing-cars-dropj-v1"),
+            Some(EnvKind::OcrCars)
+        );
+        assert_eq!(kind_of_env_id("Dream-cr-89591dd9c16a"), Some(EnvKind::Cr));
+        assert_eq!(
+            kind_of_env_id("Dream-ocr-89591dd9c16a"),
+            Some(EnvKind::OcrChuck)
+        );
+        assert_eq!(kind_of_env_id("Dream-xx-1"), None);
+        assert_eq!(kind_of_env_id("CarRacing-v0"), None);
+    }
+
+    #[test]
+    fn an_empty_set_says_why() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let e = coverage_of(&[dir.path().to_path_buf()], 15, 0.2).expect_err("empty");
+        assert!(e.to_string().contains("no usable episode"), "{e}");
     }
 
     #[test]
