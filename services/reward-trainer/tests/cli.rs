@@ -1,10 +1,12 @@
-//! `dropj-reward train` end to end: a label file with good and bad lines in, a checkpoint out
-//! whose manifest names the label file's hash, the label count, the refused count and the
-//! held-out figures, and which loads into the model it describes.
+//! `dropj-reward` end to end: `train` with a label file of good and bad lines in, a checkpoint
+//! out whose manifest names the label file's hash, the label count, the refused count and the
+//! held-out figures, which loads into the model it describes, with its curve PNGs; runs of both
+//! models killed with SIGKILL and resumed; `--check-args` of `serve` and `train`.
 
 use std::process::Command;
 
 use dropj_reward_trainer::checkpoint::{self, RewardModel};
+use dropj_reward_trainer::curves;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -69,6 +71,19 @@ fn train_writes_a_checkpoint_with_held_out_figures_and_counts_refused_labels() {
     );
     let (model, _) = checkpoint::load(&out, Some(8)).expect("load");
     assert!(matches!(model, RewardModel::Preference(_)));
+    for f in [curves::LOSS_PNG, curves::ACCURACY_PNG, curves::CURVES_JSON] {
+        assert!(out.join(f).is_file(), "{f} is missing");
+    }
+    let c: curves::Curves = serde_json::from_str(
+        &std::fs::read_to_string(out.join(curves::CURVES_JSON)).expect("curves"),
+    )
+    .expect("curves.json");
+    assert_eq!((c.loss.len(), c.heldout_accuracy.len()), (20, 20));
+    assert_eq!(
+        c.heldout_accuracy.last().map(|p| p.1),
+        Some(m.metrics["heldout_argmax_accuracy"]),
+        "the last point of the curve is the manifest's figure"
+    );
     assert!(checkpoint::load(&out, Some(547)).is_err());
 
     // a file of only bad labels trains nothing and says why in one line
@@ -199,4 +214,159 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_weights_as_an_uninterrupted_one
         stderr.contains("was trained on another label file"),
         "{stderr}"
     );
+}
+
+fn write_sparse_labels(path: &std::path::Path, n: usize, seed: u64) {
+    let dim = 8;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut lines = Vec::new();
+    for i in 0..n {
+        let class = i % 3;
+        let mut row: Vec<f32> = (0..dim).map(|_| rng.random_range(-0.5..0.5)).collect();
+        row[class] += 1.5;
+        let reward = [-1.0, 0.0, 10.0][class];
+        lines.push(serde_json::json!({"row": row, "reward": reward}).to_string());
+    }
+    std::fs::write(path, lines.join("\n")).expect("write labels");
+}
+
+#[test]
+fn a_sparse_run_killed_with_sigkill_resumes_to_the_same_weights_as_an_uninterrupted_one() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let labels = dir.path().join("sparse.jsonl");
+    write_sparse_labels(&labels, 150, 3);
+    let train = |out: &std::path::Path, extra: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_dropj-reward"));
+        c.args([
+            "train", "--model", "sparse", "--input", "8", "--epochs", "60",
+        ])
+        .arg("--labels")
+        .arg(&labels)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
+        c
+    };
+    let whole = dir.path().join("whole");
+    let run = train(&whole, &[]).output().expect("run");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let want = checkpoint::read_manifest(&whole).expect("manifest");
+    assert!(
+        want.metrics["heldout_accuracy"] >= 0.9,
+        "{:?}",
+        want.metrics
+    );
+    assert!(whole.join(curves::ACCURACY_PNG).is_file());
+
+    let killed = dir.path().join("killed");
+    let mut child = train(&killed, &[]).spawn().expect("spawn");
+    let t0 = std::time::Instant::now();
+    let mut at_kill = 0;
+    while at_kill < 10 && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        at_kill = checkpoint::read_manifest(&killed)
+            .ok()
+            .and_then(|m| m.progress)
+            .map_or(0, |p| p.epochs_done);
+    }
+    let sent = child.kill(); // SIGKILL
+    let _ = child.wait();
+    sent.expect("SIGKILL");
+    assert!(at_kill >= 10, "no checkpoint after 60 s");
+    assert!(
+        at_kill < 60,
+        "killed after epoch {at_kill}: the run had already finished"
+    );
+    let run = train(&killed, &["--resume"]).output().expect("resume");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+    assert!(stderr.contains("resuming"), "{stderr}");
+    let got = checkpoint::read_manifest(&killed).expect("manifest");
+    assert_eq!(
+        got.content_hash, want.content_hash,
+        "killed after epoch {at_kill} and resumed: other weights"
+    );
+    assert_eq!(got.metrics["best_epoch"], want.metrics["best_epoch"]);
+    let (model, _) = checkpoint::load_sparse(&killed, 8).expect("load");
+    assert_eq!(model.members(), 4);
+
+    // a preference checkpoint is not a sparse run to resume
+    let pref = dir.path().join("pref.jsonl");
+    write_grass_labels(&pref, 20, 1);
+    let p_out = dir.path().join("p");
+    let run = Command::new(env!("CARGO_BIN_EXE_dropj-reward"))
+        .args(["train", "--input", "8", "--segment", "5", "--epochs", "1"])
+        .arg("--labels")
+        .arg(&pref)
+        .arg("--out")
+        .arg(&p_out)
+        .output()
+        .expect("run");
+    assert!(run.status.success());
+    let run = train(&p_out, &["--resume"]).output().expect("resume");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("not a sparse classifier"), "{stderr}");
+}
+
+#[test]
+fn check_args_reports_every_problem_without_starting() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let check = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_dropj-reward"))
+            .arg("--check-args")
+            .args(args)
+            .output()
+            .expect("run dropj-reward");
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let out = dir.path().join("serve");
+    let out_s = out.to_str().expect("utf-8 path");
+    let (code, stderr) = check(&["serve", "--out", out_s]);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(!out.exists(), "a check creates nothing");
+    let (code, stderr) = check(&[
+        "serve",
+        "--out",
+        out_s,
+        "--retrain-every",
+        "0",
+        "--heldout",
+        "1.5",
+        "--tau-mean=-1",
+        "--tau-std",
+        "0.1",
+        "--broker",
+        "a/b",
+        "--connect",
+        "tcp/127.0.0.1:99999",
+    ]);
+    assert_eq!(code, Some(2), "{stderr}");
+    for want in [
+        "--retrain-every must be at least 1",
+        "--heldout 1.5 is not in [0, 1)",
+        "--tau-mean -1 must be a number",
+        "--broker",
+        "99999",
+    ] {
+        assert!(stderr.contains(want), "{want:?} not in {stderr}");
+    }
+    assert!(
+        stderr.lines().all(|l| l.starts_with("dropj-reward: ")),
+        "{stderr}"
+    );
+    let (code, stderr) = check(&["serve", "--out", out_s, "--tau-mean", "0.1"]);
+    assert_eq!(code, Some(2), "--tau-mean needs --tau-std: {stderr}");
+    let (code, stderr) = check(&["train", "--labels", "/nonexistent.jsonl", "--out", out_s]);
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(stderr.contains("no such file"), "{stderr}");
 }
