@@ -5,6 +5,7 @@
 //! Pure: no bus, and no files except the report outputs a caller asks [`report::Report::write`]
 //! for.
 
+mod csv_read;
 mod describe;
 mod error;
 mod kruskal;

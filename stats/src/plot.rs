@@ -21,10 +21,10 @@ pub struct BoxPlot {
 /// (see [`plot_size`]).
 pub const HEIGHT: u32 = 440;
 const SLOT: u32 = 120;
-const LEFT: f32 = 110.0;
+const LEFT: f32 = 130.0;
 const RIGHT: f32 = 30.0;
 const TOP: f32 = 56.0;
-const BOTTOM: f32 = 64.0;
+const BOTTOM: f32 = 70.0;
 
 /// The (width, height) of a plot with `boxes` boxes.
 pub fn plot_size(boxes: usize) -> (u32, u32) {
@@ -95,6 +95,10 @@ fn rect(pm: &mut Pixmap, x: f32, y: f32, w: f32, h: f32, p: &Paint) {
 }
 
 fn line(pm: &mut Pixmap, x0: f32, y0: f32, x1: f32, y1: f32, width: f32, p: &Paint) {
+    // tiny-skia cannot stroke a zero-length path (a whisker that ends at its box)
+    if (x1 - x0).abs() + (y1 - y0).abs() < 0.01 {
+        return;
+    }
     let mut pb = PathBuilder::new();
     pb.move_to(x0, y0);
     pb.line_to(x1, y1);
@@ -165,29 +169,70 @@ fn fit_label(s: &str, width: f32) -> (String, u32) {
     (format!("{}~", s.chars().take(keep).collect::<String>()), 1)
 }
 
-/// Round tick positions covering [lo, hi] (about 5), and the decimals to print them with.
-pub fn ticks(lo: f64, hi: f64) -> (Vec<f64>, usize) {
-    let span = if hi > lo { hi - lo } else { lo.abs().max(1.0) };
-    let raw = span / 5.0;
+/// The y axis of values in [lo, hi]: the range padded by 6 % of the span (so no point sits on
+/// the frame), round ticks inside it (4 to 8) and the decimals to print them with.
+pub fn axis(lo: f64, hi: f64) -> (f64, f64, Vec<f64>, usize) {
+    let pad = if hi > lo {
+        0.06 * (hi - lo)
+    } else {
+        (lo.abs() * 0.1).max(1.0)
+    };
+    let (y_lo, y_hi) = (lo - pad, hi + pad);
+    let raw = (y_hi - y_lo) / 6.0;
     let mag = 10f64.powf(raw.log10().floor());
     let step = [1.0, 2.0, 2.5, 5.0, 10.0]
         .iter()
         .map(|m| m * mag)
         .find(|s| *s >= raw)
         .unwrap_or(10.0 * mag);
-    let first = (lo / step).floor() * step;
-    let mut out = Vec::new();
-    let mut t = first;
-    while t <= hi + step * 0.5 && out.len() < 20 {
-        out.push(if t.abs() < step * 1e-9 { 0.0 } else { t });
-        t += step;
+    let mut ticks = Vec::new();
+    let mut k = (y_lo / step).ceil();
+    while k * step <= y_hi && ticks.len() < 20 {
+        let t = k * step;
+        ticks.push(if t.abs() < step * 1e-9 { 0.0 } else { t });
+        k += 1.0;
     }
     let decimals = if step >= 1.0 {
         0
     } else {
         (-step.log10().floor()) as usize + usize::from((step / mag - 2.5).abs() < 1e-9)
     };
-    (out, decimals)
+    (y_lo, y_hi, ticks, decimals)
+}
+
+/// Method names under their boxes: one line each at scale 2 when every name fits its slot,
+/// otherwise at scale 1, wrapped at spaces onto two lines and cut with '~' past that.
+fn name_lines(names: &[&str], width: f32) -> (Vec<Vec<String>>, u32) {
+    if names.iter().all(|n| text_width(n, 2) <= width) {
+        return (names.iter().map(|n| vec![n.to_string()]).collect(), 2);
+    }
+    let per_line = ((width / 8.0) as usize).max(2);
+    let wrap = |name: &str| -> Vec<String> {
+        let mut lines: Vec<String> = vec![String::new()];
+        for word in name.split_whitespace() {
+            let last = lines.last_mut().expect("one line at least");
+            if last.is_empty() {
+                last.push_str(word);
+            } else if last.chars().count() + 1 + word.chars().count() <= per_line {
+                last.push(' ');
+                last.push_str(word);
+            } else {
+                lines.push(word.to_string());
+            }
+        }
+        if lines.len() > 2 {
+            let rest = lines[1..].join(" ");
+            lines.truncate(1);
+            lines.push(rest);
+        }
+        for line in &mut lines {
+            if line.chars().count() > per_line {
+                *line = format!("{}~", line.chars().take(per_line - 1).collect::<String>());
+            }
+        }
+        lines
+    };
+    (names.iter().map(|n| wrap(n)).collect(), 1)
 }
 
 /// Draws the box plot and returns it encoded as PNG (size [`plot_size`]).
@@ -219,14 +264,7 @@ pub fn box_plot_png(plot: &BoxPlot) -> Result<Vec<u8>, StatsError> {
         .flat_map(|g| &g.1)
         .copied()
         .fold(f64::NEG_INFINITY, f64::max);
-    let (tick_values, decimals) = ticks(lo, hi);
-    let y_lo = tick_values.first().copied().unwrap_or(lo).min(lo);
-    let y_hi = tick_values.last().copied().unwrap_or(hi).max(hi);
-    let (y_lo, y_hi) = if y_hi > y_lo {
-        (y_lo, y_hi)
-    } else {
-        (y_lo - 1.0, y_hi + 1.0)
-    };
+    let (y_lo, y_hi, tick_values, decimals) = axis(lo, hi);
     let plot_top = TOP;
     let plot_bottom = h as f32 - BOTTOM;
     let plot_right = w as f32 - RIGHT;
@@ -244,25 +282,22 @@ pub fn box_plot_png(plot: &BoxPlot) -> Result<Vec<u8>, StatsError> {
         ts,
         &black,
     );
-    // y axis: grid, ticks and numbers
-    for &t in &tick_values {
+    // y axis: grid, ticks and numbers (one scale for every number)
+    let tick_labels: Vec<String> = tick_values
+        .iter()
+        .map(|t| format!("{t:.decimals$}"))
+        .collect();
+    let ts_y = if tick_labels.iter().all(|l| text_width(l, 2) <= LEFT - 34.0) {
+        2
+    } else {
+        1
+    };
+    for (&t, label) in tick_values.iter().zip(&tick_labels) {
         let y = y_of(t);
         line(&mut pm, LEFT, y, plot_right, y, 1.0, &grey);
         line(&mut pm, LEFT - 6.0, y, LEFT, y, 1.5, &black);
-        let label = format!("{t:.decimals$}");
-        let s = if text_width(&label, 2) <= LEFT - 40.0 {
-            2
-        } else {
-            1
-        };
-        text(
-            &mut pm,
-            &label,
-            LEFT - 10.0 - text_width(&label, s),
-            y - 4.0 * s as f32,
-            s,
-            &black,
-        );
+        let x = LEFT - 10.0 - text_width(label, ts_y);
+        text(&mut pm, label, x, y - 4.0 * ts_y as f32, ts_y, &black);
     }
     let (ylab, ys) = fit_label(&plot.y_label, plot_bottom - plot_top);
     let ylab_len = text_width(&ylab, ys);
@@ -286,8 +321,10 @@ pub fn box_plot_png(plot: &BoxPlot) -> Result<Vec<u8>, StatsError> {
     );
 
     let slot = (plot_right - LEFT) / plot.groups.len() as f32;
+    let names: Vec<&str> = plot.groups.iter().map(|g| g.0.as_str()).collect();
+    let (name_rows, ns) = name_lines(&names, slot - 6.0);
     let half = (slot * 0.3).min(40.0);
-    for (i, ((name, values), b)) in plot.groups.iter().zip(&boxes).enumerate() {
+    for (i, ((_, values), b)) in plot.groups.iter().zip(&boxes).enumerate() {
         let cx = LEFT + slot * (i as f32 + 0.5);
         let (r, g, bl) = PALETTE[i % PALETTE.len()];
         // whiskers and caps
@@ -354,21 +391,17 @@ pub fn box_plot_png(plot: &BoxPlot) -> Result<Vec<u8>, StatsError> {
             }
         }
         // the method's name under its box
-        let (label, s) = fit_label(name, slot - 6.0);
-        text(
-            &mut pm,
-            &label,
-            cx - text_width(&label, s) / 2.0,
-            plot_bottom + 14.0,
-            s,
-            &black,
-        );
+        let mut y = plot_bottom + 12.0;
+        for l in &name_rows[i] {
+            text(&mut pm, l, cx - text_width(l, ns) / 2.0, y, ns, &black);
+            y += 8.0 * ns as f32 + 3.0;
+        }
         let n_label = format!("n={}", values.len());
         text(
             &mut pm,
             &n_label,
             cx - text_width(&n_label, 1) / 2.0,
-            plot_bottom + 38.0,
+            plot_bottom + 46.0,
             1,
             &paint(90, 90, 90, 255),
         );
@@ -390,15 +423,15 @@ mod tests {
     }
 
     #[test]
-    fn ticks_are_round_and_cover_the_range() {
-        let (t, d) = ticks(0.0, 2300.0);
+    fn ticks_are_round_and_inside_the_padded_range() {
+        let (lo, hi, t, d) = axis(-93.0, 2500.0);
         assert_eq!(d, 0);
-        assert_eq!(t.first().copied(), Some(0.0));
-        assert!(*t.last().expect("ticks") >= 2300.0);
-        let (t, d) = ticks(0.0, 0.031);
+        assert!(lo < -93.0 && hi > 2500.0);
+        assert_eq!(t, vec![0.0, 500.0, 1000.0, 1500.0, 2000.0, 2500.0]);
+        let (_, _, t, d) = axis(0.0, 0.031);
         assert!(t.len() >= 4 && d == 2, "{t:?} {d}");
-        let (t, _) = ticks(5.0, 5.0);
-        assert!(!t.is_empty());
+        let (lo, hi, t, _) = axis(5.0, 5.0);
+        assert!(lo < 5.0 && hi > 5.0 && !t.is_empty());
     }
 
     #[test]
@@ -407,5 +440,30 @@ mod tests {
         assert_eq!(fit_label("constant [0, 0.2, 0]", 200.0).1, 1);
         let (cut, _) = fit_label("a very long method name indeed", 80.0);
         assert!(text_width(&cut, 1) <= 80.0 && cut.ends_with('~'), "{cut}");
+        let (rows, s) = name_lines(&["DROPJ", "random"], 114.0);
+        assert_eq!(
+            (rows, s),
+            (
+                vec![vec!["DROPJ".to_string()], vec!["random".to_string()]],
+                2
+            )
+        );
+        let (rows, s) = name_lines(&["DROPJ", "constant [0, 0.2, 0]", "scripted driver"], 114.0);
+        assert_eq!(s, 1);
+        assert_eq!(rows[0], vec!["DROPJ".to_string()]);
+        assert_eq!(
+            rows[1],
+            vec!["constant [0,".to_string(), "0.2, 0]".to_string()]
+        );
+        assert_eq!(rows[2], vec!["scripted".to_string(), "driver".to_string()]);
+        let (rows, _) = name_lines(
+            &["aaaaaaaaaaaaaaaaaaaaaaaaa bbb ccc ddd eee fff ggg hhh iii"],
+            114.0,
+        );
+        assert_eq!(rows[0].len(), 2);
+        assert!(
+            rows[0].iter().all(|l| text_width(l, 1) <= 114.0),
+            "{rows:?}"
+        );
     }
 }

@@ -44,6 +44,15 @@ impl Metric {
         .map(|(k, l)| Metric::new(k, l))
         .collect()
     }
+
+    /// The metric of a CSV column: the standard label for a standard key, otherwise the key with
+    /// `_` as spaces.
+    pub fn from_key(key: &str) -> Metric {
+        Metric::standard()
+            .into_iter()
+            .find(|m| m.key == key)
+            .unwrap_or_else(|| Metric::new(key, key.replace('_', " ")))
+    }
 }
 
 /// One episode of one method: its seed and one value per metric, in the table's metric order.
@@ -202,6 +211,76 @@ impl Report {
             }),
         }
         Ok(())
+    }
+
+    /// A report from [`Report::episodes_csv`] text: the columns from its header (labels by
+    /// [`Metric::from_key`]), then its rows.
+    pub fn from_episodes_csv(text: &str) -> Result<Self, StatsError> {
+        let header = crate::csv_read::records(text)?
+            .into_iter()
+            .next()
+            .ok_or_else(|| StatsError::Report("episodes CSV: empty".into()))?;
+        if header.len() < 3 || header[0] != "method" || header[1] != "seed" {
+            return Err(StatsError::Report(format!(
+                "episodes CSV: the header must start with method,seed and name a metric, got {}",
+                header.join(",")
+            )));
+        }
+        let mut r = Report::new(header[2..].iter().map(|k| Metric::from_key(k)).collect())?;
+        r.push_episodes_csv(text)?;
+        Ok(r)
+    }
+
+    /// Adds the rows of [`Report::episodes_csv`] text whose header names this report's metrics
+    /// in the same order; returns the number of episodes added. A bad row is refused with its
+    /// line number, and then nothing of the text is added.
+    pub fn push_episodes_csv(&mut self, text: &str) -> Result<usize, StatsError> {
+        let rows = crate::csv_read::records(text)?;
+        let Some((header, body)) = rows.split_first() else {
+            return Err(StatsError::Report("episodes CSV: empty".into()));
+        };
+        let want: Vec<&str> = ["method", "seed"]
+            .into_iter()
+            .chain(self.metrics.iter().map(|m| m.key.as_str()))
+            .collect();
+        if *header != want {
+            return Err(StatsError::Report(format!(
+                "episodes CSV: header {} differs from this table's {}",
+                header.join(","),
+                want.join(",")
+            )));
+        }
+        let mut staged = self.clone();
+        for (i, row) in body.iter().enumerate() {
+            let line = i + 2;
+            if row.len() != want.len() {
+                return Err(StatsError::Report(format!(
+                    "episodes CSV row {line}: {} fields, the header has {}",
+                    row.len(),
+                    want.len()
+                )));
+            }
+            let seed: u64 = row[1].trim().parse().map_err(|_| {
+                StatsError::Report(format!(
+                    "episodes CSV row {line}: seed {:?} is no whole number",
+                    row[1]
+                ))
+            })?;
+            let mut values = Vec::with_capacity(row.len() - 2);
+            for (key, field) in want[2..].iter().zip(&row[2..]) {
+                let v: f64 = field.trim().parse().map_err(|_| {
+                    StatsError::Report(format!(
+                        "episodes CSV row {line}: {key} {field:?} is no number"
+                    ))
+                })?;
+                values.push(v);
+            }
+            staged
+                .push(&row[0], seed, &values)
+                .map_err(|e| StatsError::Report(format!("episodes CSV row {line}: {e}")))?;
+        }
+        *self = staged;
+        Ok(body.len())
     }
 
     pub fn metrics(&self) -> &[Metric] {
@@ -476,7 +555,7 @@ impl Report {
             .get(metric)
             .ok_or_else(|| StatsError::Report(format!("no metric {metric}")))?;
         box_plot_png(&BoxPlot {
-            title: m.label.clone(),
+            title: format!("{} per episode", m.label),
             y_label: m.label.clone(),
             groups: self
                 .methods

@@ -266,3 +266,98 @@ fn plots_show_their_data() {
     };
     assert!(box_plot_png(&bad).is_err());
 }
+
+#[test]
+fn episodes_csv_reads_back_and_merges() {
+    let r = report(&[("DROPJ", 2000.0, 0.01), ("constant, braking", 900.0, 0.2)]);
+    let text = r.episodes_csv();
+    let back = Report::from_episodes_csv(&text).expect("its own CSV");
+    // keys round-trip; an extra column's label is made from its key
+    let keys = |r: &Report| {
+        r.metrics()
+            .iter()
+            .map(|m| m.key.clone())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(keys(&back), keys(&r));
+    assert_eq!(back.metrics()[6].label, "replans missed");
+    assert_eq!(back.methods(), r.methods());
+    // a second file of the same columns adds a method; the tests switch to Kruskal–Wallis
+    let other = report(&[("random", 100.0, 0.6)]);
+    let mut merged = back.clone();
+    assert_eq!(merged.push_episodes_csv(&other.episodes_csv()), Ok(10));
+    assert_eq!(merged.methods().len(), 3);
+    assert!(matches!(
+        merged.comparisons()[0].test,
+        Test::KruskalDunn { .. }
+    ));
+    // other columns, a bad number or a bad seed: refused with the row, nothing added
+    let mut fixed = back.clone();
+    let bad_header = "method,seed,return\nA,0,1\n";
+    assert!(fixed.push_episodes_csv(bad_header).is_err());
+    let mut lines: Vec<String> = other.episodes_csv().lines().map(String::from).collect();
+    lines[3] = lines[3].replacen(",2,", ",two,", 1);
+    let err = fixed
+        .push_episodes_csv(&lines.join("\n"))
+        .expect_err("a bad seed");
+    assert!(err.to_string().contains("row 4"), "{err}");
+    assert_eq!(fixed, back, "a refused file adds nothing");
+    assert!(Report::from_episodes_csv("").is_err());
+    assert!(Report::from_episodes_csv("seed,method,return\n").is_err());
+    // an unknown column gets a label from its key
+    let custom = Report::from_episodes_csv("method,seed,mean_speed\nA,0,3.5\n").expect("valid");
+    assert_eq!(custom.metrics()[0].label, "mean speed");
+}
+
+#[test]
+fn the_binary_merges_files_into_one_report() {
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let a = dir.path().join("a.csv");
+    let b = dir.path().join("b.csv");
+    std::fs::write(&a, report(&[("DROPJ", 2000.0, 0.01)]).episodes_csv()).expect("written");
+    std::fs::write(&b, report(&[("constant", 900.0, 0.2)]).episodes_csv()).expect("written");
+    let out = dir.path().join("report");
+    let bin = env!("CARGO_BIN_EXE_dropj-stats");
+    let run = std::process::Command::new(bin)
+        .args(["report", "--title", "Merged"])
+        .arg("--out")
+        .arg(&out)
+        .arg(&a)
+        .arg(&b)
+        .output()
+        .expect("the binary runs");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(stdout.starts_with("# Merged"), "{stdout}");
+    assert!(
+        stdout.contains("Mann–Whitney U, two-sided: DROPJ vs constant"),
+        "{stdout}"
+    );
+    assert!(out.join("box-return.png").is_file());
+    assert!(out.join("tests.csv").is_file());
+    // --check-args: a missing file is reported, exit code 2, nothing written
+    let check = std::process::Command::new(bin)
+        .args(["--check-args", "report", "--out"])
+        .arg(dir.path().join("never"))
+        .arg(dir.path().join("missing.csv"))
+        .output()
+        .expect("the binary runs");
+    assert_eq!(check.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&check.stderr).contains("missing.csv"));
+    assert!(!dir.path().join("never").exists());
+    let ok = std::process::Command::new(bin)
+        .args(["--check-args", "report", "--out"])
+        .arg(&out)
+        .arg(&a)
+        .output()
+        .expect("the binary runs");
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+}
