@@ -382,3 +382,48 @@ impl ClipModel {
         tensor_to_frames(self.model.decode(z)).map_err(|e| BrokerError::Model(e.to_string()))
     }
 }
+
+/// The actions a query shows: per clip, a_t of each frame (preference) or the one a_{t−1}
+/// (sparse, transition `t`).
+pub fn clip_actions(
+    ep: &DreamEpisode,
+    seg: &Segment,
+    t: Option<usize>,
+) -> Result<Vec<[f32; 3]>, DreamError> {
+    match t {
+        None => {
+            ep.check(seg, seg.len + 1)?;
+            Ok(ep.actions_raw[seg.start..seg.start + seg.len].to_vec())
+        }
+        Some(t) => {
+            if t == 0 || t >= seg.len {
+                return Err(DreamError::Range {
+                    seg: seg.clone(),
+                    steps: ep.steps(),
+                });
+            }
+            ep.check(seg, seg.len)?;
+            Ok(vec![ep.actions_raw[seg.start + t - 1]])
+        }
+    }
+}
+
+/// The z of the frames a clip shows: s_start … s_{start+len−1} (preference) or s_{start+t}
+/// (sparse).
+pub fn clip_latents<'e>(
+    ep: &'e DreamEpisode,
+    seg: &Segment,
+    t: Option<usize>,
+) -> Result<Vec<&'e [f32]>, DreamError> {
+    let range = match t {
+        None => seg.start..seg.start + seg.len,
+        Some(t) => seg.start + t..seg.start + t + 1,
+    };
+    if range.end > ep.z.len() {
+        return Err(DreamError::Range {
+            seg: seg.clone(),
+            steps: ep.steps(),
+        });
+    }
+    Ok(ep.z[range].iter().map(Vec::as_slice).collect())
+}

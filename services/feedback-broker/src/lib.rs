@@ -10,6 +10,7 @@
 //! Nothing here opens the bus: the binary's `serve.rs` publishes committed labels.
 
 pub mod dream;
+pub mod export;
 pub mod protocol;
 pub mod queries;
 pub mod store;

@@ -45,6 +45,11 @@ pub struct QuerySpec {
     pub segments: Vec<Segment>,
     /// Sparse: the transition t (1 … len − 1) of the segment; the frame shown is s_t.
     pub t: Option<usize>,
+    /// The raw actions shown with each clip (a_t per frame of a preference clip; a_{t−1} for
+    /// a sparse one), read from D when the query set is made, so a query can be shown even
+    /// when its D file has gone.
+    #[serde(default)]
+    pub actions: Vec<Vec<[f32; 3]>>,
 }
 
 /// An episode of D that queries may be drawn from.
@@ -211,6 +216,7 @@ pub fn preference_queries(
             protocol,
             segments: vec![a, b],
             t: None,
+            actions: Vec::new(),
         })
         .collect())
 }
@@ -245,6 +251,7 @@ pub fn sparse_queries(
                 protocol: Protocol::Sparse,
                 segments: vec![segment.clone()],
                 t: Some(t),
+                actions: Vec::new(),
             });
         }
     }

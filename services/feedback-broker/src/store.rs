@@ -228,6 +228,28 @@ impl Store {
             .map_err(|e| self.err(e))
     }
 
+    /// A value of the `meta` table.
+    pub fn get_meta(&self, key: &str) -> Result<Option<String>, BrokerError> {
+        self.conn
+            .query_row("SELECT value FROM meta WHERE key = ?1", params![key], |r| {
+                r.get(0)
+            })
+            .optional()
+            .map_err(|e| self.err(e))
+    }
+
+    /// Sets a value of the `meta` table (committed).
+    pub fn set_meta(&mut self, key: &str, value: &str) -> Result<(), BrokerError> {
+        self.conn
+            .execute(
+                "INSERT INTO meta (key, value) VALUES (?1, ?2) \
+                 ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+                params![key, value],
+            )
+            .map_err(|e| self.err(e))?;
+        Ok(())
+    }
+
     /// The query set stored, if any.
     pub fn query_set(&self) -> Result<Option<(QuerySet, Vec<QuerySpec>)>, BrokerError> {
         let meta: Option<String> = self
@@ -627,6 +649,7 @@ mod tests {
             protocol: Protocol::Drope,
             segments: vec![seg(i), seg(i + 1)],
             t: None,
+            actions: Vec::new(),
         }
     }
 
