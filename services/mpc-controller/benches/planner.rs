@@ -1,0 +1,292 @@
+//! `cargo bench -p dropj-mpc-controller --bench planner`: one MPC replan (S = 15, H = 15, the
+//! preference ensemble of 3 on `[z | c | h | a]` = 547 values, the paper's `cr` world model)
+//! and the deployment compute per env step (encode the frame, advance (c, h), replan every 4
+//! steps), beside the original's PyTorch planner in the same run: one candidate at a time with
+//! batch 1 as `mpc.py` does it, and batched. The PyTorch side is the repository's
+//! `scripts/reference/torch_mpc.py`, run with `.venv-torch/bin/python` (`make bench-deps`, or
+//! `DROPJ_TORCH_PYTHON`); when it cannot run, its columns say "not measured" and the reason
+//! follows the table. Weights are freshly initialised (timings do not depend on their values).
+//! Knobs: `MPC_BENCH_REPS` (default 200), `MPC_BENCH_THREADS` (both sides; default all cores),
+//! `MPC_BENCH_SKIP_TORCH=1`.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+use burn::prelude::*;
+use dropj_env::keyboard::scale_action;
+use dropj_mpc_controller::MpcError;
+use dropj_mpc_controller::candidates::{CandidateSampler, EnvKind, H_PREFERENCE};
+use dropj_mpc_controller::controller::{Controller, ControllerConfig};
+use dropj_mpc_controller::hostnet::HostWorldModel;
+use dropj_mpc_controller::planner::{Planner, PlannerConfig, RewardScorer, Scorer};
+use dropj_protocol::msg::CarAction;
+use dropj_reward_trainer::PrefEnsemble;
+use dropj_reward_trainer::checkpoint::{InputFile, Manifest, RewardModel};
+use dropj_world_model::config::ArchConfig;
+use dropj_world_model::data::frames_to_tensor;
+use dropj_world_model::{WorldModel, WorldModelState};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time_ms(reps: usize, warmup: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..warmup {
+        f();
+    }
+    median(
+        (0..reps)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64() * 1e3
+            })
+            .collect(),
+    )
+}
+
+/// Scores nothing: isolates the rollout.
+struct Zero;
+impl Scorer for Zero {
+    fn rewards(&mut self, _: &[f32], _: usize, a: &[CarAction]) -> Result<Vec<f32>, MpcError> {
+        Ok(vec![0.0; a.len()])
+    }
+    fn name(&self) -> &str {
+        "zero"
+    }
+}
+
+/// The same replan on burn's flex backend through the world model's batched API (the path a
+/// caller without the host kernels takes), scored by the same ensemble.
+fn burn_replan(
+    wm: &WorldModel,
+    state: &WorldModelState,
+    seqs: &[Vec<CarAction>],
+    reward: &PrefEnsemble,
+) -> usize {
+    let dev = Device::flex();
+    let s_n = seqs.len();
+    let mut batch = wm
+        .batch_from_states(&vec![state.clone(); s_n], &dev)
+        .expect("batch");
+    let mut rows: Vec<Vec<f32>> = vec![Vec::new(); s_n];
+    let mut states = vec![state.clone(); s_n];
+    for t in 0..H_PREFERENCE {
+        for (i, s) in states.iter().enumerate() {
+            let a = scale_action(&seqs[i][t]);
+            rows[i].extend(s.to_vec());
+            rows[i].extend([a.steer, a.gas, a.brake]);
+        }
+        if t + 1 == H_PREFERENCE {
+            break;
+        }
+        let flat: Vec<f32> = seqs
+            .iter()
+            .flat_map(|q| [q[t].steer, q[t].gas, q[t].brake])
+            .collect();
+        let at = Tensor::from_data(TensorData::new(flat, [s_n, 3]), &dev);
+        batch = wm.step_mean(batch, at, 0.1);
+        states = wm.states_from_batch(batch.clone()).expect("states");
+    }
+    let r = reward.reward(&rows.concat()).expect("reward");
+    let scores: Vec<f32> = r.chunks_exact(H_PREFERENCE).map(|c| c.iter().sum()).collect();
+    (0..s_n).fold(0, |b, i| if scores[i] > scores[b] { i } else { b })
+}
+
+fn torch_figures(threads: usize) -> Result<serde_json::Value, String> {
+    if std::env::var("MPC_BENCH_SKIP_TORCH").is_ok() {
+        return Err("MPC_BENCH_SKIP_TORCH is set".into());
+    }
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let root = root.canonicalize().unwrap_or(root);
+    let script = root.join("scripts/reference/torch_mpc.py");
+    let python = match std::env::var("DROPJ_TORCH_PYTHON") {
+        Ok(p) => PathBuf::from(p),
+        Err(_) => root.join(".venv-torch/bin/python"),
+    };
+    let check = Command::new(&python)
+        .args(["-c", "import torch, numpy"])
+        .output()
+        .map_err(|e| {
+            format!(
+                "cannot run {} ({e}): install the reference with `make bench-deps`",
+                python.display()
+            )
+        })?;
+    if !check.status.success() {
+        return Err(format!(
+            "{} cannot import torch and numpy: `make bench-deps` installs them",
+            python.display()
+        ));
+    }
+    let json = std::env::temp_dir().join(format!("mpc-torch-{}.json", std::process::id()));
+    let out = Command::new(&python)
+        .arg(&script)
+        .args(["--threads", &threads.to_string(), "--json"])
+        .arg(&json)
+        .stdout(std::process::Stdio::null())
+        .output()
+        .map_err(|e| format!("cannot run {}: {e}", script.display()))?;
+    if !out.status.success() {
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let tail: Vec<&str> = stderr.lines().rev().take(3).collect();
+        return Err(format!(
+            "{} failed ({}): {}",
+            script.display(),
+            out.status,
+            tail.into_iter().rev().collect::<Vec<_>>().join(" / ")
+        ));
+    }
+    let text = std::fs::read_to_string(&json)
+        .map_err(|e| format!("{}: no results ({e})", json.display()))?;
+    let _ = std::fs::remove_file(&json);
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", json.display()))
+}
+
+fn fmt_ms(v: Option<f64>) -> String {
+    v.map_or_else(|| "not measured".into(), |x| format!("{x:.2} ms"))
+}
+
+fn ratio(theirs: Option<f64>, ours: f64) -> String {
+    theirs.map_or_else(|| "—".into(), |t| format!("{:.1}×", t / ours))
+}
+
+fn main() {
+    let reps: usize = std::env::var("MPC_BENCH_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(200);
+    let threads: usize = std::env::var("MPC_BENCH_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global()
+        .expect("rayon pool");
+
+    let dev = Device::flex();
+    dev.seed(0);
+    let wm = WorldModel::new(&ArchConfig::cr(), &dev).expect("cr world model");
+    let net = HostWorldModel::from_burn(&wm).expect("host model");
+    let input = net.state_dim() + 3;
+    let pref = PrefEnsemble::new(input, 0);
+    let reward = RewardModel::Preference(pref.clone());
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let state = WorldModelState {
+        z: (0..net.z_dim()).map(|_| rng.random_range(-1.0..1.0)).collect(),
+        c: (0..net.hidden()).map(|_| rng.random_range(-0.9..0.9)).collect(),
+        h: (0..net.hidden()).map(|_| rng.random_range(-0.9..0.9)).collect(),
+    };
+    let frame: Vec<u8> = (0..84 * 84 * 3).map(|_| rng.random()).collect();
+
+    let mut planner = Planner::new(net.clone(), PlannerConfig::default());
+    let mut scorer = RewardScorer::new(reward.clone());
+    let mut sampler = CandidateSampler::new(EnvKind::Cr, H_PREFERENCE, 3).expect("sampler");
+    let mut rows = Vec::new();
+    let replan = time_ms(reps, 10, || {
+        let p = planner
+            .plan(&state, &sampler.sample(), &mut scorer)
+            .expect("plan");
+        rows.push(p.rows as f64);
+    });
+    let mean_rows = rows.iter().sum::<f64>() / rows.len() as f64;
+    let rollout = time_ms(reps, 10, || {
+        planner
+            .plan(&state, &sampler.sample(), &mut Zero)
+            .expect("plan");
+    });
+    let burn = time_ms((reps / 10).max(5), 2, || {
+        burn_replan(&wm, &state, &sampler.sample().seqs, &pref);
+    });
+    let encode = time_ms(reps, 10, || {
+        net.encode_mu(&frame).expect("encode");
+    });
+    let encode_burn = time_ms((reps / 4).max(5), 3, || {
+        wm.encode_mu(frames_to_tensor(&[&frame], 84, &dev))
+            .expect("encode");
+    });
+
+    let mut man = Manifest::new(&reward, 0, serde_json::json!({}));
+    man.inputs.push(InputFile {
+        role: "world-model".into(),
+        path: "bench".into(),
+        sha256: "bench".into(),
+    });
+    let mut ctl =
+        Controller::new(&wm, "bench", reward, &man, ControllerConfig::default()).expect("ctl");
+    let steps = (reps * 4).max(200);
+    for _ in 0..20 {
+        ctl.step(&frame).expect("warm-up step");
+    }
+    let t = Instant::now();
+    for i in 0..steps {
+        if i % 1000 == 0 {
+            ctl.reset();
+        }
+        ctl.step(&frame).expect("step");
+    }
+    let per_step = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
+
+    let torch = torch_figures(threads);
+    let tget = |k: &str| -> Option<f64> {
+        let v = torch.as_ref().ok()?;
+        v["results"][k]["median_ms"]
+            .as_f64()
+            .or_else(|| v["derived"][k].as_f64())
+    };
+    let (t_seq, t_bat) = (tget("replan_sequential"), tget("replan_batched"));
+    let (t_dseq, t_dbat) = (
+        tget("deploy_ms_per_env_step_sequential"),
+        tget("deploy_ms_per_env_step_batched"),
+    );
+    println!(
+        "## MPC planner ({threads} threads; {reps} reps, medians; PyTorch {})",
+        torch
+            .as_ref()
+            .ok()
+            .and_then(|v| v["torch"].as_str().map(str::to_string))
+            .unwrap_or_else(|| "not measured".into())
+    );
+    println!();
+    println!(
+        "| measurement | dropj | PyTorch, one candidate at a time (original) | PyTorch, batched | vs original | vs batched |"
+    );
+    println!("|---|---|---|---|---|---|");
+    println!(
+        "| one replan, S = 15, H = 15, ensemble of 3 (host kernels, {mean_rows:.0} distinct rows of 225) | {replan:.2} ms | {} | {} | {} | {} |",
+        fmt_ms(t_seq),
+        fmt_ms(t_bat),
+        ratio(t_seq, replan),
+        ratio(t_bat, replan)
+    );
+    println!("| of which the rollout alone | {rollout:.2} ms | | | | |");
+    println!(
+        "| one replan on burn flex (world model's batched API, 225 rows) | {burn:.2} ms | {} | {} | {} | {} |",
+        fmt_ms(t_seq),
+        fmt_ms(t_bat),
+        ratio(t_seq, burn),
+        ratio(t_bat, burn)
+    );
+    println!(
+        "| encode one 84×84 frame (host kernels / burn flex {encode_burn:.2} ms) | {encode:.2} ms | {} | | {} | |",
+        fmt_ms(tget("encode_frame")),
+        ratio(tget("encode_frame"), encode)
+    );
+    println!(
+        "| deployment compute per env step (encode + (c, h) + replan / 4), mean of {steps} | {per_step:.2} ms ({:.0} steps/s) | {} | {} | {} | {} |",
+        1e3 / per_step,
+        fmt_ms(t_dseq),
+        fmt_ms(t_dbat),
+        ratio(t_dseq, per_step),
+        ratio(t_dbat, per_step)
+    );
+    if let Err(why) = &torch {
+        println!();
+        println!("PyTorch not measured: {why}");
+    }
+}

@@ -1,0 +1,431 @@
+//! The bus-free controller the evaluation and deployment loops call once per env step, the
+//! reference's MPC evaluation loop exactly: at env step t the real state is
+//! s_t = [μ_VAE(frame_t), c_t, h_t], where (c_t, h_t) = 0 when t % 50 == 0 and otherwise the
+//! LSTM state advanced from (c_{t−1}, h_{t−1}) with the real μ_{t−1} and the action executed
+//! at t − 1; every R = 4 steps (t % R == 0) the planner replans from s_t with a fresh candidate
+//! set and the controller executes the first R actions of the winner.
+//!
+//! At construction it refuses a reward model whose input size is not z + c + h + 3 of this
+//! world model, and one whose manifest records another world model's content hash (unless the
+//! caller allows it for an experiment). A refused observation (wrong size, NaN or ±∞ in its
+//! μ) returns an error the caller counts; the step still counts, the controller's LSTM state
+//! stays as it was, and the next good observation continues from it.
+
+use std::collections::VecDeque;
+use std::path::Path;
+use std::time::Instant;
+
+use dropj_protocol::msg::CarAction;
+use dropj_reward_trainer::checkpoint::{self as reward_ckpt, Manifest, RewardModel};
+use dropj_world_model::{WorldModel, WorldModelState};
+
+use crate::MpcError;
+use crate::candidates::{
+    CandidateSampler, EnvKind, H_PREFERENCE, H_SPARSE, REPLAN_EVERY, RESET_EVERY,
+};
+use crate::error::check_finite;
+use crate::hostnet::{HostWorldModel, StepScratch};
+use crate::planner::{CemConfig, Plan, Planner, PlannerConfig, RewardScorer, Scorer};
+
+/// Which planner the controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum PlanMode {
+    /// The paper's 15 candidates.
+    Paper,
+    /// The cross-entropy method over the same horizon (beyond the paper).
+    Cem(CemConfig),
+}
+
+/// Settings of a [`Controller`]; `Default` is the paper's (CR, R = 4, reset every 50, τ = 0.1).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ControllerConfig {
+    /// Env whose candidate magnitudes to use.
+    pub env: EnvKind,
+    /// H; `None`: 15 for a preference model, 25 for a sparse one.
+    pub horizon: Option<usize>,
+    /// R: replan every R steps (1 = plan on every step).
+    pub replan_every: usize,
+    /// (c, h) reset to zero when the step is a multiple of this.
+    pub reset_every: usize,
+    /// Mixture-mean temperature of the rollouts.
+    pub tau: f32,
+    /// Seed of the candidate stream (per controller; [`Controller::reset`] does not rewind it).
+    pub seed: u64,
+    /// Plan with a reward model recorded against another world model (experiments only).
+    pub allow_wm_mismatch: bool,
+    /// The planner.
+    pub mode: PlanMode,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> ControllerConfig {
+        ControllerConfig {
+            env: EnvKind::Cr,
+            horizon: None,
+            replan_every: REPLAN_EVERY,
+            reset_every: RESET_EVERY,
+            tau: 0.1,
+            seed: 0,
+            allow_wm_mismatch: false,
+            mode: PlanMode::Paper,
+        }
+    }
+}
+
+/// What the construction found out about the reward model's world model.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum WorldModelCheck {
+    /// The reward manifest records this world model's hash.
+    Verified,
+    /// The reward manifest records no world-model hash (a warning is logged).
+    Unrecorded,
+    /// It records another one, and the mismatch was allowed.
+    Overridden {
+        /// The recorded hash.
+        recorded: String,
+    },
+}
+
+/// Counters of a controller since construction.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ControllerStats {
+    /// Observations taken (good or refused).
+    pub steps: u64,
+    /// Observations refused.
+    pub refused: u64,
+    /// Replans.
+    pub replans: u64,
+    /// (c, h) resets.
+    pub resets: u64,
+    /// Seconds spent planning, in total.
+    pub plan_secs: f64,
+    /// Seconds the last replan took.
+    pub last_plan_secs: f64,
+}
+
+/// The world-model hash a reward manifest records: an input of role `world-model` (its
+/// `sha256` is the world model's content hash), or `train.world_model_hash`.
+pub fn recorded_world_model_hash(m: &Manifest) -> Option<String> {
+    m.inputs
+        .iter()
+        .find(|i| i.role == "world-model" || i.role == "world_model")
+        .map(|i| i.sha256.clone())
+        .or_else(|| {
+            m.train
+                .get("world_model_hash")
+                .and_then(|v| v.as_str())
+                .map(str::to_string)
+        })
+}
+
+/// The MPC controller: call [`Controller::step`] once per env step.
+pub struct Controller {
+    planner: Planner,
+    scorer: Box<dyn Scorer + Send>,
+    sampler: CandidateSampler,
+    cfg: ControllerConfig,
+    horizon: usize,
+    wm_check: WorldModelCheck,
+    t: usize,
+    /// (c_t, h_t) of the current step.
+    c: Vec<f32>,
+    h: Vec<f32>,
+    /// (μ_{t−1}, a_{t−1}) of a good previous step.
+    prev: Option<(Vec<f32>, CarAction)>,
+    queue: VecDeque<CarAction>,
+    last_plan: Option<Plan>,
+    last_state: Option<WorldModelState>,
+    stats: ControllerStats,
+    scratch: StepScratch,
+    cem_seed: u64,
+}
+
+impl std::fmt::Debug for Controller {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Controller")
+            .field("cfg", &self.cfg)
+            .field("horizon", &self.horizon)
+            .field("scorer", &self.scorer.name())
+            .field("t", &self.t)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Controller {
+    /// A controller for `wm` (content hash `wm_hash`) and the reward model of
+    /// `reward_manifest`; refuses a misfit (see the module doc).
+    pub fn new(
+        wm: &WorldModel,
+        wm_hash: &str,
+        reward: RewardModel,
+        reward_manifest: &Manifest,
+        cfg: ControllerConfig,
+    ) -> Result<Controller, MpcError> {
+        let net = HostWorldModel::from_burn(wm)?;
+        let (d, m) = (net.z_dim(), net.hidden());
+        let expected = d + 2 * m + 3;
+        if reward.input() != expected {
+            return Err(MpcError::InputSize {
+                reward: reward.input(),
+                expected,
+                z: d,
+                m,
+            });
+        }
+        let wm_check = match recorded_world_model_hash(reward_manifest) {
+            Some(r) if r == wm_hash => WorldModelCheck::Verified,
+            Some(r) if cfg.allow_wm_mismatch => {
+                tracing::warn!(
+                    recorded = %r, actual = %wm_hash,
+                    "the reward model was trained on another world model; planning anyway (allowed)"
+                );
+                WorldModelCheck::Overridden { recorded: r }
+            }
+            Some(r) => {
+                return Err(MpcError::WorldModelHash {
+                    recorded: r,
+                    actual: wm_hash.into(),
+                });
+            }
+            None => {
+                tracing::warn!(
+                    world_model = %wm_hash,
+                    "the reward manifest records no world-model hash; cannot check that it was trained on this world model"
+                );
+                WorldModelCheck::Unrecorded
+            }
+        };
+        let horizon = cfg.horizon.unwrap_or(match reward {
+            RewardModel::Preference(_) => H_PREFERENCE,
+            RewardModel::Sparse(_) => H_SPARSE,
+        });
+        Controller::with_scorer(net, Box::new(RewardScorer::new(reward)), horizon, cfg).map(
+            |mut c| {
+                c.wm_check = wm_check;
+                c
+            },
+        )
+    }
+
+    /// A controller planning with any scorer (diagnostics: a pixel rule on decoded frames)
+    /// over `horizon` steps; no reward-model checks.
+    pub fn with_scorer(
+        net: HostWorldModel,
+        scorer: Box<dyn Scorer + Send>,
+        horizon: usize,
+        cfg: ControllerConfig,
+    ) -> Result<Controller, MpcError> {
+        if cfg.replan_every == 0 || cfg.replan_every > horizon {
+            return Err(MpcError::Shape(format!(
+                "replan every {} steps: must be 1..=H ({horizon})",
+                cfg.replan_every
+            )));
+        }
+        if cfg.reset_every == 0 {
+            return Err(MpcError::Shape("reset every 0 steps".into()));
+        }
+        let sampler = CandidateSampler::new(cfg.env, horizon, cfg.seed).map_err(MpcError::Shape)?;
+        let m = net.hidden();
+        let planner = Planner::new(net, PlannerConfig { tau: cfg.tau });
+        Ok(Controller {
+            planner,
+            scorer,
+            sampler,
+            horizon,
+            wm_check: WorldModelCheck::Unrecorded,
+            t: 0,
+            c: vec![0.0; m],
+            h: vec![0.0; m],
+            prev: None,
+            queue: VecDeque::new(),
+            last_plan: None,
+            last_state: None,
+            stats: ControllerStats::default(),
+            scratch: StepScratch::default(),
+            cem_seed: cfg.seed ^ 0x9e37_79b9_7f4a_7c15,
+            cfg,
+        })
+    }
+
+    /// Loads both checkpoints (world model on burn's CPU device) and builds the controller.
+    pub fn load(
+        wm_dir: &Path,
+        reward_dir: &Path,
+        cfg: ControllerConfig,
+    ) -> Result<Controller, MpcError> {
+        let device = dropj_world_model::device(false);
+        let (wm, wm_manifest) = dropj_world_model::checkpoint::load(wm_dir, None, &device)
+            .map_err(|e| MpcError::Model(format!("{}: {e}", wm_dir.display())))?;
+        let (reward, manifest) = reward_ckpt::load(reward_dir, None)
+            .map_err(|e| MpcError::Reward(format!("{}: {e}", reward_dir.display())))?;
+        Controller::new(&wm, &wm_manifest.content_hash, reward, &manifest, cfg)
+    }
+
+    /// Replaces the scorer (e.g. a pixel rule for a diagnostic run).
+    pub fn set_scorer(&mut self, scorer: Box<dyn Scorer + Send>) {
+        self.scorer = scorer;
+    }
+
+    /// Starts a new episode: step 0, (c, h) = 0, no queued actions.
+    pub fn reset(&mut self) {
+        self.t = 0;
+        self.c.fill(0.0);
+        self.h.fill(0.0);
+        self.prev = None;
+        self.queue.clear();
+    }
+
+    /// One env step from an 84×84 RGB preprocessed observation (rgb8, HWC): the action to
+    /// execute now.
+    pub fn step(&mut self, frame: &[u8]) -> Result<CarAction, MpcError> {
+        match self.planner.net().encode_mu(frame) {
+            Ok(mu) => self.step_mu(&mu),
+            Err(e) => {
+                self.refuse();
+                Err(e)
+            }
+        }
+    }
+
+    fn refuse(&mut self) {
+        self.stats.steps += 1;
+        self.stats.refused += 1;
+        self.t += 1;
+        self.prev = None;
+    }
+
+    /// One env step from the observation's μ.
+    pub fn step_mu(&mut self, mu: &[f32]) -> Result<CarAction, MpcError> {
+        let net = self.planner.net();
+        let (d, m) = (net.z_dim(), net.hidden());
+        if mu.len() != d {
+            self.refuse();
+            return Err(MpcError::Shape(format!(
+                "observation μ has {} values, the world model's z has {d}",
+                mu.len()
+            )));
+        }
+        if let Err(e) = check_finite("observation μ", mu) {
+            self.refuse();
+            return Err(e);
+        }
+        if self.t % self.cfg.reset_every == 0 {
+            self.c.fill(0.0);
+            self.h.fill(0.0);
+            self.stats.resets += 1;
+        } else if let Some((z0, a0)) = self.prev.take() {
+            let (mut z1, mut c1, mut h1) = (vec![0f32; d], vec![0f32; m], vec![0f32; m]);
+            self.planner.net().step_mean(
+                1,
+                &z0,
+                &[a0.steer, a0.gas, a0.brake],
+                &self.c,
+                &self.h,
+                self.cfg.tau,
+                &mut z1,
+                &mut c1,
+                &mut h1,
+                &mut self.scratch,
+            );
+            self.c = c1;
+            self.h = h1;
+        }
+        let state = WorldModelState {
+            z: mu.to_vec(),
+            c: self.c.clone(),
+            h: self.h.clone(),
+        };
+        if self.t % self.cfg.replan_every == 0 || self.queue.is_empty() {
+            let started = Instant::now();
+            let plan = match self.cfg.mode {
+                PlanMode::Paper => {
+                    let cands = self.sampler.sample();
+                    self.planner.plan(&state, &cands, self.scorer.as_mut())
+                }
+                PlanMode::Cem(cem) => {
+                    self.cem_seed = self.cem_seed.wrapping_add(1);
+                    self.planner.plan_cem(
+                        &state,
+                        self.horizon,
+                        &cem,
+                        self.cem_seed,
+                        self.scorer.as_mut(),
+                    )
+                }
+            };
+            let plan = match plan {
+                Ok(p) => p,
+                Err(e) => {
+                    self.refuse();
+                    return Err(e);
+                }
+            };
+            let secs = started.elapsed().as_secs_f64();
+            self.stats.replans += 1;
+            self.stats.plan_secs += secs;
+            self.stats.last_plan_secs = secs;
+            self.queue.clear();
+            self.queue
+                .extend(plan.actions.iter().take(self.cfg.replan_every).cloned());
+            self.last_plan = Some(plan);
+        }
+        let a = self
+            .queue
+            .pop_front()
+            .ok_or_else(|| MpcError::Shape("the plan has no actions".into()))?;
+        self.prev = Some((mu.to_vec(), a.clone()));
+        self.last_state = Some(state);
+        self.t += 1;
+        self.stats.steps += 1;
+        Ok(a)
+    }
+
+    /// Tells the controller that the env executed `a` instead of the action the last step
+    /// returned (a watchdog's safe action), so (c, h) advance with what really happened.
+    pub fn executed(&mut self, a: CarAction) {
+        if let Some((_, last)) = self.prev.as_mut() {
+            *last = a;
+        }
+    }
+
+    /// The last replan (the winner's latents z_0 … z_H and every candidate's score).
+    pub fn last_plan(&self) -> Option<&Plan> {
+        self.last_plan.as_ref()
+    }
+
+    /// The real state s_t of the last good step.
+    pub fn state(&self) -> Option<&WorldModelState> {
+        self.last_state.as_ref()
+    }
+
+    /// The step counter within the episode (the next step's t).
+    pub fn t(&self) -> usize {
+        self.t
+    }
+
+    /// H.
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> &ControllerStats {
+        &self.stats
+    }
+
+    /// What the reward model's world-model hash check found.
+    pub fn world_model_check(&self) -> &WorldModelCheck {
+        &self.wm_check
+    }
+
+    /// The host world model (its `encode_mu` is the controller's).
+    pub fn net(&self) -> &HostWorldModel {
+        self.planner.net()
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+}

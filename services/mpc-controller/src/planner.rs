@@ -1,0 +1,441 @@
+//! The planner of §7: every candidate is rolled out from the real state (z, c, h) with the
+//! deterministic τ-mixture mean, and scored as Σ_{t<H} r(s_t, a_t) — s_0 the real state with
+//! the first action, s_H never scored — by a [`Scorer`]; the highest score wins and ties go to
+//! the first candidate (the constant `[0, 0.2, 0]`).
+//!
+//! **One batch, no repeated work.** The rollout is deterministic, so two candidates whose first
+//! t actions agree are in the same state at step t, and a row (s_t, a_t) is a function of the
+//! action prefix a_0 … a_t alone. The planner therefore steps and scores each distinct prefix
+//! once: at step t the batch is the distinct prefixes of length t + 1 (with the paper's set,
+//! 9 rows at t = 0, since six two-stage candidates start with a constant candidate's action,
+//! and on average about 180 rows instead of 225 over H = 15), all steps' rows go to the scorer
+//! in one call, and each candidate's score is the sum of its H rows, in step order. The result
+//! is the one the one-candidate-at-a-time loop of the original gives (tested against it).
+//!
+//! Beyond the paper: [`Planner::plan_cem`], the cross-entropy method over the same horizon and
+//! the same scorer.
+
+use dropj_env::keyboard::scale_action;
+use dropj_protocol::msg::CarAction;
+use dropj_reward_trainer::checkpoint::RewardModel;
+use dropj_world_model::WorldModelState;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::MpcError;
+use crate::candidates::CandidateSet;
+use crate::error::check_finite;
+use crate::hostnet::{ACTION_DIM, HostWorldModel, StepScratch};
+
+/// Per-row rewards of rolled-out states: what a candidate's score sums.
+pub trait Scorer {
+    /// r(s, a) for each of the `actions.len()` rows: `states` is `[n, state_dim]`, each row
+    /// `[z | c | h]` (z first, `z_dim` values), `actions` raw (unscaled).
+    fn rewards(
+        &mut self,
+        states: &[f32],
+        state_dim: usize,
+        actions: &[CarAction],
+    ) -> Result<Vec<f32>, MpcError>;
+
+    /// A name for logs and errors.
+    fn name(&self) -> &str;
+}
+
+/// The paper's scorer: the learned reward model. Preference ensemble: the members' mean r̂ of
+/// `[s, scale(a)]`; sparse classifier: the class reward (−1, 0, +10) of `[s, a]` raw.
+#[derive(Debug, Clone)]
+pub struct RewardScorer {
+    model: RewardModel,
+    rows: Vec<f32>,
+}
+
+impl RewardScorer {
+    /// Wraps a loaded reward model.
+    pub fn new(model: RewardModel) -> RewardScorer {
+        RewardScorer {
+            model,
+            rows: Vec::new(),
+        }
+    }
+
+    /// The model.
+    pub fn model(&self) -> &RewardModel {
+        &self.model
+    }
+}
+
+impl Scorer for RewardScorer {
+    fn rewards(
+        &mut self,
+        states: &[f32],
+        state_dim: usize,
+        actions: &[CarAction],
+    ) -> Result<Vec<f32>, MpcError> {
+        let n = actions.len();
+        let width = state_dim + ACTION_DIM;
+        if states.len() != n * state_dim || self.model.input() != width {
+            return Err(MpcError::Shape(format!(
+                "scorer fed {} state values for {n} rows of {state_dim}; the reward model takes {}",
+                states.len(),
+                self.model.input()
+            )));
+        }
+        let scaled = matches!(self.model, RewardModel::Preference(_));
+        self.rows.clear();
+        self.rows.reserve(n * width);
+        for (s, a) in states.chunks_exact(state_dim).zip(actions) {
+            self.rows.extend_from_slice(s);
+            let a = if scaled { scale_action(a) } else { a.clone() };
+            self.rows.extend_from_slice(&[a.steer, a.gas, a.brake]);
+        }
+        // Rows split evenly over the pool (each part runs every member), so the three
+        // members of the preference ensemble keep two cores equally busy.
+        let parts = rayon::current_num_threads().clamp(1, n.max(1));
+        let per = n.div_ceil(parts).max(1) * width;
+        let out: Result<Vec<Vec<f32>>, _> = self
+            .rows
+            .par_chunks(per)
+            .map(|chunk| match &self.model {
+                RewardModel::Preference(m) => m.reward(chunk),
+                RewardModel::Sparse(m) => m.class_reward(chunk),
+            })
+            .collect();
+        let out: Vec<f32> = out
+            .map_err(|e| MpcError::Reward(e.to_string()))?
+            .concat();
+        Ok(out)
+    }
+
+    fn name(&self) -> &str {
+        match self.model {
+            RewardModel::Preference(_) => "preference ensemble",
+            RewardModel::Sparse(_) => "sparse classifier",
+        }
+    }
+}
+
+/// Settings of the planner.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannerConfig {
+    /// Temperature of the mixture mean (0.1 in the paper).
+    pub tau: f32,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> PlannerConfig {
+        PlannerConfig { tau: 0.1 }
+    }
+}
+
+/// The cross-entropy method over the same horizon (an option beyond the paper): per step a
+/// Gaussian over (steer, gas, brake), `population` sequences drawn and clamped to the action
+/// box per iteration, refitted to the best `elites`; the first iteration's mean is
+/// `[0, 0.2, 0]` held.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CemConfig {
+    /// Sequences per iteration.
+    pub population: usize,
+    /// Sequences the distribution is refitted to.
+    pub elites: usize,
+    /// Iterations.
+    pub iterations: usize,
+    /// Initial standard deviations of (steer, gas, brake).
+    pub init_std: [f32; 3],
+}
+
+impl Default for CemConfig {
+    fn default() -> CemConfig {
+        CemConfig {
+            population: 30,
+            elites: 6,
+            iterations: 3,
+            init_std: [0.6, 0.15, 0.1],
+        }
+    }
+}
+
+/// The outcome of one replan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// Index of the winning candidate.
+    pub best: usize,
+    /// Every candidate's score, in candidate order.
+    pub scores: Vec<f32>,
+    /// The winner's H raw actions.
+    pub actions: Vec<CarAction>,
+    /// The winner's predicted latents z_0 (the real μ) … z_H.
+    pub latents: Vec<Vec<f32>>,
+    /// Distinct rows that were stepped and scored (≤ S·H).
+    pub rows: usize,
+}
+
+/// The planner: the host world model and its work buffers.
+#[derive(Debug, Clone)]
+pub struct Planner {
+    net: HostWorldModel,
+    cfg: PlannerConfig,
+    scratch: StepScratch,
+}
+
+fn action_key(a: &CarAction) -> [u32; 3] {
+    [a.steer.to_bits(), a.gas.to_bits(), a.brake.to_bits()]
+}
+
+impl Planner {
+    /// A planner over `net`.
+    pub fn new(net: HostWorldModel, cfg: PlannerConfig) -> Planner {
+        Planner {
+            net,
+            cfg,
+            scratch: StepScratch::default(),
+        }
+    }
+
+    /// The host world model.
+    pub fn net(&self) -> &HostWorldModel {
+        &self.net
+    }
+
+    /// The settings.
+    pub fn config(&self) -> PlannerConfig {
+        self.cfg
+    }
+
+    fn check_state(&self, s: &WorldModelState) -> Result<(), MpcError> {
+        let (d, m) = (self.net.z_dim(), self.net.hidden());
+        if s.z.len() != d || s.c.len() != m || s.h.len() != m {
+            return Err(MpcError::Shape(format!(
+                "state has z {}, c {}, h {}; the world model needs z {d}, c {m}, h {m}",
+                s.z.len(),
+                s.c.len(),
+                s.h.len()
+            )));
+        }
+        check_finite("state z", &s.z)?;
+        check_finite("state c", &s.c)?;
+        check_finite("state h", &s.h)
+    }
+
+    /// One replan: scores every candidate of `cands` from `state` with `scorer`.
+    pub fn plan(
+        &mut self,
+        state: &WorldModelState,
+        cands: &CandidateSet,
+        scorer: &mut dyn Scorer,
+    ) -> Result<Plan, MpcError> {
+        self.check_state(state)?;
+        let (s_n, h_n) = (cands.len(), cands.horizon);
+        if s_n == 0 || h_n == 0 || cands.seqs.iter().any(|q| q.len() != h_n) {
+            return Err(MpcError::Shape(format!(
+                "candidate set of {s_n} sequences is not [S ≥ 1][H = {h_n} ≥ 1]"
+            )));
+        }
+        let (d, m) = (self.net.z_dim(), self.net.hidden());
+        let sd = self.net.state_dim();
+        // Distinct states of the current step, [U, sd] ([z | c | h] per row).
+        let mut level: Vec<f32> = state.to_vec();
+        // Each candidate's state at the current step (index into `level`).
+        let mut parent = vec![0usize; s_n];
+        // All scored rows: their state and action, and each (candidate, step)'s row.
+        let mut rows_state: Vec<f32> = Vec::with_capacity(s_n * h_n * sd);
+        let mut rows_action: Vec<CarAction> = Vec::with_capacity(s_n * h_n);
+        let mut index = vec![0usize; s_n * h_n];
+        let (mut z, mut a, mut c, mut h) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut z2, mut c2, mut h2) = (Vec::new(), Vec::new(), Vec::new());
+        for t in 0..h_n {
+            // Distinct (state, action) pairs of this step, in first-seen candidate order.
+            let mut keys: Vec<(usize, [u32; 3])> = Vec::with_capacity(s_n);
+            let first_row = rows_action.len();
+            let mut local = vec![0usize; s_n];
+            for i in 0..s_n {
+                let act = &cands.seqs[i][t];
+                let key = (parent[i], action_key(act));
+                let u = match keys.iter().position(|k| *k == key) {
+                    Some(u) => u,
+                    None => {
+                        keys.push(key);
+                        let p = parent[i];
+                        rows_state.extend_from_slice(&level[p * sd..(p + 1) * sd]);
+                        rows_action.push(act.clone());
+                        keys.len() - 1
+                    }
+                };
+                local[i] = u;
+                index[i * h_n + t] = first_row + u;
+            }
+            if t + 1 == h_n {
+                break;
+            }
+            // Step every distinct row to the next step's states.
+            let u_n = keys.len();
+            z.clear();
+            a.clear();
+            c.clear();
+            h.clear();
+            for r in first_row..first_row + u_n {
+                let row = &rows_state[r * sd..(r + 1) * sd];
+                z.extend_from_slice(&row[..d]);
+                c.extend_from_slice(&row[d..d + m]);
+                h.extend_from_slice(&row[d + m..]);
+                let act = &rows_action[r];
+                a.extend_from_slice(&[act.steer, act.gas, act.brake]);
+            }
+            z2.resize(u_n * d, 0.0);
+            c2.resize(u_n * m, 0.0);
+            h2.resize(u_n * m, 0.0);
+            self.net.step_mean(
+                u_n,
+                &z,
+                &a,
+                &c,
+                &h,
+                self.cfg.tau,
+                &mut z2,
+                &mut c2,
+                &mut h2,
+                &mut self.scratch,
+            );
+            level.clear();
+            for u in 0..u_n {
+                level.extend_from_slice(&z2[u * d..(u + 1) * d]);
+                level.extend_from_slice(&c2[u * m..(u + 1) * m]);
+                level.extend_from_slice(&h2[u * m..(u + 1) * m]);
+            }
+            parent = local;
+        }
+        let r = scorer.rewards(&rows_state, sd, &rows_action)?;
+        if r.len() != rows_action.len() {
+            return Err(MpcError::Scorer {
+                name: scorer.name().into(),
+                why: format!("{} rewards for {} rows", r.len(), rows_action.len()),
+            });
+        }
+        check_finite(&format!("rewards of {}", scorer.name()), &r)?;
+        let scores: Vec<f32> = (0..s_n)
+            .map(|i| {
+                index[i * h_n..(i + 1) * h_n]
+                    .iter()
+                    .map(|&row| f64::from(r[row]))
+                    .sum::<f64>() as f32
+            })
+            .collect();
+        let mut best = 0;
+        for (i, &s) in scores.iter().enumerate() {
+            if s > scores[best] {
+                best = i;
+            }
+        }
+        // The winner's latents: its rows' z, then one more step for z_H (never scored).
+        let mut latents: Vec<Vec<f32>> = index[best * h_n..(best + 1) * h_n]
+            .iter()
+            .map(|&row| rows_state[row * sd..row * sd + d].to_vec())
+            .collect();
+        let last = index[best * h_n + h_n - 1];
+        let row = &rows_state[last * sd..(last + 1) * sd];
+        let act = &rows_action[last];
+        let (mut zl, mut cl, mut hl) = (vec![0f32; d], vec![0f32; m], vec![0f32; m]);
+        self.net.step_mean(
+            1,
+            &row[..d],
+            &[act.steer, act.gas, act.brake],
+            &row[d..d + m],
+            &row[d + m..],
+            self.cfg.tau,
+            &mut zl,
+            &mut cl,
+            &mut hl,
+            &mut self.scratch,
+        );
+        latents.push(zl);
+        Ok(Plan {
+            best,
+            scores,
+            actions: cands.seqs[best].clone(),
+            latents,
+            rows: rows_action.len(),
+        })
+    }
+
+    /// The cross-entropy method from `state` over `horizon` steps: the plan of the iteration
+    /// whose winner scored highest (its `scores` are that iteration's population).
+    pub fn plan_cem(
+        &mut self,
+        state: &WorldModelState,
+        horizon: usize,
+        cfg: &CemConfig,
+        seed: u64,
+        scorer: &mut dyn Scorer,
+    ) -> Result<Plan, MpcError> {
+        if cfg.population == 0 || cfg.elites == 0 || cfg.elites > cfg.population {
+            return Err(MpcError::Shape(format!(
+                "CEM needs 1 ≤ elites ({}) ≤ population ({})",
+                cfg.elites, cfg.population
+            )));
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut mean = vec![[0.0f32, 0.2, 0.0]; horizon];
+        let mut std = vec![cfg.init_std; horizon];
+        let lo = [-1.0f32, 0.0, 0.0];
+        let hi = [1.0f32, 1.0, 1.0];
+        let mut best: Option<(f32, Plan)> = None;
+        for _ in 0..cfg.iterations.max(1) {
+            let mut seqs = Vec::with_capacity(cfg.population);
+            // The current mean itself is always a member, so the plan never gets worse than it.
+            seqs.push(
+                mean.iter()
+                    .map(|m| CarAction {
+                        steer: m[0],
+                        gas: m[1],
+                        brake: m[2],
+                    })
+                    .collect::<Vec<_>>(),
+            );
+            while seqs.len() < cfg.population {
+                seqs.push(
+                    (0..horizon)
+                        .map(|t| {
+                            let v: [f32; 3] = std::array::from_fn(|j| {
+                                let e: f32 = rng.sample(rand_distr::StandardNormal);
+                                (mean[t][j] + std[t][j] * e).clamp(lo[j], hi[j])
+                            });
+                            CarAction {
+                                steer: v[0],
+                                gas: v[1],
+                                brake: v[2],
+                            }
+                        })
+                        .collect(),
+                );
+            }
+            let set = CandidateSet { horizon, seqs };
+            let plan = self.plan(state, &set, scorer)?;
+            let mut order: Vec<usize> = (0..set.len()).collect();
+            order.sort_by(|&x, &y| plan.scores[y].total_cmp(&plan.scores[x]).then(x.cmp(&y)));
+            let elite = &order[..cfg.elites];
+            for t in 0..horizon {
+                for j in 0..3 {
+                    let vals: Vec<f32> = elite
+                        .iter()
+                        .map(|&e| {
+                            let a = &set.seqs[e][t];
+                            [a.steer, a.gas, a.brake][j]
+                        })
+                        .collect();
+                    let mu = vals.iter().sum::<f32>() / vals.len() as f32;
+                    let var =
+                        vals.iter().map(|v| (v - mu) * (v - mu)).sum::<f32>() / vals.len() as f32;
+                    mean[t][j] = mu;
+                    std[t][j] = var.sqrt().max(1e-3);
+                }
+            }
+            let top = plan.scores[plan.best];
+            if best.as_ref().is_none_or(|(s, _)| top > *s) {
+                best = Some((top, plan));
+            }
+        }
+        best.map(|(_, p)| p)
+            .ok_or_else(|| MpcError::Shape("CEM ran no iteration".into()))
+    }
+}

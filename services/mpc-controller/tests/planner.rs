@@ -1,0 +1,410 @@
+//! The planner and controller against independent definitions, on tiny models (the `quick`
+//! VAE with an LSTM of 16 units, freshly initialised): the host kernels equal burn's world
+//! model; every candidate's score equals the original's loop (one candidate at a time, batch 1,
+//! through burn's `step_mean` and the reward model's own `reward`); ties go to candidate 0;
+//! s_H is never scored and s_0 is; (c, h) reset every 50 steps and otherwise follow the real
+//! μ and the executed action; misfit models and bad observations are refused.
+
+use burn::prelude::*;
+use dropj_env::keyboard::scale_action;
+use dropj_mpc_controller::MpcError;
+use dropj_mpc_controller::candidates::{CandidateSampler, CandidateSet, EnvKind, H_PREFERENCE};
+use dropj_mpc_controller::controller::{
+    Controller, ControllerConfig, PlanMode, WorldModelCheck,
+};
+use dropj_mpc_controller::hostnet::{HostWorldModel, StepScratch};
+use dropj_mpc_controller::planner::{CemConfig, Planner, PlannerConfig, RewardScorer, Scorer};
+use dropj_protocol::msg::CarAction;
+use dropj_reward_trainer::checkpoint::{InputFile, Manifest, RewardModel};
+use dropj_reward_trainer::{PrefEnsemble, SparseClassifier};
+use dropj_world_model::config::ArchConfig;
+use dropj_world_model::data::frames_to_tensor;
+use dropj_world_model::{WorldModel, WorldModelState};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const HASH: &str = "0123abcd";
+const SHARPEN: f32 = 2.0;
+
+fn tiny_wm() -> WorldModel {
+    let mut arch = ArchConfig::quick();
+    arch.mdn.hidden = 16;
+    let dev = Device::flex();
+    dev.seed(5);
+    WorldModel::new(&arch, &dev).expect("tiny world model")
+}
+
+fn input(wm: &WorldModel) -> usize {
+    wm.z_dim() + 2 * wm.hidden() + 3
+}
+
+fn manifest(model: &RewardModel, wm_hash: Option<&str>) -> Manifest {
+    let mut m = Manifest::new(model, 0, serde_json::json!({}));
+    if let Some(h) = wm_hash {
+        m.inputs.push(InputFile {
+            role: "world-model".into(),
+            path: "wm".into(),
+            sha256: h.into(),
+        });
+    }
+    m
+}
+
+fn random_state(wm: &WorldModel, rng: &mut ChaCha8Rng) -> WorldModelState {
+    let mut v = |n: usize, s: f32| (0..n).map(|_| rng.random_range(-s..s)).collect::<Vec<_>>();
+    WorldModelState {
+        z: v(wm.z_dim(), 1.5),
+        c: v(wm.hidden(), 1.0),
+        h: v(wm.hidden(), 0.7),
+    }
+}
+
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.try_into_vec_as::<f32>().expect("host copy")
+}
+
+fn assert_close(what: &str, a: &[f32], b: &[f32], tol: f32) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(
+            (x - y).abs() <= tol * 1f32.max(x.abs()).max(y.abs()),
+            "{what}[{i}]: {x} vs {y}"
+        );
+    }
+}
+
+#[test]
+fn the_host_kernels_compute_burns_encoder_mean_and_dream_step() {
+    let wm = tiny_wm();
+    let net = HostWorldModel::from_burn(&wm).expect("host model");
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let frame: Vec<u8> = (0..84 * 84 * 3).map(|_| rng.random()).collect();
+    let ours = net.encode_mu(&frame).expect("encode");
+    let theirs = wm
+        .encode_mu(frames_to_tensor(&[&frame], 84, &Device::flex()))
+        .expect("burn encode");
+    assert_close("μ", &ours, &theirs, 1e-4);
+    assert!(matches!(net.encode_mu(&frame[3..]), Err(MpcError::Frame(_))));
+
+    let b = 4;
+    let states: Vec<_> = (0..b).map(|_| random_state(&wm, &mut rng)).collect();
+    let acts: Vec<f32> = (0..b * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let dev = Device::flex();
+    let batch = wm.batch_from_states(&states, &dev).expect("batch");
+    let at = Tensor::from_data(TensorData::new(acts.clone(), [b, 3]), &dev);
+    let next = wm.step_mean(batch, at, 0.1);
+    let (d, m) = (wm.z_dim(), wm.hidden());
+    let cat = |f: fn(&WorldModelState) -> &Vec<f32>| -> Vec<f32> {
+        states.iter().flat_map(|s| f(s).clone()).collect()
+    };
+    let (z, c, h) = (cat(|s| &s.z), cat(|s| &s.c), cat(|s| &s.h));
+    let (mut z2, mut c2, mut h2) = (vec![0.0; b * d], vec![0.0; b * m], vec![0.0; b * m]);
+    net.step_mean(
+        b,
+        &z,
+        &acts,
+        &c,
+        &h,
+        0.1,
+        &mut z2,
+        &mut c2,
+        &mut h2,
+        &mut StepScratch::default(),
+    );
+    assert_close("z'", &z2, &host(next.z), 1e-4);
+    assert_close("c'", &c2, &host(next.lstm.c), 1e-4);
+    assert_close("h'", &h2, &host(next.lstm.h), 1e-4);
+}
+
+/// The original's scoring, one candidate at a time with batch 1, through burn.
+fn reference_scores(
+    wm: &WorldModel,
+    state: &WorldModelState,
+    cands: &CandidateSet,
+    reward: &RewardModel,
+) -> Vec<f32> {
+    let dev = Device::flex();
+    cands
+        .seqs
+        .iter()
+        .map(|seq| {
+            let mut s = state.clone();
+            let mut total = 0f64;
+            for a in seq {
+                let mut row = s.to_vec();
+                let r = match reward {
+                    RewardModel::Preference(p) => {
+                        let sa = scale_action(a);
+                        row.extend([sa.steer, sa.gas, sa.brake]);
+                        p.reward(&row).expect("reward")[0]
+                    }
+                    RewardModel::Sparse(m) => {
+                        row.extend([a.steer, a.gas, a.brake]);
+                        m.class_reward(&row).expect("reward")[0]
+                    }
+                };
+                total += f64::from(r);
+                let batch = wm.batch_from_states(&[s], &dev).expect("batch");
+                let at = Tensor::from_data(TensorData::new(vec![a.steer, a.gas, a.brake], [1, 3]), &dev);
+                s = wm
+                    .states_from_batch(wm.step_mean(batch, at, 0.1))
+                    .expect("states")
+                    .remove(0);
+            }
+            total as f32
+        })
+        .collect()
+}
+
+#[test]
+fn batched_scores_equal_the_one_candidate_at_a_time_loop() {
+    let wm = tiny_wm();
+    let reward = RewardModel::Preference(PrefEnsemble::new(input(&wm), 3));
+    let mut planner = Planner::new(
+        HostWorldModel::from_burn(&wm).expect("host"),
+        PlannerConfig::default(),
+    );
+    let mut scorer = RewardScorer::new(reward.clone());
+    let mut sampler = CandidateSampler::new(EnvKind::Cr, H_PREFERENCE, 9).expect("sampler");
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    for _ in 0..3 {
+        let state = random_state(&wm, &mut rng);
+        let cands = sampler.sample();
+        let plan = planner.plan(&state, &cands, &mut scorer).expect("plan");
+        let want = reference_scores(&wm, &state, &cands, &reward);
+        assert_close("scores", &plan.scores, &want, 2e-4);
+        let best = (0..want.len()).fold(0, |b, i| if want[i] > want[b] { i } else { b });
+        assert_eq!(plan.best, best, "{:?}", plan.scores);
+        assert_eq!(plan.actions, cands.seqs[best]);
+        assert_eq!(plan.latents.len(), H_PREFERENCE + 1);
+        assert_eq!(plan.latents[0], state.z);
+        assert!(plan.rows < 15 * H_PREFERENCE, "shared prefixes are scored once");
+    }
+}
+
+#[test]
+fn sparse_models_score_class_rewards_of_raw_actions_over_h_25() {
+    let wm = tiny_wm();
+    // A fresh classifier gives one class everywhere; sharper weights make the class depend on
+    // the row, so candidates score differently.
+    let fresh = SparseClassifier::new(input(&wm), 4);
+    let sharp: Vec<f32> = fresh.params().iter().map(|v| v * SHARPEN).collect();
+    let sparse = SparseClassifier::from_params(input(&wm), 4, sharp).expect("classifier");
+    let reward = RewardModel::Sparse(sparse);
+    let mut planner = Planner::new(
+        HostWorldModel::from_burn(&wm).expect("host"),
+        PlannerConfig::default(),
+    );
+    let mut scorer = RewardScorer::new(reward.clone());
+    let mut sampler = CandidateSampler::new(EnvKind::Cr, 25, 4).expect("sampler");
+    let state = random_state(&wm, &mut ChaCha8Rng::seed_from_u64(3));
+    let cands = sampler.sample();
+    let plan = planner.plan(&state, &cands, &mut scorer).expect("plan");
+    let want = reference_scores(&wm, &state, &cands, &reward);
+    // Class rewards are −1, 0 or 10: a sum of 25 of them is exact.
+    assert_eq!(plan.scores, want);
+    let distinct: std::collections::BTreeSet<i64> = want.iter().map(|&v| v as i64).collect();
+    assert!(distinct.len() > 2, "the test needs candidates that score differently: {want:?}");
+}
+
+/// Records the rows it is asked to score and scores each by a fixed rule.
+struct Recorder {
+    rows: Vec<(Vec<f32>, CarAction)>,
+    rule: fn(&[f32], &CarAction) -> f32,
+}
+
+impl Scorer for Recorder {
+    fn rewards(
+        &mut self,
+        states: &[f32],
+        sd: usize,
+        actions: &[CarAction],
+    ) -> Result<Vec<f32>, MpcError> {
+        let mut out = Vec::new();
+        for (s, a) in states.chunks_exact(sd).zip(actions) {
+            self.rows.push((s.to_vec(), a.clone()));
+            out.push((self.rule)(s, a));
+        }
+        Ok(out)
+    }
+    fn name(&self) -> &str {
+        "recorder"
+    }
+}
+
+#[test]
+fn ties_go_to_the_first_candidate_and_s_h_is_never_scored() {
+    let wm = tiny_wm();
+    let mut planner = Planner::new(
+        HostWorldModel::from_burn(&wm).expect("host"),
+        PlannerConfig::default(),
+    );
+    let mut sampler = CandidateSampler::new(EnvKind::Cr, H_PREFERENCE, 1).expect("sampler");
+    let state = random_state(&wm, &mut ChaCha8Rng::seed_from_u64(4));
+    let cands = sampler.sample();
+    let mut flat = Recorder {
+        rows: Vec::new(),
+        rule: |_, _| 0.5,
+    };
+    let plan = planner.plan(&state, &cands, &mut flat).expect("plan");
+    assert_eq!(plan.best, 0, "all equal: the first candidate, [0, 0.2, 0] held");
+    assert_eq!(plan.actions[0], CarAction { steer: 0.0, gas: 0.2, brake: 0.0 });
+    assert!(plan.scores.iter().all(|&s| (s - 7.5).abs() < 1e-5), "15 rows of 0.5 each");
+
+    // Exactly the distinct action prefixes of lengths 1..=H are scored: the real state with
+    // every distinct first action, never a state after the last action.
+    let mut prefixes = std::collections::BTreeSet::new();
+    for seq in &cands.seqs {
+        for t in 1..=H_PREFERENCE {
+            prefixes.insert(format!("{:?}", &seq[..t]));
+        }
+    }
+    assert_eq!(flat.rows.len(), prefixes.len());
+    assert_eq!(plan.rows, prefixes.len());
+    let s0 = state.to_vec();
+    let firsts: std::collections::BTreeSet<String> =
+        cands.seqs.iter().map(|q| format!("{:?}", q[0])).collect();
+    let at_s0 = flat.rows.iter().filter(|(s, _)| *s == s0).count();
+    assert_eq!(at_s0, firsts.len(), "s_0 is scored once per distinct first action");
+    let z_h = plan.latents.last().expect("z_H");
+    assert!(
+        flat.rows.iter().all(|(s, _)| &s[..wm.z_dim()] != z_h.as_slice()),
+        "s_H is never scored"
+    );
+
+    // A rule that prefers steering right picks the first candidate that steers right longest.
+    let mut right = Recorder {
+        rows: Vec::new(),
+        rule: |_, a| a.steer,
+    };
+    let plan = planner.plan(&state, &cands, &mut right).expect("plan");
+    assert_eq!(plan.best, 2, "[1, 0.1, 0] held ties with [1, 0.2, 0] held and comes first");
+}
+
+fn controller(wm: &WorldModel, cfg: ControllerConfig) -> Controller {
+    let reward = RewardModel::Preference(PrefEnsemble::new(input(wm), 1));
+    let man = manifest(&reward, Some(HASH));
+    Controller::new(wm, HASH, reward, &man, cfg).expect("controller")
+}
+
+#[test]
+fn the_lstm_state_resets_every_50_steps_and_follows_the_real_mu_and_action() {
+    let wm = tiny_wm();
+    let net = HostWorldModel::from_burn(&wm).expect("host");
+    let mut ctl = controller(&wm, ControllerConfig::default());
+    assert_eq!(ctl.world_model_check(), &WorldModelCheck::Verified);
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let (d, m) = (wm.z_dim(), wm.hidden());
+    let (mut c, mut h) = (vec![0f32; m], vec![0f32; m]);
+    let mut prev: Option<(Vec<f32>, CarAction)> = None;
+    for t in 0..105 {
+        let mu: Vec<f32> = (0..d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        // The reference: reset at t % 50 == 0, else advance with the last μ and action.
+        if t % 50 == 0 {
+            c.fill(0.0);
+            h.fill(0.0);
+        } else if let Some((z0, a0)) = prev.take() {
+            let (mut z1, mut c1, mut h1) = (vec![0.0; d], vec![0.0; m], vec![0.0; m]);
+            net.step_mean(
+                1,
+                &z0,
+                &[a0.steer, a0.gas, a0.brake],
+                &c,
+                &h,
+                0.1,
+                &mut z1,
+                &mut c1,
+                &mut h1,
+                &mut StepScratch::default(),
+            );
+            (c, h) = (c1, h1);
+        }
+        let a = ctl.step_mu(&mu).expect("step");
+        let s = ctl.state().expect("state");
+        assert_eq!((&s.c, &s.h), (&c, &h), "t = {t}");
+        assert_eq!(s.c.iter().all(|&v| v == 0.0), t % 50 == 0, "t = {t}");
+        prev = Some((mu, a));
+    }
+    let st = ctl.stats();
+    assert_eq!((st.steps, st.resets, st.replans), (105, 3, 27), "replans at t % 4 == 0");
+    // The executed action replaces the planned one in the next advance.
+    ctl.reset();
+    assert_eq!(ctl.t(), 0);
+}
+
+#[test]
+fn executed_actions_come_from_the_plan_r_at_a_time_or_every_step() {
+    let wm = tiny_wm();
+    let mut ctl = controller(&wm, ControllerConfig::default());
+    let mu = vec![0.1; wm.z_dim()];
+    let mut got = Vec::new();
+    for _ in 0..4 {
+        got.push(ctl.step_mu(&mu).expect("step"));
+    }
+    let plan = ctl.last_plan().expect("plan");
+    assert_eq!(got, plan.actions[..4].to_vec());
+    assert_eq!(plan.scores.len(), 15);
+    assert_eq!(ctl.horizon(), H_PREFERENCE);
+
+    let cfg = ControllerConfig {
+        replan_every: 1,
+        ..ControllerConfig::default()
+    };
+    let mut every = controller(&wm, cfg);
+    for _ in 0..6 {
+        every.step_mu(&mu).expect("step");
+    }
+    assert_eq!(every.stats().replans, 6);
+
+    let cfg = ControllerConfig {
+        mode: PlanMode::Cem(CemConfig::default()),
+        ..ControllerConfig::default()
+    };
+    let mut cem = controller(&wm, cfg);
+    let a = cem.step_mu(&mu).expect("cem step");
+    assert!((-1.0..=1.0).contains(&a.steer) && (0.0..=1.0).contains(&a.gas));
+    assert_eq!(cem.last_plan().expect("plan").actions.len(), H_PREFERENCE);
+}
+
+#[test]
+fn misfit_models_and_bad_observations_are_refused() {
+    let wm = tiny_wm();
+    let wrong = RewardModel::Preference(PrefEnsemble::new(input(&wm) + 1, 1));
+    let e = Controller::new(&wm, HASH, wrong.clone(), &manifest(&wrong, Some(HASH)), ControllerConfig::default())
+        .expect_err("input size");
+    assert!(matches!(e, MpcError::InputSize { .. }), "{e}");
+    assert!(e.to_string().contains("z 32 + c 16 + h 16 + 3"), "{e}");
+
+    let reward = RewardModel::Preference(PrefEnsemble::new(input(&wm), 1));
+    let other = manifest(&reward, Some("ffff"));
+    let e = Controller::new(&wm, HASH, reward.clone(), &other, ControllerConfig::default())
+        .expect_err("hash");
+    assert!(matches!(e, MpcError::WorldModelHash { .. }), "{e}");
+    assert!(e.to_string().contains("ffff") && e.to_string().contains(HASH), "{e}");
+    let allowed = ControllerConfig {
+        allow_wm_mismatch: true,
+        ..ControllerConfig::default()
+    };
+    let ctl = Controller::new(&wm, HASH, reward.clone(), &other, allowed).expect("allowed");
+    assert!(matches!(ctl.world_model_check(), WorldModelCheck::Overridden { .. }));
+    let ctl = Controller::new(&wm, HASH, reward.clone(), &manifest(&reward, None), ControllerConfig::default())
+        .expect("unrecorded");
+    assert_eq!(ctl.world_model_check(), &WorldModelCheck::Unrecorded);
+
+    let mut ctl = controller(&wm, ControllerConfig::default());
+    let mut mu = vec![0.0; wm.z_dim()];
+    ctl.step_mu(&mu).expect("good");
+    mu[3] = f32::NAN;
+    let e = ctl.step_mu(&mu).expect_err("NaN");
+    assert!(matches!(e, MpcError::NonFinite { index: 3, .. }), "{e}");
+    let e = ctl.step(&[0u8; 10]).expect_err("short frame");
+    assert!(matches!(e, MpcError::Frame(_)), "{e}");
+    assert_eq!((ctl.stats().steps, ctl.stats().refused), (3, 2));
+    assert!(ctl.step(&vec![128u8; 84 * 84 * 3]).is_ok(), "continues after refusals");
+    let cfg = ControllerConfig {
+        replan_every: 16,
+        ..ControllerConfig::default()
+    };
+    let r = RewardModel::Preference(PrefEnsemble::new(input(&wm), 1));
+    assert!(Controller::new(&wm, HASH, r.clone(), &manifest(&r, Some(HASH)), cfg).is_err());
+}
