@@ -1,15 +1,518 @@
-//! `dropj-mpc`: work in progress this session (the crate's commands land here).
+//! `dropj-mpc` (launched as `dropj mpc …` and `dropj eval …`): `eval` drives seeded episodes of
+//! MPC and the baselines (constant, random, the simulator's scripted driver) against a lockstep
+//! simulator, records them to MCAP and writes the comparison table and box plots; `run` deploys
+//! a policy in real time at the simulator's 50 Hz with the watchdog. Arguments and printing
+//! only; the bus lives in `serve.rs`, the bookkeeping in the library.
 
-use clap::Parser;
+mod serve;
 
-/// Sample-based MPC through the world model and the reward model; deployment over the bus and evaluation with the paper's statistics
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use dropj_bus::BusArgs;
+use dropj_mpc_controller::eval::{self, EpisodeRecorder, EpisodeResult, Method};
+use dropj_mpc_controller::policy::{Constant, Policy, UniformRandom};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+const NAME: &str = "dropj-mpc";
+
+/// Model-predictive control through the world model and the learned reward: evaluation against
+/// the lockstep simulator (`eval`) and real-time deployment over the bus (`run`).
 #[derive(Parser, Debug)]
 #[command(name = "dropj-mpc", version)]
-struct Cli {}
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
 
-fn main() -> std::process::ExitCode {
-    let _cli = Cli::parse();
-    dropj_app::main_sync("dropj-mpc", || -> anyhow::Result<()> {
-        anyhow::bail!("no command yet")
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Evaluate methods on seeded tracks: each method drives the same tracks of a lockstep
+    /// simulator (started here unless --connect), every run is recorded to MCAP, and one
+    /// comparison table (markdown + CSV, with the paper's significance tests) and box plots
+    /// are written to --out. The baselines constant [0, 0.2, 0], uniform random and the
+    /// simulator's scripted driver are always in the table.
+    Eval(EvalArgs),
+    /// Deploy in real time: subscribe to the simulator's `obs`, publish `action` for each
+    /// observation; a watchdog publishes the safe action (no gas, brake) when no fresh
+    /// observation arrived within two control periods or a plan missed its deadline.
+    Run(RunArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+struct Models {
+    /// World-model checkpoint directory (needed by the `mpc` method).
+    #[arg(long)]
+    wm: Option<PathBuf>,
+    /// Reward-model checkpoint directory (needed by the `mpc` method).
+    #[arg(long)]
+    reward: Option<PathBuf>,
+    /// Accept a reward model trained on another world model (its manifest names another
+    /// content hash). For experiments only.
+    #[arg(long)]
+    allow_wm_mismatch: bool,
+    /// Seed of the planner's candidate sampling and of the random policy.
+    #[arg(long, default_value_t = 0)]
+    policy_seed: u64,
+}
+
+#[derive(Args, Debug)]
+struct EvalArgs {
+    #[command(flatten)]
+    models: Models,
+    /// Environment: cr, ocr-chuck or ocr-cars.
+    #[arg(long, default_value = "cr")]
+    env: String,
+    /// Track seeds: `0..9` (both ends included: ten tracks), `0..=9`, or a list `0,3,7`.
+    #[arg(long, default_value = "0..9")]
+    seeds: String,
+    /// Methods to evaluate (comma-separated): mpc, constant, random, driver. Default: mpc
+    /// when --wm and --reward are given. The baselines are added in any case.
+    #[arg(long, value_delimiter = ',')]
+    method: Vec<String>,
+    /// Output folder: table.md, episodes.csv, summary.csv, box-*.png, recordings/*.mcap.
+    #[arg(long, default_value = "runs/eval")]
+    out: PathBuf,
+    /// Endpoint of a running lockstep simulator (e.g. tcp/127.0.0.1:7447); without it a
+    /// `dropj-simulator serve` is started on a free loopback port and ended afterwards.
+    #[arg(long)]
+    connect: Option<String>,
+    /// The group of the simulator (with --connect).
+    #[arg(long, default_value = "eval")]
+    group: String,
+    /// The simulator's instance name (with --connect).
+    #[arg(long, default_value = "sim0")]
+    sim_instance: String,
+    /// Seconds a lockstep request may take before the simulator counts as gone (waiting for a
+    /// simulator to come up takes up to twice this, at least 20 s for one started here).
+    #[arg(long, default_value_t = 10.0)]
+    timeout_secs: f64,
+    /// Cut every episode after this many steps (quick checks; the paper runs until the
+    /// simulator ends the episode, 1000 steps or out of the playfield).
+    #[arg(long)]
+    max_steps: Option<u32>,
+}
+
+#[derive(Args, Debug)]
+struct RunArgs {
+    #[command(flatten)]
+    models: Models,
+    /// Environment the planner's candidates are for: cr, ocr-chuck or ocr-cars.
+    #[arg(long, default_value = "cr")]
+    env: String,
+    /// Policy: mpc (default; needs --wm and --reward), constant or random.
+    #[arg(long, default_value = "mpc")]
+    method: String,
+    /// The simulator instance to drive.
+    #[arg(long, default_value = "sim0")]
+    sim_instance: String,
+    /// Control rate, Hz (the simulator's real-time rate).
+    #[arg(long, default_value_t = 50.0)]
+    rate: f64,
+    /// Stop after this many seconds (default: until Ctrl-C).
+    #[arg(long)]
+    duration_secs: Option<f64>,
+    /// Publish the best candidate's dream at most this often, Hz (0: never).
+    #[arg(long, default_value_t = 2.0)]
+    dream_hz: f64,
+    #[command(flatten)]
+    bus: BusArgs,
+}
+
+impl Models {
+    fn problems(&self, needed: bool) -> Vec<String> {
+        let mut p = Vec::new();
+        match (&self.wm, &self.reward) {
+            (Some(wm), Some(rw)) => {
+                if let Err(e) = dropj_world_model::checkpoint::read_manifest(wm) {
+                    p.push(format!(
+                        "--wm {}: not a readable world-model checkpoint: {e}",
+                        wm.display()
+                    ));
+                }
+                if let Err(e) = dropj_reward_trainer::checkpoint::read_manifest(rw) {
+                    p.push(format!(
+                        "--reward {}: not a readable reward checkpoint: {e}",
+                        rw.display()
+                    ));
+                }
+            }
+            _ if needed => p.push("the mpc method needs --wm and --reward".into()),
+            _ => {}
+        }
+        p
+    }
+}
+
+fn env_ok(env: &str) -> Option<String> {
+    (!["cr", "ocr-chuck", "ocr-cars"].contains(&env))
+        .then(|| format!("--env {env}: one of cr, ocr-chuck, ocr-cars"))
+}
+
+impl EvalArgs {
+    fn methods(&self) -> anyhow::Result<Vec<Method>> {
+        let mut asked: Vec<Method> = self
+            .method
+            .iter()
+            .filter(|m| !m.trim().is_empty())
+            .map(|m| Method::parse(m))
+            .collect::<Result<_, _>>()?;
+        if asked.is_empty() && self.models.wm.is_some() && self.models.reward.is_some() {
+            asked.push(Method::Mpc);
+        }
+        Ok(Method::with_baselines(&asked))
+    }
+
+    fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        let methods = match self.methods() {
+            Ok(m) => m,
+            Err(e) => {
+                p.push(format!("--method: {e}"));
+                Vec::new()
+            }
+        };
+        p.extend(self.models.problems(methods.contains(&Method::Mpc)));
+        if let Err(e) = eval::parse_seeds(&self.seeds) {
+            p.push(format!("--seeds: {e}"));
+        }
+        p.extend(env_ok(&self.env));
+        if let Some(c) = &self.connect {
+            let mut b = BusArgs::loopback(&self.group, "eval", c);
+            b.instance = Some(self.sim_instance.clone());
+            p.extend(b.problems());
+        }
+        if !(self.timeout_secs > 0.0 && self.timeout_secs.is_finite()) {
+            p.push(format!("--timeout-secs {}: must be > 0", self.timeout_secs));
+        }
+        if self.max_steps == Some(0) {
+            p.push("--max-steps 0: at least one step".into());
+        }
+        p
+    }
+}
+
+impl RunArgs {
+    fn problems(&self) -> Vec<String> {
+        let mut p = self.bus.problems();
+        match self.method.as_str() {
+            "mpc" => p.extend(self.models.problems(true)),
+            "constant" | "random" => {}
+            m => p.push(format!("--method {m}: one of mpc, constant, random")),
+        }
+        p.extend(env_ok(&self.env));
+        if !(self.rate > 0.0 && self.rate <= 1000.0) {
+            p.push(format!("--rate {}: must be in (0, 1000] Hz", self.rate));
+        }
+        if self
+            .duration_secs
+            .is_some_and(|d| !(d > 0.0 && d.is_finite()))
+        {
+            p.push("--duration-secs must be > 0".into());
+        }
+        if !(self.dream_hz >= 0.0 && self.dream_hz.is_finite()) {
+            p.push(format!("--dream-hz {}: must be ≥ 0", self.dream_hz));
+        }
+        if let Err(e) = dropj_protocol::keys::check_name("instance", &self.sim_instance) {
+            p.push(format!("--sim-instance: {e}"));
+        }
+        p
+    }
+}
+
+impl Cli {
+    /// What `--check-args` (`dropj validate`) reports, without loading a model or opening the bus.
+    fn problems(&self) -> Vec<String> {
+        match &self.cmd {
+            Cmd::Eval(a) => a.problems(),
+            Cmd::Run(a) => a.problems(),
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let (args, check) = dropj_bus::app::check_args_mode();
+    let cli = Cli::parse_from(args);
+    if check {
+        return dropj_bus::app::check_report(NAME, &cli.problems());
+    }
+    dropj_bus::app::main_async(NAME, run(cli))
+}
+
+async fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.cmd {
+        Cmd::Eval(a) => eval_cmd(a).await,
+        Cmd::Run(a) => run_cmd(a).await,
+    }
+}
+
+/// A policy by name (`mpc` loads the models and checks that they belong together).
+fn make_policy(
+    method: Method,
+    m: &Models,
+    env: &str,
+    decoder: bool,
+) -> anyhow::Result<Box<dyn Policy + Send>> {
+    Ok(match method {
+        Method::Constant => Box::new(Constant),
+        Method::Random => Box::new(UniformRandom::new(m.policy_seed)),
+        Method::Mpc => {
+            let (Some(wm), Some(rw)) = (&m.wm, &m.reward) else {
+                anyhow::bail!("the mpc method needs --wm and --reward");
+            };
+            let mpc = dropj_mpc_controller::policy::Mpc::load(
+                wm,
+                rw,
+                env,
+                m.policy_seed,
+                m.allow_wm_mismatch,
+            )?;
+            Box::new(if decoder { mpc.with_decoder(wm)? } else { mpc })
+        }
+        Method::Driver => anyhow::bail!("the scripted driver runs inside the simulator"),
     })
+}
+
+fn metadata(a: &EvalArgs, method: Method, seeds: &[u64]) -> BTreeMap<String, String> {
+    let mut meta = BTreeMap::new();
+    meta.insert("source".into(), "dropj-mpc eval".into());
+    meta.insert("method".into(), method.name().into());
+    meta.insert("env".into(), a.env.clone());
+    meta.insert(
+        "seeds".into(),
+        seeds
+            .iter()
+            .map(u64::to_string)
+            .collect::<Vec<_>>()
+            .join(","),
+    );
+    if let Some(w) = &a.models.wm {
+        meta.insert("world_model".into(), w.display().to_string());
+    }
+    if let Some(r) = &a.models.reward {
+        meta.insert("reward_model".into(), r.display().to_string());
+    }
+    meta.insert("policy_seed".into(), a.models.policy_seed.to_string());
+    meta
+}
+
+/// The scripted driver on the same tracks: `dropj-simulator collect` (it needs the simulator's
+/// own state, which the bus does not carry) into `recordings/driver-*.mcap`, with deliberate
+/// grass excursions off; the figures are its episode END events.
+fn driver_episodes(
+    a: &EvalArgs,
+    seeds: &[u64],
+    rec_dir: &Path,
+) -> anyhow::Result<Vec<EpisodeResult>> {
+    let exe = std::env::current_exe().context("finding this executable")?;
+    let bin = exe
+        .parent()
+        .context("this executable has no folder")?
+        .join("dropj-simulator");
+    anyhow::ensure!(
+        bin.is_file(),
+        "{} not found: build it (`cargo build --bins`)",
+        bin.display()
+    );
+    // Consecutive seeds go into one call (episode k uses seed + k).
+    let mut runs: Vec<(u64, u32)> = Vec::new();
+    for &s in seeds {
+        match runs.last_mut() {
+            Some((start, n)) if *start + u64::from(*n) == s => *n += 1,
+            _ => runs.push((s, 1)),
+        }
+    }
+    let tmp = rec_dir.join("driver.tmp");
+    let mut out = Vec::new();
+    for (start, n) in runs {
+        let _ = std::fs::remove_dir_all(&tmp);
+        let o = Command::new(&bin)
+            .args(["collect", "--env", &a.env, "--episodes", &n.to_string()])
+            .args(["--seed", &start.to_string(), "--excursions-per-min", "0"])
+            .arg("--out")
+            .arg(&tmp)
+            .output()
+            .with_context(|| format!("running {} collect", bin.display()))?;
+        anyhow::ensure!(
+            o.status.success(),
+            "{} collect failed: {}",
+            bin.display(),
+            String::from_utf8_lossy(&o.stderr).trim()
+        );
+        let file = tmp.join(format!("{}-s{start}-n{n}.mcap", a.env));
+        let dest = rec_dir.join(format!("driver-s{start}-n{n}.mcap"));
+        std::fs::rename(&file, &dest)
+            .with_context(|| format!("moving {} to {}", file.display(), dest.display()))?;
+        let mut eps = eval::driver_results(&dest)?;
+        if let Some(cut) = a.max_steps {
+            // The driver cannot be cut short; say so rather than compare unequal episodes.
+            tracing::warn!(
+                cut,
+                "--max-steps does not apply to the scripted driver (full episodes)"
+            );
+        }
+        out.append(&mut eps);
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+    Ok(out)
+}
+
+async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
+    let problems = a.problems();
+    anyhow::ensure!(problems.is_empty(), "{}", problems.join("; "));
+    let methods = a.methods()?;
+    let seeds = eval::parse_seeds(&a.seeds)?;
+    let rec_dir = a.out.join("recordings");
+    std::fs::create_dir_all(&rec_dir).with_context(|| format!("creating {}", rec_dir.display()))?;
+    // Load the models first: a refused checkpoint fails before anything starts.
+    let mut policies: Vec<(Method, Box<dyn Policy + Send>)> = Vec::new();
+    for &m in methods.iter().filter(|m| **m != Method::Driver) {
+        policies.push((m, make_policy(m, &a.models, &a.env, false)?));
+    }
+    let (sim, endpoint, group) = match &a.connect {
+        Some(c) => (None, c.clone(), a.group.clone()),
+        None => {
+            let s = serve::start_simulator(&a.env, "eval", "sim0")?;
+            let e = s.endpoint.clone();
+            (Some(s), e, "eval".to_string())
+        }
+    };
+    let bus = serve::open_eval_bus(&group, &endpoint).await?;
+    let rt = tokio::runtime::Handle::current();
+    let instance = if a.connect.is_some() {
+        a.sim_instance.clone()
+    } else {
+        "sim0".into()
+    };
+    let a = Arc::new(a);
+    let a2 = a.clone();
+    let seeds2 = seeds.clone();
+    let bus2 = bus.clone();
+    let t_all = Instant::now();
+    let mut results: Vec<EpisodeResult> = tokio::task::spawn_blocking(move || -> anyhow::Result<_> {
+        let a = a2;
+        let timeout = Duration::from_secs_f64(a.timeout_secs);
+        let mut env = serve::BusSim::new(bus2, rt, &instance, 0, timeout);
+        let ready = if a.connect.is_some() { 2 * timeout } else { (2 * timeout).max(Duration::from_secs(20)) };
+        env.wait_ready(ready)?;
+        let mut all = Vec::new();
+        for (m, mut policy) in policies {
+            let path = rec_dir.join(format!("{}.mcap", m.name()));
+            let mut rec = EpisodeRecorder::create(&path, m.name(), metadata(&a, m, &seeds2))?;
+            let t0 = Instant::now();
+            let mut steps = 0u64;
+            for &seed in &seeds2 {
+                let r = eval::run_episode(&mut env, policy.as_mut(), seed, a.max_steps, Some(&mut rec))
+                    .with_context(|| format!("{} on track {seed}", m.name()))?;
+                steps += u64::from(r.steps);
+                println!(
+                    "{:>8} track {seed:>3}: return {:>7.1}  grass {:>5.1} %  tiles {:>3}  steps {:>4}  safe {:>3}  ({:.1} s)",
+                    m.name(),
+                    r.episode_return,
+                    100.0 * r.grass_rate,
+                    r.tiles,
+                    r.steps,
+                    r.safe_actions,
+                    r.wall_secs
+                );
+                all.push(r);
+            }
+            rec.finish()?;
+            let secs = t0.elapsed().as_secs_f64();
+            println!(
+                "{:>8}: {steps} steps in {secs:.1} s ({:.0} steps/s), recorded to {}",
+                m.name(),
+                steps as f64 / secs.max(1e-9),
+                path.display()
+            );
+        }
+        if methods.contains(&Method::Driver) {
+            let t0 = Instant::now();
+            let mut d = driver_episodes(&a, &seeds2, &rec_dir)?;
+            for r in &d {
+                println!(
+                    "{:>8} track {:>3}: return {:>7.1}  grass {:>5.1} %  tiles {:>3}  steps {:>4}",
+                    r.method,
+                    r.seed,
+                    r.episode_return,
+                    100.0 * r.grass_rate,
+                    r.tiles,
+                    r.steps
+                );
+            }
+            println!(
+                "  driver: {} episodes in {:.1} s (dropj-simulator collect, recorded to {})",
+                d.len(),
+                t0.elapsed().as_secs_f64(),
+                rec_dir.display()
+            );
+            all.append(&mut d);
+        }
+        Ok(all)
+    })
+    .await??;
+    drop(sim);
+    if let Ok(b) = Arc::try_unwrap(bus) {
+        let _ = b.close().await;
+    }
+    results.sort_by(|x, y| x.seed.cmp(&y.seed));
+    let report = eval::report(&results, &eval::method_order(&results))?.with_title(format!(
+        "dropj eval: {} on {} tracks ({})",
+        a.env,
+        seeds.len(),
+        a.seeds
+    ));
+    let files = report
+        .write(&a.out)
+        .context("writing the table and plots")?;
+    println!();
+    println!("{}", report.markdown());
+    println!(
+        "evaluated {} methods on {} tracks in {:.1} s",
+        eval::method_order(&results).len(),
+        seeds.len(),
+        t_all.elapsed().as_secs_f64()
+    );
+    println!(
+        "table: {} (CSV: {}, {}, {}); box plots: {}; recordings: {}",
+        files.markdown.display(),
+        files.episodes_csv.display(),
+        files.summary_csv.display(),
+        files.tests_csv.display(),
+        files
+            .plots
+            .iter()
+            .map(|f| f.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        a.out.join("recordings").display()
+    );
+    Ok(())
+}
+
+async fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
+    let problems = a.problems();
+    anyhow::ensure!(problems.is_empty(), "{}", problems.join("; "));
+    let method = Method::parse(&a.method)?;
+    let policy = make_policy(method, &a.models, &a.env, a.dream_hz > 0.0)?;
+    let bus = Arc::new(dropj_bus::Bus::open("mpc", &a.bus).await?);
+    let opts = serve::DeployOptions {
+        sim_instance: a.sim_instance.clone(),
+        period: Duration::from_secs_f64(1.0 / a.rate),
+        duration: a.duration_secs.map(Duration::from_secs_f64),
+        dream_every: if a.dream_hz > 0.0 {
+            Duration::from_secs_f64(1.0 / a.dream_hz)
+        } else {
+            Duration::MAX
+        },
+    };
+    let c = serve::deploy(bus, policy, opts).await?;
+    println!(
+        "deployment: acted on {} observations; safe actions: {} stale (no fresh observation within two periods), {} past the deadline, {} refused observations; {} restarts of the controller",
+        c.acted, c.stale_safe, c.deadline_safe, c.policy_safe, c.resets
+    );
+    Ok(())
 }

@@ -1,0 +1,205 @@
+//! `dropj-mpc eval` end to end on loopback: it starts its own lockstep simulator, drives the
+//! seeded tracks with each method, records every run to MCAP, writes the comparison table, the
+//! CSVs and the box plots, and prints where they are. Bad input is refused with one clear line:
+//! arguments (`--check-args`), a reward model of another input size, a reward model trained on
+//! another world model, a simulator that does not answer. The models are tiny and untrained
+//! (fast on 2 cores); what is checked is the plumbing and the refusals, not the driving.
+
+use burn::prelude::*;
+use dropj_dataset::BagReader;
+use dropj_reward_trainer::PrefEnsemble;
+use dropj_reward_trainer::checkpoint::{self as rck, InputFile, RewardModel};
+use dropj_world_model::checkpoint::{self as wck, Manifest};
+use dropj_world_model::config::{ArchConfig, TrainConfig};
+use dropj_world_model::model::WorldModel;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn mpc(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
+        .args(args)
+        .output()
+        .expect("run dropj-mpc")
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+/// A tiny world model (the quick VAE, an LSTM of 16) and its content hash.
+fn world_model(dir: &Path) -> (usize, String) {
+    let device = Device::flex();
+    device.seed(3);
+    let mut arch = ArchConfig::quick();
+    arch.mdn.hidden = 16;
+    let model = WorldModel::new(&arch, &device).expect("model");
+    let hash = wck::save(dir, &model, &Manifest::new(arch, TrainConfig::default())).expect("save");
+    (model.z_dim() + 2 * model.hidden() + 3, hash)
+}
+
+/// A one-member preference ensemble of `input` values per row, recorded against `wm_hash`.
+fn reward(dir: &Path, input: usize, wm_hash: &str) {
+    let model = RewardModel::Preference(PrefEnsemble::new(input, 1));
+    let mut m = rck::Manifest::new(&model, 0, serde_json::json!({}));
+    m.inputs.push(InputFile {
+        role: "world-model".into(),
+        path: "wm".into(),
+        sha256: wm_hash.into(),
+    });
+    rck::save(dir, &model, &m).expect("save reward");
+}
+
+#[test]
+fn eval_drives_every_method_records_them_and_writes_the_table() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let (wm, rw, out) = (
+        tmp.path().join("wm"),
+        tmp.path().join("rw"),
+        tmp.path().join("eval"),
+    );
+    let (input, hash) = world_model(&wm);
+    reward(&rw, input, &hash);
+    let o = mpc(&[
+        "eval",
+        "--wm",
+        wm.to_str().expect("utf8"),
+        "--reward",
+        rw.to_str().expect("utf8"),
+        "--seeds",
+        "3..4",
+        "--max-steps",
+        "30",
+        "--out",
+        out.to_str().expect("utf8"),
+    ]);
+    let (stdout, stderr) = text(&o);
+    println!("{stdout}\n{stderr}");
+    assert!(o.status.success(), "eval failed: {stderr}");
+    for m in ["mpc", "constant", "random", "driver"] {
+        assert!(
+            stdout.contains(&format!("{m:>8} track   3")),
+            "{m} on track 3: {stdout}"
+        );
+    }
+    let last = stdout.lines().last().expect("output");
+    assert!(
+        last.starts_with("table: ") && last.contains("table.md"),
+        "{last}"
+    );
+    assert!(
+        last.contains("box-"),
+        "the last line names the plots: {last}"
+    );
+    let table = std::fs::read_to_string(out.join("table.md")).expect("table.md");
+    for m in ["mpc", "constant", "random", "driver"] {
+        assert!(table.contains(m), "{m} missing from the table:\n{table}");
+    }
+    let csv = std::fs::read_to_string(out.join("episodes.csv")).expect("episodes.csv");
+    assert_eq!(csv.lines().count(), 1 + 4 * 2, "{csv}");
+    let pngs = std::fs::read_dir(&out)
+        .expect("out")
+        .filter_map(Result::ok)
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".png"))
+        .count();
+    assert!(pngs >= 6, "{pngs} box plots");
+    // Every run is recorded: 2 episodes x 30 steps of mpc, the driver's full episodes.
+    let bag = BagReader::open(&out.join("recordings/mpc.mcap")).expect("mpc recording");
+    assert_eq!(bag.count("/dropj/eval/simulator/mpc/action"), 60);
+    assert_eq!(bag.count("/dropj/eval/simulator/mpc/episode"), 4);
+    assert!(out.join("recordings/driver-s3-n2.mcap").is_file());
+}
+
+#[test]
+fn misfit_models_are_refused_with_one_clear_line() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let (wm, rw) = (tmp.path().join("wm"), tmp.path().join("rw"));
+    let (input, hash) = world_model(&wm);
+    let run = |rw: &Path| {
+        mpc(&[
+            "eval",
+            "--wm",
+            wm.to_str().expect("utf8"),
+            "--reward",
+            rw.to_str().expect("utf8"),
+            "--seeds",
+            "0",
+            "--out",
+            tmp.path().join("out").to_str().expect("utf8"),
+        ])
+    };
+    reward(&rw, input + 5, &hash);
+    let o = run(&rw);
+    let (_, stderr) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("values per row"), "input size: {stderr}");
+    let other = tmp.path().join("rw2");
+    reward(&other, input, "feedbeef");
+    let o = run(&other);
+    let (_, stderr) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("feedbeef") && stderr.contains(&hash),
+        "hash: {stderr}"
+    );
+    assert!(
+        !tmp.path().join("out/recordings/mpc.mcap").exists(),
+        "refused before any run"
+    );
+}
+
+#[test]
+fn check_args_names_every_problem_without_running() {
+    let o = mpc(&[
+        "--check-args",
+        "eval",
+        "--method",
+        "mpc,bogus",
+        "--seeds",
+        "9..1",
+        "--env",
+        "moon",
+    ]);
+    let (_, stderr) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    for needle in ["bogus", "seeds", "--env moon"] {
+        assert!(stderr.contains(needle), "{needle}: {stderr}");
+    }
+    let o = mpc(&["--check-args", "eval", "--method", "mpc"]);
+    assert!(text(&o).1.contains("needs --wm and --reward"));
+    let o = mpc(&["--check-args", "run", "--method", "constant", "--rate", "0"]);
+    assert!(text(&o).1.contains("--rate 0"));
+    let o = mpc(&[
+        "--check-args",
+        "eval",
+        "--method",
+        "constant",
+        "--seeds",
+        "0..4",
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+}
+
+#[test]
+fn a_simulator_that_does_not_answer_is_a_clear_error() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let port = dropj_tests::free_port();
+    let o = mpc(&[
+        "eval",
+        "--method",
+        "constant",
+        "--seeds",
+        "0",
+        "--connect",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--timeout-secs",
+        "1",
+        "--out",
+        tmp.path().to_str().expect("utf8"),
+    ]);
+    let (_, stderr) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("did not answer"), "{stderr}");
+}

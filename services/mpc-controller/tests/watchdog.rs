@@ -1,0 +1,165 @@
+//! Real-time deployment on loopback with real processes: `dropj-simulator serve --realtime` and
+//! `dropj-mpc run --method constant` in one group, this test listening on the group endpoint
+//! and watching the `action` key. When the simulator is killed with SIGKILL the controller's
+//! watchdog must publish the safe action (no gas, brake) within two control periods of the
+//! last observation and keep publishing it (never hold a stale action); when a new simulator
+//! comes up the controller resumes without a restart of its own.
+
+use dropj_bus::{Bus, BusArgs};
+use dropj_protocol::msg::CarAction;
+use dropj_tests::{Kill, free_port};
+use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+const PERIOD: Duration = Duration::from_millis(20);
+
+fn simulator(group: &str, endpoint: &str) -> Kill {
+    Kill(
+        Command::new(dropj_tests::bin("dropj-simulator"))
+            .args(["serve", "--realtime", "--env", "cr", "--group", group])
+            .args(["--instance", "sim0", "--connect", endpoint])
+            .args(["--listen", "tcp/127.0.0.1:0"])
+            .stdout(Stdio::null())
+            .spawn()
+            .expect("start the simulator"),
+    )
+}
+
+fn is_safe(a: &CarAction) -> bool {
+    a.gas == 0.0 && a.brake > 0.0
+}
+
+type Log = Arc<Mutex<Vec<(Instant, CarAction)>>>;
+
+/// Waits until `pred` holds for an action that arrived after `since`; its arrival time.
+async fn wait_for(
+    log: &Log,
+    since: Instant,
+    within: Duration,
+    pred: impl Fn(&CarAction) -> bool,
+) -> Option<Instant> {
+    let t0 = Instant::now();
+    while t0.elapsed() < within {
+        if let Some((t, _)) = log
+            .lock()
+            .expect("log")
+            .iter()
+            .find(|(t, a)| *t >= since && pred(a))
+        {
+            return Some(*t);
+        }
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    None
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_watchdog_brakes_when_the_simulator_is_killed_and_the_controller_resumes() {
+    let group = "wdtest";
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let args = BusArgs {
+        group: group.into(),
+        instance: Some("probe".into()),
+        connect: vec![],
+        listen: vec![endpoint.clone()],
+        zenoh_config: None,
+    };
+    let bus = Bus::open("probe", &args).await.expect("bus");
+    let sub = bus
+        .subscribe::<CarAction>(&format!("dropj/{group}/simulator/sim0/action"))
+        .await
+        .expect("subscribe");
+    let log: Log = Arc::new(Mutex::new(Vec::new()));
+    let l2 = log.clone();
+    tokio::spawn(async move {
+        while let Some(m) = sub.recv().await {
+            l2.lock().expect("log").push((Instant::now(), m.msg));
+        }
+    });
+
+    let mut sim = simulator(group, &endpoint);
+    let mpc = Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
+        .args([
+            "run",
+            "--method",
+            "constant",
+            "--group",
+            group,
+            "--instance",
+            "mpc0",
+        ])
+        .args(["--sim-instance", "sim0", "--connect", &endpoint])
+        .args(["--listen", "tcp/127.0.0.1:0", "--duration-secs", "60"])
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("start dropj-mpc");
+    let mut mpc = Kill(mpc);
+
+    let start = Instant::now();
+    let driving = wait_for(&log, start, Duration::from_secs(20), |a| a.gas == 0.2).await;
+    assert!(driving.is_some(), "no controller action within 20 s");
+    // Let it drive for a while: every action is the policy's (observations arrive at 50 Hz).
+    tokio::time::sleep(Duration::from_millis(500)).await;
+
+    sim.0.kill().expect("SIGKILL the simulator");
+    let killed = Instant::now();
+    let _ = sim.0.wait();
+    let last_driving = log
+        .lock()
+        .expect("log")
+        .iter()
+        .rev()
+        .find(|(_, a)| a.gas == 0.2)
+        .map(|(t, _)| *t)
+        .expect("driving actions");
+    let braked = wait_for(&log, killed, Duration::from_secs(2), is_safe)
+        .await
+        .expect("no safe action within 2 s of the kill");
+    let after_kill = braked.duration_since(killed);
+    let after_last_obs = braked.duration_since(last_driving);
+    println!(
+        "safe action {:.1} ms after the kill, {:.1} ms after the last acted observation",
+        after_kill.as_secs_f64() * 1e3,
+        after_last_obs.as_secs_f64() * 1e3
+    );
+    // Two periods without an observation, checked four times a period, plus loopback slack.
+    assert!(
+        after_last_obs <= 2 * PERIOD + PERIOD / 4 + Duration::from_millis(40),
+        "braked {after_last_obs:?} after the last observation (two periods: {:?})",
+        2 * PERIOD
+    );
+    // It keeps braking, once a period, and never sends a stale driving action.
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let (safe, stale) = {
+        let l = log.lock().expect("log");
+        let after: Vec<&CarAction> = l
+            .iter()
+            .filter(|(t, _)| *t > braked)
+            .map(|(_, a)| a)
+            .collect();
+        (
+            after.iter().filter(|a| is_safe(a)).count(),
+            after.iter().filter(|a| !is_safe(a)).count(),
+        )
+    };
+    assert_eq!(stale, 0, "a driving action while the simulator is gone");
+    assert!(
+        safe >= 10,
+        "only {safe} safe actions in 400 ms (one a period expected)"
+    );
+
+    // A new simulator: the same controller process drives it.
+    let restarted = Instant::now();
+    let _sim2 = simulator(group, &endpoint);
+    let resumed = wait_for(&log, restarted, Duration::from_secs(20), |a| a.gas == 0.2).await;
+    assert!(
+        resumed.is_some(),
+        "the controller did not resume within 20 s"
+    );
+    assert!(
+        mpc.0.try_wait().expect("status").is_none(),
+        "the controller process exited"
+    );
+    let _ = mpc.0.kill();
+}
