@@ -1,4 +1,10 @@
 //! Sample-based MPC through the world model and the reward model; deployment over the bus and evaluation with the paper's statistics
-pub mod deploy;
+pub mod candidates;
+pub mod controller;
+pub mod error;
+pub mod hostnet;
+pub mod planner;
+pub use error::MpcError;
 pub mod eval;
 pub mod policy;
+pub mod deploy;
