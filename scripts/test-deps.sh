@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs what the interop and browser tests need, or names what is missing.
-#  - Python packages of scripts/requirements-test.txt (rosbags, mcap, eclipse-zenoh, numpy) by pip;
+#  - Python packages of scripts/requirements-test.txt (rosbags, mcap, eclipse-zenoh, numpy, scipy,
+#    scikit-posthocs) by pip;
 #  - Debian's chromium + chromium-driver by apt-get when running as root (the browser tests).
 # `make test` runs it first. On a laptop a tool that cannot be installed is named and the tests
 # that need it skip with the same name; under CI=true (as `.ci/run` runs) this script fails
@@ -11,12 +12,12 @@ PY=${PY:-python3}
 missing=()
 
 if command -v "$PY" >/dev/null; then
-  if ! "$PY" -c "import rosbags, mcap, zenoh, numpy" 2>/dev/null; then
+  if ! "$PY" -c "import rosbags, mcap, zenoh, numpy, scipy, scikit_posthocs" 2>/dev/null; then
     echo "== test deps: pip install -r scripts/requirements-test.txt"
     "$PY" -m pip install --quiet --disable-pip-version-check -r scripts/requirements-test.txt \
       || true
   fi
-  "$PY" -c "import rosbags, mcap, zenoh, numpy" 2>/dev/null \
+  "$PY" -c "import rosbags, mcap, zenoh, numpy, scipy, scikit_posthocs" 2>/dev/null \
     || missing+=("Python packages of scripts/requirements-test.txt ($PY -m pip install -r scripts/requirements-test.txt)")
 else
   missing+=("python3 (with pip)")
