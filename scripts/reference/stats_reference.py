@@ -36,6 +36,8 @@ PAIRS = {
     "exact_2x30": ([0.3, 2.9], rng_sample(5, 30)),
     "exact_1x1": ([1.0], [2.0]),
     "exact_8x8_middle": (rng_sample(6, 8), rng_sample(7, 8)),
+    "exact_3x200_long": ([0.9, 1.7, 2.4], rng_sample(14, 200, shift=0.5)),
+    "exact_negative_and_zero": ([-3.0, -0.0, 2.5, 7.0], [-1.0, 0.5, 1.5, 4.0, 8.0]),
     "asymptotic_n10_paper": (
         rng_sample(8, 10, scale=300.0, shift=2000.0),
         rng_sample(9, 10, scale=400.0, shift=1500.0),
@@ -89,6 +91,7 @@ GROUPS = {
         [1, 1, 2, 2, 3, 3],
         [5, 5, 5, 6, 6, 6],
     ],
+    "singleton_group": [[5.0], [1.0, 2.0, 3.0], [4.0, 6.0, 7.0, 9.0]],
     "scikit_posthocs_example": [[1, 2, 3, 5, 1], [12, 31, 54], [10, 12, 6, 74, 11]],
 }
 
