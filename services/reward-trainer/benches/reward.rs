@@ -3,9 +3,15 @@
 //! members) and its inference on 225 rows (MPC's 15 candidates × 15 steps), on this crate's
 //! engine (hand-written passes on `gemm`) and on burn's flex CPU backend with autodiff (the same
 //! architecture and loss), medians over `RW_BENCH_REPS` (default 10) after 2 warm-up calls,
-//! printed as a markdown table (`RW_BENCH_SKIP_BURN=1` leaves burn out, for profiling). PyTorch is printed as "not measured": no PyTorch reference of
-//! this bench is in the repository yet.
+//! printed as a markdown table (`RW_BENCH_SKIP_BURN=1` leaves burn out, for profiling). The
+//! PyTorch column comes from `scripts/reference/torch_reward.py` (the original code's ensemble,
+//! same step and inference), run in the same bench run with `.venv-torch/bin/python` (`make
+//! bench-deps` installs it; or `DROPJ_TORCH_PYTHON`) and the same thread count; when it cannot
+//! run, the column says "not measured" and a line below says why (`RW_BENCH_SKIP_TORCH=1`
+//! leaves it out).
 
+use std::path::PathBuf;
+use std::process::Command;
 use std::time::Instant;
 
 use burn::module::Module;
@@ -130,16 +136,92 @@ fn main() {
         burn_figures(reps, d)
     };
 
+    let torch = torch_figures(threads, reps);
+    let (torch_step, torch_infer) = match &torch {
+        Ok((s, i)) => (format!("{s:.1} ms"), format!("{i:.2} ms")),
+        Err(_) => ("not measured".to_string(), "not measured".to_string()),
+    };
+    let ratio = |torch: Option<f64>, ours: f64| match torch {
+        Some(t) => format!("{:.2}×", t / ours),
+        None => "–".to_string(),
+    };
+    let t = torch.as_ref().ok();
+
     println!("preference ensemble, Car Racing (D = 547), {threads} threads, median of {reps}:\n");
-    println!("| what | dropj-reward-trainer (gemm) | burn flex | PyTorch |");
-    println!("|---|---|---|---|");
+    println!("| what | dropj-reward-trainer (gemm) | burn flex | PyTorch | PyTorch / ours |");
+    println!("|---|---|---|---|---|");
     println!(
-        "| training step, 128 pairs × 2 × 20 | {ours_step:.1} ms | {burn_step:.1} ms | not measured |"
+        "| training step, 128 pairs × 2 × 20 | {ours_step:.1} ms | {burn_step:.1} ms | {torch_step} | {} |",
+        ratio(t.map(|t| t.0), ours_step)
     );
-    println!("| inference, 225 rows | {ours_infer:.2} ms | {burn_infer:.2} ms | not measured |");
     println!(
-        "\nPyTorch: not measured (no PyTorch reference of this bench in scripts/reference/ yet)."
+        "| inference, 225 rows | {ours_infer:.2} ms | {burn_infer:.2} ms | {torch_infer} | {} |",
+        ratio(t.map(|t| t.1), ours_infer)
     );
+    match &torch {
+        Ok(_) => println!(
+            "\nPyTorch: scripts/reference/torch_reward.py in the same run, {threads} threads \
+             (ratio above 1: this crate is faster)."
+        ),
+        Err(why) => println!("\nPyTorch: not measured: {why}."),
+    }
+}
+
+/// Runs `scripts/reference/torch_reward.py`: (training step, inference) in ms, or why not.
+fn torch_figures(threads: usize, reps: usize) -> Result<(f64, f64), String> {
+    if std::env::var("RW_BENCH_SKIP_TORCH").is_ok() {
+        return Err("RW_BENCH_SKIP_TORCH is set".into());
+    }
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let root = root.canonicalize().unwrap_or(root);
+    let script = root.join("scripts/reference/torch_reward.py");
+    let python = match std::env::var("DROPJ_TORCH_PYTHON") {
+        Ok(p) => PathBuf::from(p),
+        Err(_) => root.join(".venv-torch/bin/python"),
+    };
+    let json = std::env::temp_dir().join(format!("rw-torch-{}.json", std::process::id()));
+    let out = Command::new(&python)
+        .arg(&script)
+        .args([
+            "--threads",
+            &threads.to_string(),
+            "--reps",
+            &reps.to_string(),
+        ])
+        .arg("--json")
+        .arg(&json)
+        .stdout(std::process::Stdio::null())
+        .output()
+        .map_err(|e| {
+            format!(
+                "cannot run {} ({e}): `make bench-deps` installs the reference",
+                python.display()
+            )
+        })?;
+    if !out.status.success() {
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        return Err(format!(
+            "{} failed ({}): {}",
+            script.display(),
+            out.status,
+            stderr.lines().last().unwrap_or("no message")
+        ));
+    }
+    let text = std::fs::read_to_string(&json)
+        .map_err(|e| format!("{}: no results ({e})", json.display()))?;
+    let _ = std::fs::remove_file(&json);
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", json.display()))?;
+    if v["measured"] != serde_json::Value::Bool(true) {
+        return Err(v["why"]
+            .as_str()
+            .unwrap_or("the script measured nothing")
+            .to_string());
+    }
+    match (v["train_step_ms"].as_f64(), v["inference_225_ms"].as_f64()) {
+        (Some(s), Some(i)) => Ok((s, i)),
+        _ => Err(format!("{}: figures missing", json.display())),
+    }
 }
 
 /// burn (flex, autodiff): (training step, inference) in ms.
