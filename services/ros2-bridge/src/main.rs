@@ -82,6 +82,12 @@ fn problems(cli: &Cli) -> Vec<String> {
 }
 
 async fn run(cli: Cli) -> Result<()> {
+    // RustDDS and ros2-client log through the `log` crate: every discovery event at info and
+    // every datagram over 1500 bytes (each camera frame) as a warning. Keep them to errors
+    // unless RUST_LOG is set (e.g. RUST_LOG=info,zenoh=warn,rustdds=warn).
+    if std::env::var_os("RUST_LOG").is_none() {
+        log::set_max_level(log::LevelFilter::Error);
+    }
     match cli.cmd {
         Cmd::Serve {
             bus,

@@ -291,15 +291,21 @@ pub async fn serve(bus_args: &BusArgs, mapping: Mapping, opts: ServeOptions) -> 
             _ = tokio::signal::ctrl_c() => break,
         }
     }
-    for r in &running {
+    // Readers and writers go before the node and the participant (RustDDS complains otherwise).
+    for r in running {
         r.task.abort();
+        let _ = r.task.await;
         let s = r.counters.snapshot();
         tracing::info!(route = %r.route.describe(&bus.addr().group), ?s, "final counters");
     }
-    drop(running);
-    node.stop_spinner();
-    spin.abort();
+    // Dropping the node tells its spinner to stop; then the participant goes.
     drop(node);
+    if tokio::time::timeout(Duration::from_secs(2), spin)
+        .await
+        .is_err()
+    {
+        tracing::debug!("the ROS 2 spinner did not stop within 2 s");
+    }
     drop(context);
     if let Ok(bus) = Arc::try_unwrap(bus) {
         bus.close().await?;
