@@ -47,4 +47,27 @@ echo "== 6. dream play: the synthetic player drives 10 episodes inside the model
     --episodes "${DEMO_DREAM_EPISODES:-10}" --steps "${DEMO_DREAM_STEPS:-1000}" --unsafe-rate 0.2
 "$BIN/dropj" bag info "$OUT/dream/dream-00000.mcap"
 echo "   (a person plays the same way in the browser: dropj dream play --checkpoint $OUT/wm --recordings $OUT/data/cr --out $OUT/dream-human)"
-echo "== demo done: sheets and curves in $OUT/wm (sheet-reconstruction.png, sheet-dream.png), dataset D in $OUT/dream"
+echo "== 7. feedback: the broker serves DROPJ queries on pairs of D's clips; the synthetic labeller answers them"
+PORT=${DEMO_BROKER_PORT:-8095}
+rm -f "$OUT/feedback.sqlite"*
+"$BIN/dropj" feedback serve --dream "$OUT/dream" --checkpoint "$OUT/wm" --store "$OUT/feedback.sqlite" \
+    --protocol dropj --labeller synth-0 --pairs "${DEMO_PAIRS:-600}" --port "$PORT" --no-bus & BROKER=$!
+trap 'kill -TERM $BROKER 2>/dev/null || true' EXIT
+for _ in $(seq 240); do (exec 3<>"/dev/tcp/127.0.0.1/$PORT") 2>/dev/null && break; sleep 0.5; done
+"$BIN/dropj" label run --url "http://127.0.0.1:$PORT" --labeller synth-0 --retry-secs 60 --quiet
+kill -TERM $BROKER; wait $BROKER || true
+trap - EXIT
+"$BIN/dropj" feedback status --store "$OUT/feedback.sqlite" || true
+"$BIN/dropj" feedback export --store "$OUT/feedback.sqlite" --dream "$OUT/dream" --trainer "$OUT/labels.jsonl"
+echo "   (a person labels the same way in the browser: dropj feedback serve ... --labeller <you>, then open the printed URL)"
+
+echo "== 8. train the reward ensemble (3 members, Bradley-Terry on the DROPJ labels)"
+# A row is [z | c | h | a]: z_dim + 2 x hidden + 3 values of this world model.
+wm_dim() { grep -o "\"$1\": *[0-9]*" "$OUT/wm/world-model.json" | head -1 | grep -o '[0-9]*$'; }
+ROW=$(( $(wm_dim z_dim) + 2 * $(wm_dim hidden) + 3 ))
+"$BIN/dropj" reward train --labels "$OUT/labels.jsonl" --out "$OUT/reward" --input "$ROW"
+
+echo "== 9. MPC through the world model and the learned reward drives ${DEMO_EVAL_TRACKS:-5} seeded tracks of the simulator, beside the baselines"
+"$BIN/dropj" eval --wm "$OUT/wm" --reward "$OUT/reward" --env cr --seeds "0..$(( ${DEMO_EVAL_TRACKS:-5} - 1 ))" \
+    --out "$OUT/eval"
+echo "== demo done: sheets in $OUT/wm, dataset D in $OUT/dream, labels in $OUT/labels.jsonl, reward model in $OUT/reward; the table is $OUT/eval/table.md (CSV: $OUT/eval/episodes.csv), the box plots $OUT/eval/box-*.png"
