@@ -77,7 +77,7 @@ pub fn kruskal<G: AsRef<[f64]>>(groups: &[G]) -> Result<Kruskal, StatsError> {
     let p = pool(groups)?;
     let n = p.n;
     let ties = 1.0 - p.ranks.tie_term() / (n * n * n - n);
-    if ties == 0.0 || !ties.is_finite() {
+    if p.ranks.ties.len() == 1 || ties == 0.0 || !ties.is_finite() {
         return Err(StatsError::AllIdentical {
             what: "Kruskal-Wallis".into(),
         });
@@ -104,6 +104,12 @@ pub fn dunn<G: AsRef<[f64]>>(groups: &[G]) -> Result<Dunn, StatsError> {
     let n = p.n;
     let k = groups.len();
     let ties = p.ranks.tie_term() / (12.0 * (n - 1.0));
+    // all values identical: no spread of ranks, z would be 0/0 (scikit-posthocs gives NaN)
+    if p.ranks.ties.len() == 1 {
+        return Err(StatsError::AllIdentical {
+            what: "Dunn".into(),
+        });
+    }
     let means: Vec<f64> = rank_sums(&p)
         .iter()
         .zip(&p.sizes)
@@ -170,7 +176,9 @@ mod tests {
     fn identical_values_are_refused() {
         let g = [vec![1.0, 1.0], vec![1.0, 1.0, 1.0]];
         assert!(matches!(kruskal(&g), Err(StatsError::AllIdentical { .. })));
+        assert!(matches!(dunn(&g), Err(StatsError::AllIdentical { .. })));
         assert!(kruskal(&[vec![1.0]]).is_err());
+        assert!(dunn(&[vec![1.0], vec![]]).is_err());
     }
 
     #[test]
