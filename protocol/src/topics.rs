@@ -218,6 +218,14 @@ pub fn services() -> Vec<ServiceDef> {
             outputs: vec![feedback::LABELS.info()],
             inputs: vec![feedback::LABELS_ALL.info(), reward::RECHECK.info()],
         },
+        // The ROS 2 bridge's keys come from its mapping file (it stands where a simulator or a
+        // controller would be), so it has no fixed topics of its own.
+        ServiceDef {
+            name: "ros2-bridge",
+            binary: "dropj-ros2-bridge",
+            outputs: vec![],
+            inputs: vec![],
+        },
         ServiceDef {
             name: "reward-trainer",
             binary: "dropj-reward",

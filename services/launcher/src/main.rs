@@ -142,6 +142,13 @@ enum Cmd {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// ROS 2 bridge: `dropj ros2 serve|check …` (runs `dropj-ros2-bridge …`).
+    #[command(disable_help_flag = true)]
+    Ros2 {
+        /// Arguments for `dropj-ros2-bridge`; try `dropj ros2 --help`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Simulator tools: `dropj sim serve|play|…` (runs `dropj-simulator …`).
     #[command(disable_help_flag = true)]
     Sim {
@@ -264,6 +271,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Label { args } => dispatch("dropj-labeller", &[], &args),
         Cmd::Mpc { args } => dispatch("dropj-mpc", &[], &args),
         Cmd::Eval { args } => dispatch("dropj-mpc", &["eval"], &args),
+        Cmd::Ros2 { args } => dispatch("dropj-ros2-bridge", &[], &args),
     }
 }
 
