@@ -198,6 +198,18 @@ pub fn start(
     mode: JustMode,
     labellers: &[&str],
 ) -> Running {
+    start_sized(f, store, protocol, mode, labellers, sizes())
+}
+
+/// [`start`] with other sizes.
+pub fn start_sized(
+    f: &Fixture,
+    store: &Path,
+    protocol: Protocol,
+    mode: JustMode,
+    labellers: &[&str],
+    sizes: Sizes,
+) -> Running {
     let d = index(&f.dream).expect("index D");
     let decoder = Decoder::spawn(&f.ckpt).expect("decoder");
     let s = Settings {
@@ -209,7 +221,7 @@ pub fn start(
         },
         mode,
         weights: Weights::default(),
-        sizes: sizes(),
+        sizes,
         seed: 1,
         labellers: labellers.iter().map(|l| l.to_string()).collect(),
         clip_cache: 8,
