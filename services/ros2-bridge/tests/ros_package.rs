@@ -7,7 +7,10 @@ use std::collections::BTreeSet;
 
 #[test]
 fn the_package_declares_every_package_its_messages_use() {
-    let dir = format!("{}/../../protocol/ros/dropj_msgs", env!("CARGO_MANIFEST_DIR"));
+    let dir = format!(
+        "{}/../../protocol/ros/dropj_msgs",
+        env!("CARGO_MANIFEST_DIR")
+    );
     let package = std::fs::read_to_string(format!("{dir}/package.xml")).expect("package.xml");
     let cmake = std::fs::read_to_string(format!("{dir}/CMakeLists.txt")).expect("CMakeLists.txt");
     assert!(package.contains("<name>dropj_msgs</name>"));
@@ -27,7 +30,10 @@ fn the_package_declares_every_package_its_messages_use() {
             }
         }
     }
-    assert!(used.contains("std_msgs"), "the messages use std_msgs/Header");
+    assert!(
+        used.contains("std_msgs"),
+        "the messages use std_msgs/Header"
+    );
     for pkg in &used {
         assert!(
             package.contains(&format!("<depend>{pkg}</depend>")),
