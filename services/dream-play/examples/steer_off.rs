@@ -4,7 +4,9 @@
 //! deterministic τ = 0.1 mixture mean, and the decoded frames are read as the synthetic player
 //! reads them (green under the car). Prints, per candidate, the share of dreams with the car on
 //! the grass after 5, 15 and 25 steps. A model that learned what hard steering does shows high
-//! shares for the hard-left/right candidates and low ones for straight ahead.
+//! shares for the hard-left/right candidates and low ones for straight ahead. Then the other
+//! way: from off-road states that the recording leaves for the road within 30 steps, the
+//! recorded actions are dreamt and the share of dreams back on the road is printed.
 //!
 //! `cargo run -p dropj-dream-play --example steer_off -- CHECKPOINT RECORDINGS [EPISODES]`
 
@@ -93,5 +95,55 @@ fn main() -> anyhow::Result<()> {
             shares[0], shares[1], shares[2]
         );
     }
+    recoveries(&model, &ds, n_eps)?;
+    Ok(())
+}
+
+/// From off-road states whose recording is back on the road 30 steps later, the recorded
+/// actions are dreamt open loop (τ = 0.1 mean): does the dream bring the car back too?
+fn recoveries(model: &DreamModel, ds: &Dataset, n_eps: usize) -> anyhow::Result<()> {
+    const AHEAD: usize = 30;
+    let size = model.size_px();
+    let (mut n, mut back, mut off_at_start) = (0usize, 0usize, 0usize);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for r in ds.episodes().iter().rev().take(n_eps) {
+        let ep = ds.load(r)?;
+        let mut ks = Vec::new();
+        let mut k = 60;
+        while k + AHEAD < ep.frames.len() {
+            if ep.off_road[k - 1] && !ep.off_road[k + AHEAD - 1] {
+                ks.push(k);
+                k += AHEAD;
+            } else {
+                k += 1;
+            }
+        }
+        if ks.is_empty() {
+            continue;
+        }
+        let mut states =
+            states_of_episode(model, &ep.frames, ep.width, ep.height, &ep.actions, &ks)?;
+        off_at_start += model
+            .decode(&states)?
+            .iter()
+            .filter(|f| vision::look(f, size).is_unsafe())
+            .count();
+        for t in 0..AHEAD {
+            let acts: Vec<CarAction> = ks.iter().map(|&k| ep.actions[k + t]).collect();
+            states = model.step(&states, &acts, StepMode::Mean(0.1), &mut rng)?;
+        }
+        n += ks.len();
+        back += model
+            .decode(&states)?
+            .iter()
+            .filter(|f| !vision::look(f, size).is_unsafe())
+            .count();
+    }
+    println!(
+        "recoveries: {n} off-road states whose recording is back on the road {AHEAD} steps later \
+         ({off_at_start} look unsafe decoded); the dream of the recorded actions is back on the \
+         road in {back} ({:.1} %)",
+        100.0 * back as f64 / n.max(1) as f64
+    );
     Ok(())
 }

@@ -2,7 +2,7 @@
 //! episode is replayed in the simulator (same seed, same actions: the env is deterministic),
 //! and from its on-road states at steps 100, 200, … a snapshot is rolled forward with each
 //! candidate held for 25 steps. Prints, per candidate, the share of rollouts with the car off
-//! the road (no wheel on a tile) after 5, 15 and 25 steps — the figure a world model's dreams
+//! the road (no wheel on a tile; and at most two wheels on one) after 5, 15 and 25 steps — the figure a world model's dreams
 //! of the same candidates should come close to.
 //!
 //! `cargo run -p dropj-simulator --example candidate_truth -- RECORDINGS [EPISODES]`
@@ -34,6 +34,7 @@ fn main() -> anyhow::Result<()> {
         ("right gas 0.2", [1.0, 0.2, 0.0]),
     ];
     let mut off = vec![[0u32; 3]; candidates.len()];
+    let mut half = vec![[0u32; 3]; candidates.len()];
     let mut starts = 0u32;
     let mut mismatched = 0u32;
     for r in ds.episodes().iter().rev().take(n_eps) {
@@ -69,6 +70,9 @@ fn main() -> anyhow::Result<()> {
                         if (done && m >= t) || (m == t && env.wheels_on_road() == 0) {
                             off[c][i] += 1;
                         }
+                        if (done && m >= t) || (m == t && env.wheels_on_road() <= 2) {
+                            half[c][i] += 1;
+                        }
                     }
                     if done {
                         break;
@@ -82,13 +86,18 @@ fn main() -> anyhow::Result<()> {
         "{starts} on-road start states from {n_eps} episodes (simulator rollouts; replay \
          differs from the recording in {mismatched} off-road flags)"
     );
-    for ((name, _), o) in candidates.iter().zip(off) {
+    println!("  (all four wheels off a tile; in brackets: at most two wheels on one)");
+    for (((name, _), o), h) in candidates.iter().zip(off).zip(half) {
         let p = |n: u32| 100.0 * n as f64 / starts.max(1) as f64;
         println!(
-            "  {name:<18} off the road after 5 / 15 / 25 steps: {:5.1} % {:5.1} % {:5.1} %",
+            "  {name:<18} off the road after 5 / 15 / 25 steps: {:5.1} % ({:5.1}) {:5.1} % \
+             ({:5.1}) {:5.1} % ({:5.1})",
             p(o[0]),
+            p(h[0]),
             p(o[1]),
-            p(o[2])
+            p(h[1]),
+            p(o[2]),
+            p(h[2])
         );
     }
     Ok(())
