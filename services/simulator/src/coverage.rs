@@ -153,7 +153,7 @@ pub struct CoverageReport {
 #[derive(Debug, thiserror::Error)]
 pub enum CoverageError {
     /// The recordings could not be read.
-    #[error("recordings: {0}")]
+    #[error("reading the recordings")]
     Dataset(#[from] dropj_dataset::DatasetError),
     /// Nothing to report.
     #[error("no usable episode in the recordings ({} skipped{})", skipped.len(),
