@@ -405,8 +405,21 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
             let t0 = Instant::now();
             let mut steps = 0u64;
             for &seed in &seeds2 {
-                let r = eval::run_episode(&mut env, policy.as_mut(), seed, a.max_steps, Some(&mut rec))
-                    .with_context(|| format!("{} on track {seed}", m.name()))?;
+                let r = match eval::run_episode(
+                    &mut env,
+                    policy.as_mut(),
+                    seed,
+                    a.max_steps,
+                    Some(&mut rec),
+                ) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        // Keep what was recorded readable, then stop.
+                        let _ = rec.finish();
+                        return Err(anyhow::Error::new(e)
+                            .context(format!("{} on track {seed}", m.name())));
+                    }
+                };
                 steps += u64::from(r.steps);
                 println!(
                     "{:>8} track {seed:>3}: return {:>7.1}  grass {:>5.1} %  tiles {:>3}  steps {:>4}  safe {:>3}  ({:.1} s)",
@@ -428,6 +441,24 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
                 steps as f64 / secs.max(1e-9),
                 path.display()
             );
+            let mine: Vec<&EpisodeResult> = all.iter().filter(|r| r.method == m.name()).collect();
+            let extras: Vec<String> = mine
+                .first()
+                .map(|r| {
+                    r.extras
+                        .iter()
+                        .map(|(k, _)| {
+                            let v = eval::mean(mine.iter().filter_map(|r| {
+                                r.extras.iter().find(|(j, _)| j == k).map(|(_, v)| *v)
+                            }));
+                            format!("{k} {v:.2}")
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
+            if !extras.is_empty() {
+                println!("{:>8}: per episode (mean): {}", m.name(), extras.join(", "));
+            }
         }
         if methods.contains(&Method::Driver) {
             let t0 = Instant::now();

@@ -5,13 +5,10 @@
 //! another world model, a simulator that does not answer. The models are tiny and untrained
 //! (fast on 2 cores); what is checked is the plumbing and the refusals, not the driving.
 
-use burn::prelude::*;
+mod common;
+
+use common::{reward, world_model};
 use dropj_dataset::BagReader;
-use dropj_reward_trainer::PrefEnsemble;
-use dropj_reward_trainer::checkpoint::{self as rck, InputFile, RewardModel};
-use dropj_world_model::checkpoint::{self as wck, Manifest};
-use dropj_world_model::config::{ArchConfig, TrainConfig};
-use dropj_world_model::model::WorldModel;
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -27,29 +24,6 @@ fn text(o: &Output) -> (String, String) {
         String::from_utf8_lossy(&o.stdout).into_owned(),
         String::from_utf8_lossy(&o.stderr).into_owned(),
     )
-}
-
-/// A tiny world model (the quick VAE, an LSTM of 16) and its content hash.
-fn world_model(dir: &Path) -> (usize, String) {
-    let device = Device::flex();
-    device.seed(3);
-    let mut arch = ArchConfig::quick();
-    arch.mdn.hidden = 16;
-    let model = WorldModel::new(&arch, &device).expect("model");
-    let hash = wck::save(dir, &model, &Manifest::new(arch, TrainConfig::default())).expect("save");
-    (model.z_dim() + 2 * model.hidden() + 3, hash)
-}
-
-/// A one-member preference ensemble of `input` values per row, recorded against `wm_hash`.
-fn reward(dir: &Path, input: usize, wm_hash: &str) {
-    let model = RewardModel::Preference(PrefEnsemble::new(input, 1));
-    let mut m = rck::Manifest::new(&model, 0, serde_json::json!({}));
-    m.inputs.push(InputFile {
-        role: "world-model".into(),
-        path: "wm".into(),
-        sha256: wm_hash.into(),
-    });
-    rck::save(dir, &model, &m).expect("save reward");
 }
 
 #[test]

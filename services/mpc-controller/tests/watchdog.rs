@@ -3,16 +3,31 @@
 //! and watching the `action` key. When the simulator is killed with SIGKILL the controller's
 //! watchdog must publish the safe action (no gas, brake) within two control periods of the
 //! last observation and keep publishing it (never hold a stale action); when a new simulator
-//! comes up the controller resumes without a restart of its own.
+//! comes up the controller resumes without a restart of its own. And the MPC itself (tiny,
+//! untrained models) deploys in real time and publishes its dream as decoded frames.
+
+mod common;
 
 use dropj_bus::{Bus, BusArgs};
-use dropj_protocol::msg::CarAction;
+use dropj_protocol::msg::{CarAction, Image};
 use dropj_tests::{Kill, free_port};
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 const PERIOD: Duration = Duration::from_millis(20);
+
+/// A bus that listens on the group endpoint (as the launcher does); the others connect to it.
+async fn probe(group: &str, endpoint: &str) -> Bus {
+    let args = BusArgs {
+        group: group.into(),
+        instance: Some("probe".into()),
+        connect: vec![],
+        listen: vec![endpoint.to_string()],
+        zenoh_config: None,
+    };
+    Bus::open("probe", &args).await.expect("bus")
+}
 
 fn simulator(group: &str, endpoint: &str) -> Kill {
     Kill(
@@ -58,14 +73,7 @@ async fn wait_for(
 async fn the_watchdog_brakes_when_the_simulator_is_killed_and_the_controller_resumes() {
     let group = "wdtest";
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let args = BusArgs {
-        group: group.into(),
-        instance: Some("probe".into()),
-        connect: vec![],
-        listen: vec![endpoint.clone()],
-        zenoh_config: None,
-    };
-    let bus = Bus::open("probe", &args).await.expect("bus");
+    let bus = probe(group, &endpoint).await;
     let sub = bus
         .subscribe::<CarAction>(&format!("dropj/{group}/simulator/sim0/action"))
         .await
@@ -162,4 +170,60 @@ async fn the_watchdog_brakes_when_the_simulator_is_killed_and_the_controller_res
         "the controller process exited"
     );
     let _ = mpc.0.kill();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mpc_deploys_in_real_time_and_publishes_its_dream() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let (wm, rw) = (tmp.path().join("wm"), tmp.path().join("rw"));
+    let (input, hash) = common::world_model(&wm);
+    common::reward(&rw, input, &hash);
+    let group = "wdmpc";
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let bus = probe(group, &endpoint).await;
+    let actions = bus
+        .subscribe::<CarAction>(&format!("dropj/{group}/simulator/sim0/action"))
+        .await
+        .expect("subscribe actions");
+    let dreams = bus
+        .subscribe::<Image>(&format!("dropj/{group}/mpc/mpc0/dream"))
+        .await
+        .expect("subscribe dream");
+    let _sim = simulator(group, &endpoint);
+    let mpc = Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
+        .args(["run", "--wm", wm.to_str().expect("utf8"), "--reward"])
+        .arg(&rw)
+        .args([
+            "--group",
+            group,
+            "--instance",
+            "mpc0",
+            "--sim-instance",
+            "sim0",
+        ])
+        .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
+        .args(["--duration-secs", "60", "--dream-hz", "5"])
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("start dropj-mpc");
+    let _mpc = Kill(mpc);
+    let dream = tokio::time::timeout(Duration::from_secs(30), dreams.recv())
+        .await
+        .expect("a dream within 30 s")
+        .expect("dream");
+    // z_0 … z_H of the best candidate, H = 15: sixteen 84×84 frames, top to bottom.
+    assert_eq!((dream.msg.width, dream.msg.height), (84, 16 * 84));
+    assert_eq!(dream.msg.data.len(), 84 * 16 * 84 * 3);
+    let t0 = Instant::now();
+    let mut n = 0;
+    while t0.elapsed() < Duration::from_secs(2) {
+        if let Ok(Some(m)) = tokio::time::timeout(Duration::from_millis(200), actions.recv()).await
+        {
+            assert!(dropj_env::validate_action(&m.msg).is_ok(), "{:?}", m.msg);
+            n += 1;
+        }
+    }
+    // One action per observation at 50 Hz (a few safe ones may be among them on a busy box).
+    println!("{n} actions in 2 s");
+    assert!(n >= 50, "{n} actions in 2 s");
 }
