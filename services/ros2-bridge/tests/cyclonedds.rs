@@ -10,82 +10,22 @@
 //! Without `cyclonedds` or user/network namespaces it fails under `CI=true` and skips with the
 //! reason otherwise.
 
-use dropj_tests::{Kill, free_port, skip_unless_ci};
+mod netns;
+
+use dropj_tests::{Kill, free_port};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
 const TEST: &str = "a_cyclonedds_robot_sees_the_simulator_and_drives_it";
-const INNER: &str = "DROPJ_ROS2_TEST_IN_NETNS";
-
-fn python_has_cyclonedds() -> bool {
-    Command::new("python3")
-        .args(["-c", "import cyclonedds.domain"])
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success())
-}
-
-fn namespaces_work() -> bool {
-    Command::new("unshare")
-        .args(["-rn", "ip", "link", "set", "lo", "up"])
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success())
-}
 
 #[test]
 fn a_cyclonedds_robot_sees_the_simulator_and_drives_it() {
-    if std::env::var(INNER).as_deref() == Ok("1") {
+    if netns::in_loopback_namespace(TEST, &["cyclonedds.domain"]) {
         inside_the_namespace();
-        return;
     }
-    if !python_has_cyclonedds() {
-        skip_unless_ci(
-            TEST,
-            "python3 with the cyclonedds module",
-            "python3 -m pip install -r scripts/requirements-test.txt",
-        );
-        return;
-    }
-    if !namespaces_work() {
-        skip_unless_ci(
-            TEST,
-            "user and network namespaces (`unshare -rn`, `ip`)",
-            "util-linux and iproute2, with unprivileged user namespaces enabled",
-        );
-        return;
-    }
-    // Loopback only, with multicast on it so that DDS discovery has a route.
-    let exe = std::env::current_exe().expect("test executable");
-    let status = Command::new("unshare")
-        .args([
-            "-rn",
-            "sh",
-            "-c",
-            "ip link set lo up && ip link set lo multicast on && \
-             ip route add 224.0.0.0/4 dev lo && exec \"$0\" \"$@\"",
-        ])
-        .arg(exe)
-        .args([TEST, "--exact", "--nocapture", "--test-threads", "1"])
-        .env(INNER, "1")
-        .status()
-        .expect("run the test in a network namespace");
-    assert!(status.success(), "the test inside the namespace failed");
 }
 
 fn inside_the_namespace() {
-    // (/sys/class/net still shows the host's devices; `ip` asks this namespace.)
-    let links = Command::new("ip")
-        .args(["-o", "link", "show"])
-        .output()
-        .expect("ip link");
-    let nets: Vec<String> = String::from_utf8_lossy(&links.stdout)
-        .lines()
-        .filter_map(|l| l.split(':').nth(1))
-        .map(|n| n.trim().to_string())
-        .collect();
-    assert_eq!(nets, vec!["lo".to_string()], "only loopback may exist here");
-
     let dir = tempfile::tempdir().expect("tempdir");
     let domain = 17;
     let mapping = dir.path().join("bridge.toml");
