@@ -8,6 +8,8 @@ CPU for the same two operations the bench times on this crate's engine and on bu
   with its own permutation of the pairs, R = sum of the member's tanh rewards over the segment,
   loss = sum over members of BCEWithLogits(R1 - R2, mu) averaged over the minibatch, one Adam
   step (lr 3e-4, PyTorch's defaults) over all members' parameters;
+  (the repository's train_soft_reward_gui also computes two equivalent losses and an assert
+  per member; they are left out here, which can only make PyTorch faster);
 - inference of 225 rows (MPC's 15 candidates x 15 steps): the mean of the members' outputs,
   under torch.no_grad().
 
