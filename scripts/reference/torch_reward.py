@@ -94,7 +94,7 @@ def main():
             loss = loss + bce(logits, y)
         loss.backward()
         opt.step()
-        return float(loss)
+        return float(loss.detach())
 
     rows = torch.from_numpy(rng.uniform(-1, 1, size=(ROWS_MPC, D)).astype(np.float32))
 
