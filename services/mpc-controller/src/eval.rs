@@ -496,6 +496,50 @@ pub fn report(
     Ok(rep)
 }
 
+/// Each evaluated method against the constant baseline, as the issue's bar reads ("beating the
+/// constant policy with Mann–Whitney p < 0.05"): per method other than the baselines, the
+/// two-sided Mann–Whitney U on return and on grass rate against `constant` (markdown). Empty
+/// when there is no such method.
+pub fn versus_constant(results: &[EpisodeResult]) -> String {
+    let col = |m: &str, f: fn(&EpisodeResult) -> f64| -> Vec<f64> {
+        results.iter().filter(|r| r.method == m).map(f).collect()
+    };
+    let baselines = ["constant", "random", "driver"];
+    let mut out = String::new();
+    for m in method_order(results)
+        .iter()
+        .filter(|m| !baselines.contains(&m.as_str()))
+    {
+        for (label, f) in [
+            (
+                "return",
+                (|r: &EpisodeResult| r.episode_return) as fn(&EpisodeResult) -> f64,
+            ),
+            ("grass rate", |r: &EpisodeResult| r.grass_rate),
+        ] {
+            let (a, b) = (col(m, f), col("constant", f));
+            let line = match dropj_stats::mann_whitney_u(&a, &b) {
+                Ok(t) => format!(
+                    "| {m} vs constant | {label} | {:.4} | {:.4} | {:.1} | {:.4} |",
+                    mean(a.iter().copied()),
+                    mean(b.iter().copied()),
+                    t.u1,
+                    t.p
+                ),
+                Err(e) => format!("| {m} vs constant | {label} | – | – | – | {e} |"),
+            };
+            if out.is_empty() {
+                out.push_str("## Against the constant policy (two-sided Mann–Whitney U)\n\n");
+                out.push_str("| pair | metric | mean | constant's mean | U | p |\n");
+                out.push_str("|---|---|---:|---:|---:|---:|\n");
+            }
+            out.push_str(&line);
+            out.push('\n');
+        }
+    }
+    out
+}
+
 /// Mean of a column (0 for none).
 pub fn mean(xs: impl IntoIterator<Item = f64>) -> f64 {
     let (s, n) = xs
@@ -680,6 +724,42 @@ mod tests {
         let ends = driver_results(&path).expect("read back");
         assert_eq!(ends.len(), 1);
         assert!((ends[0].episode_return - 46.0).abs() < 1e-6);
+    }
+
+    fn result(method: &str, seed: u64, ret: f64) -> EpisodeResult {
+        EpisodeResult {
+            method: method.into(),
+            seed,
+            episode_return: ret,
+            grass_rate: 0.1,
+            chuckhole_rate: 0.0,
+            car_rate: 0.0,
+            tiles: 1,
+            steps: 10,
+            end_reason: "time_limit".into(),
+            safe_actions: 0,
+            wall_secs: 0.0,
+            extras: vec![("only_mpc".into(), 1.0)],
+        }
+    }
+
+    #[test]
+    fn the_table_and_the_comparison_with_the_constant_policy() {
+        let mut rs = Vec::new();
+        for s in 0..5 {
+            rs.push(result("mpc", s, 100.0 + s as f64));
+            rs.push(result("constant", s, -50.0 - s as f64));
+        }
+        let md = versus_constant(&rs);
+        // Five against five, no ties, fully separated: scipy's exact two-sided p = 2/252.
+        assert!(md.contains("| mpc vs constant | return |"), "{md}");
+        assert!(md.contains("0.0079"), "{md}");
+        assert!(versus_constant(&rs[1..2]).is_empty(), "no evaluated method");
+        let rep = report(&rs, &method_order(&rs)).expect("report");
+        assert!(rep.markdown().contains("safe actions"));
+        assert!(common_extras(&rs).contains(&"only_mpc".to_string()));
+        rs[1].extras.clear();
+        assert!(common_extras(&rs).is_empty());
     }
 
     #[test]

@@ -489,7 +489,7 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     if let Ok(b) = Arc::try_unwrap(bus) {
         let _ = b.close().await;
     }
-    results.sort_by(|x, y| x.seed.cmp(&y.seed));
+    results.sort_by_key(|x| x.seed);
     let report = eval::report(&results, &eval::method_order(&results))?.with_title(format!(
         "dropj eval: {} on {} tracks ({})",
         a.env,
@@ -499,8 +499,16 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let files = report
         .write(&a.out)
         .context("writing the table and plots")?;
+    let versus = eval::versus_constant(&results);
+    if !versus.is_empty() {
+        let path = a.out.join("versus-constant.md");
+        std::fs::write(&path, &versus).with_context(|| format!("writing {}", path.display()))?;
+    }
     println!();
     println!("{}", report.markdown());
+    if !versus.is_empty() {
+        println!("{versus}");
+    }
     println!(
         "evaluated {} methods on {} tracks in {:.1} s",
         eval::method_order(&results).len(),
