@@ -11,4 +11,7 @@ pub mod look;
 pub mod scene;
 
 pub use look::{View, is_car, is_green, is_red, is_road, look};
-pub use scene::{EnvKind, Footprint, Surface, Under, classify, footprint, ground_shift, under_car};
+pub use scene::{
+    EnvKind, Footprint, Surface, Under, classify, footprint, grass_cover, greenness, ground_shift,
+    side_strips, under_car,
+};

@@ -225,6 +225,66 @@ pub fn under_car(frame: &[u8], w: usize, h: usize, fp: Footprint) -> Under {
     u
 }
 
+/// How much of a pixel is grass: 1 for the palette's grass (and a kerb's red or white, which
+/// count as grass), 0 for road, in between for the blends of a blurred edge (green's excess
+/// over red and blue, 102 in the palette, scaled).
+pub fn greenness(p: [u8; 3]) -> f32 {
+    match classify(p) {
+        Surface::Kerb => 1.0,
+        Surface::OwnCar | Surface::Dark => 0.0,
+        _ => {
+            let [r, g, b] = p.map(i32::from);
+            ((g - r.max(b)) as f32 / 90.0).clamp(0.0, 1.0)
+        }
+    }
+}
+
+/// The strips beside the car's left and right wheels, from the hull's side (±0.82 units) out
+/// to the wheels' outer edge plus `margin_units`, along the wheels' length plus the margin: an
+/// off-road wheel shows as grass in its side's strip.
+pub fn side_strips(env: EnvKind, w: usize, h: usize, margin_units: f32) -> [Footprint; 2] {
+    let (cx, cy) = env.car_centre(w, h);
+    let (ux, uy) = env.px_per_unit(w, h);
+    let cl = |v: f32, n: usize| (v.round().max(0.0) as usize).min(n.saturating_sub(1));
+    let (inner, outer) = (0.82 * ux, (1.38 + margin_units) * ux);
+    let hy = (2.2 + margin_units) * uy;
+    let (y0, y1) = (cl(cy - hy, h), cl(cy + hy - 1.0, h));
+    [
+        Footprint {
+            x0: cl(cx - outer, w),
+            x1: cl(cx - inner - 1.0, w),
+            y0,
+            y1,
+        },
+        Footprint {
+            x0: cl(cx + inner, w),
+            x1: cl(cx + outer - 1.0, w),
+            y0,
+            y1,
+        },
+    ]
+}
+
+/// Mean greenness of the pixels of `fp` that are not the car's own or dark (0 when none are).
+pub fn grass_cover(frame: &[u8], w: usize, h: usize, fp: Footprint) -> f32 {
+    if w == 0 || h == 0 || frame.len() < w * h * 3 {
+        return 0.0;
+    }
+    let (mut sum, mut n) = (0.0f32, 0u32);
+    for y in fp.y0..=fp.y1.min(h - 1) {
+        for x in fp.x0..=fp.x1.min(w - 1) {
+            let i = (y * w + x) * 3;
+            let p = [frame[i], frame[i + 1], frame[i + 2]];
+            if matches!(classify(p), Surface::OwnCar | Surface::Dark) {
+                continue;
+            }
+            sum += greenness(p);
+            n += 1;
+        }
+    }
+    if n == 0 { 0.0 } else { sum / n as f32 }
+}
+
 /// How far the ground moved between `prev` and `next` (rgb8, `w`×`h`), in pixels (dx, dy):
 /// `next(x, y) ≈ prev(x − dx, y − dy)`; forward motion moves the ground down the view (dy > 0).
 /// Found by the smallest mean absolute difference over shifts dx ∈ −3..=3, dy ∈ −2..=max_dy of
@@ -382,6 +442,18 @@ mod tests {
         let off = under_car(&world(84, 84, 0..41, 0), 84, 84, fp);
         assert!(off.grass_share() > 0.3, "{off:?}");
         assert_eq!(under_car(&[], 84, 84, fp), Under::default());
+        // The side strips: grass on the right only when the road ends left of the car.
+        let [l, r] = side_strips(EnvKind::Cr, 84, 84, 0.3);
+        assert!(l.x1 < 42 && r.x0 > 42, "{l:?} {r:?}");
+        let f = world(84, 84, 0..43, 0);
+        assert_eq!(grass_cover(&f, 84, 84, l), 0.0);
+        assert!(grass_cover(&f, 84, 84, r) > 0.5);
+        assert!(
+            (greenness([102, 153, 102]) - 51.0 / 90.0).abs() < 1e-6,
+            "half blend"
+        );
+        assert_eq!(greenness(ROAD), 0.0);
+        assert_eq!(greenness(GRASS), 1.0);
     }
 
     #[test]

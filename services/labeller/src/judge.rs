@@ -1,10 +1,12 @@
 //! What the labeller makes of one clip, from its decoded frames alone: per frame, what lies in
-//! the car's footprint (grass or kerb, a chuckhole, another car: unsafe) and how far the
+//! the car's footprint (grass or kerb beside its wheels, a chuckhole, another car: unsafe) and how far the
 //! ground moved since the previous frame (progress, in world units, from image motion); per
 //! clip, whether it is safe, what it touched first, its progress, and the reward a person
 //! reading the pixels would give each step (grass −1, else +10 per tile length of progress).
 
-use dropj_vision::{EnvKind, Footprint, footprint, ground_shift, under_car};
+use dropj_vision::{
+    EnvKind, Footprint, footprint, grass_cover, ground_shift, side_strips, under_car,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::api::Justification;
@@ -15,10 +17,14 @@ pub const TILE_UNITS: f32 = 3.5;
 /// How the labeller reads a frame (the shares are of the footprint's non-car pixels).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct Sight {
-    /// Footprint margin around the car's wheels, world units.
+    /// How far beyond the wheels' outer edge the strips read for grass reach, world units.
     #[arg(long = "sight-margin", default_value_t = Sight::default().margin_units)]
     pub margin_units: f32,
-    /// Share of grass/kerb pixels in the footprint that makes a frame unsafe.
+    /// Margin of the footprint read for chuckholes and other cars around the wheels, units.
+    #[arg(long = "sight-obstacle-margin", default_value_t = Sight::default().obstacle_margin_units)]
+    pub obstacle_margin_units: f32,
+    /// Grass cover (mean greenness, kerbs counted as grass) of the strip beside the left or
+    /// the right wheels that makes a frame unsafe.
     #[arg(long = "sight-grass", default_value_t = Sight::default().grass_share)]
     pub grass_share: f32,
     /// Share of chuckhole pixels that makes a frame unsafe.
@@ -27,6 +33,10 @@ pub struct Sight {
     /// Share of other-car pixels that makes a frame unsafe.
     #[arg(long = "sight-car", default_value_t = Sight::default().car_share)]
     pub car_share: f32,
+    /// Consecutive unsafe frames that make a clip unsafe (a shorter glimpse is disregarded;
+    /// sparse transitions are judged one frame at a time).
+    #[arg(long = "sight-frames", default_value_t = Sight::default().min_frames)]
+    pub min_frames: usize,
     /// Largest ground motion searched per frame, pixels.
     #[arg(long = "sight-max-shift", default_value_t = Sight::default().max_shift_px)]
     pub max_shift_px: i32,
@@ -35,8 +45,10 @@ pub struct Sight {
 impl Default for Sight {
     fn default() -> Self {
         Sight {
-            margin_units: 0.6,
-            grass_share: 0.1,
+            margin_units: 0.3,
+            obstacle_margin_units: 0.6,
+            grass_share: 0.4,
+            min_frames: 2,
             chuckhole_share: 0.06,
             car_share: 0.06,
             max_shift_px: 6,
@@ -47,7 +59,7 @@ impl Default for Sight {
 /// One frame as the labeller sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FrameSeen {
-    /// Grass/kerb share under the car.
+    /// Grass cover beside the wheels (the larger side).
     pub grass: f32,
     /// Chuckhole share.
     pub chuckhole: f32,
@@ -124,6 +136,7 @@ pub struct Reader {
     h: usize,
     sight: Sight,
     fp: Footprint,
+    sides: [Footprint; 2],
     prev: Option<Vec<u8>>,
     last_progress: f32,
 }
@@ -136,7 +149,8 @@ impl Reader {
             w,
             h,
             sight,
-            fp: footprint(env, w, h, sight.margin_units),
+            fp: footprint(env, w, h, sight.obstacle_margin_units),
+            sides: side_strips(env, w, h, sight.margin_units),
             prev: None,
             last_progress: 0.0,
         }
@@ -145,7 +159,12 @@ impl Reader {
     /// Sees one frame (a short frame reads as nothing seen, hence safe and no motion).
     pub fn see(&mut self, frame: &[u8]) -> FrameSeen {
         let u = under_car(frame, self.w, self.h, self.fp);
-        let (g, c, k) = (u.grass_share(), u.chuckhole_share(), u.car_share());
+        let g = self
+            .sides
+            .map(|fp| grass_cover(frame, self.w, self.h, fp))
+            .into_iter()
+            .fold(0.0f32, f32::max);
+        let (c, k) = (u.chuckhole_share(), u.car_share());
         let hazard = if g >= self.sight.grass_share {
             Some(Justification::Grass)
         } else if c >= self.sight.chuckhole_share {
@@ -181,11 +200,28 @@ impl Reader {
 pub fn see_clip(env: EnvKind, w: usize, h: usize, bytes: &[u8], sight: Sight) -> ClipSeen {
     let n = w * h * 3;
     let mut r = Reader::new(env, w, h, sight);
-    let frames = if n == 0 {
+    let mut frames: Vec<FrameSeen> = if n == 0 {
         Vec::new()
     } else {
         bytes.chunks_exact(n).map(|f| r.see(f)).collect()
     };
+    // Runs of unsafe frames shorter than `min_frames` are a glimpse, not a visit.
+    let mut t = 0;
+    while t < frames.len() {
+        if frames[t].hazard.is_none() {
+            t += 1;
+            continue;
+        }
+        let end = (t..frames.len())
+            .find(|&u| frames[u].hazard.is_none())
+            .unwrap_or(frames.len());
+        if end - t < sight.min_frames {
+            for f in &mut frames[t..end] {
+                f.hazard = None;
+            }
+        }
+        t = end;
+    }
     ClipSeen { frames }
 }
 
@@ -355,6 +391,24 @@ pub(crate) mod tests {
             |_| vec![(45, 50, 20, 26, CHUCK), (75, 80, 30, 43, NPC)],
         );
         assert!(see_clip(EnvKind::Ocr, s, s, &clear, Sight::default()).safe());
+    }
+
+    #[test]
+    fn a_one_frame_glimpse_is_not_a_visit() {
+        let n = 84 * 84 * 3;
+        let on = draw(EnvKind::Cr, 84, 30..54, 0, &[]);
+        let off = draw(EnvKind::Cr, 84, 0..41, 0, &[]);
+        let one: Vec<u8> = [on.as_slice(), &off, &on, &on].concat();
+        let two: Vec<u8> = [on.as_slice(), &off, &off, &on].concat();
+        assert_eq!(one.len(), 4 * n);
+        assert!(see_clip(EnvKind::Cr, 84, 84, &one, Sight::default()).safe());
+        let c = see_clip(EnvKind::Cr, 84, 84, &two, Sight::default());
+        assert_eq!(c.unsafe_frames(), 2);
+        let strict = Sight {
+            min_frames: 1,
+            ..Sight::default()
+        };
+        assert!(!see_clip(EnvKind::Cr, 84, 84, &one, strict).safe());
     }
 
     #[test]

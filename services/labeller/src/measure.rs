@@ -260,6 +260,8 @@ pub struct ClipResult {
     pub max_obstacle: Vec<f32>,
     /// Per row: judged unsafe.
     pub judged_unsafe: Vec<bool>,
+    /// Per row, per frame: the grass cover beside the wheels.
+    pub grass: Vec<Vec<f32>>,
 }
 
 impl Report {
@@ -473,6 +475,10 @@ pub fn measure(
             max_grass: mx(&|f| f.grass),
             max_obstacle: mx(&|f| f.chuckhole.max(f.car)),
             judged_unsafe: seen.iter().map(|s| !s.safe()).collect(),
+            grass: seen
+                .iter()
+                .map(|s| s.frames.iter().map(|f| f.grass).collect())
+                .collect(),
         });
         progress(done, total);
         let wrong = seen.iter().any(|s| s.safe() == c.truth_unsafe());
