@@ -162,6 +162,16 @@ pub mod reward {
     pub const RECHECK: Topic<LabelRecheck> = Topic::new("recheck", Reliability::MustNotLose);
 }
 
+/// Topics of the `mpc` controller (per instance). It drives a simulator instance named on its
+/// command line: that simulator's `obs` and `episode` in, its `action` out.
+pub mod mpc {
+    use super::*;
+    use crate::msg::Image;
+    /// The best candidate's dream: its predicted frames z_0 … z_H decoded, stacked top to
+    /// bottom in one `rgb8` image. May drop: a viewer wants the latest.
+    pub const DREAM: Topic<Image> = Topic::new("dream", Reliability::MayDrop);
+}
+
 /// What a kind of service publishes and subscribes to, for `dropj validate`.
 #[derive(Debug, Clone)]
 pub struct ServiceDef {
@@ -224,6 +234,14 @@ pub fn services() -> Vec<ServiceDef> {
             name: "ros2-bridge",
             binary: "dropj-ros2-bridge",
             outputs: vec![],
+            inputs: vec![],
+        },
+        // The controller's inputs and action key belong to the simulator it drives
+        // (`--sim-instance`), so only its dream is its own.
+        ServiceDef {
+            name: "mpc",
+            binary: "dropj-mpc",
+            outputs: vec![mpc::DREAM.info()],
             inputs: vec![],
         },
         ServiceDef {

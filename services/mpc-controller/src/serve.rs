@@ -12,16 +12,12 @@ use dropj_mpc_controller::eval::{EnvClient, EvalError, ResetOut, StepOut};
 use dropj_mpc_controller::policy::{Observation, Policy, SAFE_ACTION};
 use dropj_protocol::msg::sim::{SimReset, SimResetReply, SimStep, SimStepReply};
 use dropj_protocol::msg::{CarAction, EpisodeEvent, EpisodeEventKind, Image};
-use dropj_protocol::topics::{self, Reliability, Topic};
+use dropj_protocol::topics;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
-
-/// The controller's dream: the best candidate's decoded frames stacked top to bottom in one
-/// `rgb8` image. May drop: a viewer wants the latest.
-pub const DREAM: Topic<Image> = Topic::new("dream", Reliability::MayDrop);
 
 /// The `dropj-simulator` binary next to this executable.
 fn simulator_binary() -> anyhow::Result<PathBuf> {
@@ -213,7 +209,7 @@ pub async fn deploy(
         bus.publisher_at::<CarAction>(&action_key, topics::sim::ACTION.reliability)
             .await?,
     );
-    let dream_pub = bus.publisher(DREAM).await?;
+    let dream_pub = bus.publisher(topics::mpc::DREAM).await?;
     let obs_sub = bus
         .subscribe::<Image>(&format!("{sim_base}/{}", topics::sim::OBS.name))
         .await?;
