@@ -48,13 +48,23 @@ echo "== 6. dream play: the synthetic player drives 10 episodes inside the model
 "$BIN/dropj" bag info "$OUT/dream/dream-00000.mcap"
 echo "   (a person plays the same way in the browser: dropj dream play --checkpoint $OUT/wm --recordings $OUT/data/cr --out $OUT/dream-human)"
 echo "== 7. feedback: the broker serves DROPJ queries on pairs of D's clips; the synthetic labeller answers them"
-PORT=${DEMO_BROKER_PORT:-8095}
-rm -f "$OUT/feedback.sqlite"*
-"$BIN/dropj" feedback serve --dream "$OUT/dream" --checkpoint "$OUT/wm" --store "$OUT/feedback.sqlite" \
-    --protocol dropj --labeller synth-0 --pairs "${DEMO_PAIRS:-600}" --port "$PORT" --no-bus & BROKER=$!
+rm -f "$OUT/feedback.sqlite"* "$OUT/broker.log"
+# The broker binary itself (not the `dropj feedback` front door, which would not pass the TERM
+# on), on a free port: it prints its URL when it listens.
+"$BIN/dropj-feedback" serve --dream "$OUT/dream" --checkpoint "$OUT/wm" --store "$OUT/feedback.sqlite" \
+    --protocol dropj --labeller synth-0 --pairs "${DEMO_PAIRS:-600}" --port 0 --no-bus \
+    > "$OUT/broker.log" & BROKER=$!
 trap 'kill -TERM $BROKER 2>/dev/null || true' EXIT
-for _ in $(seq 240); do (exec 3<>"/dev/tcp/127.0.0.1/$PORT") 2>/dev/null && break; sleep 0.5; done
-"$BIN/dropj" label run --url "http://127.0.0.1:$PORT" --labeller synth-0 --retry-secs 60 --quiet
+URL=
+for _ in $(seq 600); do
+    URL=$(grep -o 'http://127\.0\.0\.1:[0-9]*' "$OUT/broker.log" | head -1 || true)
+    [ -n "$URL" ] && break
+    kill -0 $BROKER 2>/dev/null || { echo "the feedback broker stopped (see above)"; exit 1; }
+    sleep 0.2
+done
+[ -n "$URL" ] || { echo "the feedback broker did not come up"; exit 1; }
+echo "   broker at $URL"
+"$BIN/dropj" label run --url "$URL" --labeller synth-0 --retry-secs 60 --quiet
 kill -TERM $BROKER; wait $BROKER || true
 trap - EXIT
 "$BIN/dropj" feedback status --store "$OUT/feedback.sqlite" || true

@@ -177,3 +177,52 @@ fn a_simulator_that_does_not_answer_is_a_clear_error() {
     assert_eq!(o.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("did not answer"), "{stderr}");
 }
+
+#[test]
+fn eval_drives_a_running_simulator_with_connect() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let endpoint = format!("tcp/127.0.0.1:{}", dropj_tests::free_port());
+    let nowhere = format!("tcp/127.0.0.1:{}", dropj_tests::free_port());
+    let _sim = dropj_tests::Kill(
+        Command::new(dropj_tests::bin("dropj-simulator"))
+            .args(["serve", "--env", "cr", "--envs", "2", "--group", "lab"])
+            .args([
+                "--instance",
+                "simx",
+                "--listen",
+                &endpoint,
+                "--connect",
+                &nowhere,
+            ])
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .expect("simulator"),
+    );
+    let out = tmp.path().join("eval");
+    let o = mpc(&[
+        "eval",
+        "--method",
+        "constant",
+        "--seeds",
+        "5",
+        "--max-steps",
+        "20",
+        "--connect",
+        &endpoint,
+        "--group",
+        "lab",
+        "--sim-instance",
+        "simx",
+        "--out",
+        out.to_str().expect("utf8"),
+    ]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stdout.contains("constant track   5"), "{stdout}");
+    let csv = std::fs::read_to_string(out.join("episodes.csv")).expect("csv");
+    assert_eq!(
+        csv.lines().count(),
+        1 + 3,
+        "constant, random, driver: {csv}"
+    );
+}
