@@ -34,7 +34,7 @@ enum Cmd {
     /// Answer the broker's queries (next → frames → judge → answer) until its queue is done.
     Run {
         /// The broker's base URL.
-        #[arg(long, default_value = "http://127.0.0.1:7480")]
+        #[arg(long, default_value = "http://127.0.0.1:8095")]
         url: String,
         /// Labeller id: the broker's queue to answer (named with the broker's --labeller).
         #[arg(long, default_value = "synth-0")]
