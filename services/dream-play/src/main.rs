@@ -13,7 +13,7 @@ mod serve;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use dropj_bus::BusArgs;
-use dropj_dream_play::model::DreamModel;
+use dropj_dream_play::model::{DreamModel, Grounding};
 use dropj_dream_play::record::{RunMeta, next_episode};
 use dropj_dream_play::session::Run;
 use dropj_dream_play::start::{EnvKind, start_states};
@@ -81,6 +81,11 @@ struct Common {
     /// Sampling temperature τ of the dream step.
     #[arg(long, default_value_t = 1.0)]
     temperature: f32,
+    /// Grounding of each dream step (beyond the paper): reencode = z <- mu(decode(z)), which
+    /// keeps long dreams on the VAE's manifold; off = the reference's step (the quick model's
+    /// dreams then break into pure green/white frames after about 70 steps).
+    #[arg(long, value_enum, default_value_t = Grounding::Reencode)]
+    grounding: Grounding,
     /// Seed of the start-state choice, the sampler and the player.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -173,7 +178,8 @@ fn synth_cmd(a: SynthArgs) -> anyhow::Result<()> {
     if !(0.0..=1.0).contains(&a.unsafe_rate) {
         anyhow::bail!("--unsafe-rate must be in 0..1, got {}", a.unsafe_rate);
     }
-    let model = DreamModel::load(&c.checkpoint)?;
+    let mut model = DreamModel::load(&c.checkpoint)?;
+    model.set_grounding(c.grounding);
     check(c, &model)?;
     let cfg = SynthConfig {
         unsafe_rate: a.unsafe_rate,
@@ -221,7 +227,8 @@ fn play_cmd(a: PlayArgs, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
             a.rate
         );
     }
-    let model = DreamModel::load(&c.checkpoint)?;
+    let mut model = DreamModel::load(&c.checkpoint)?;
+    model.set_grounding(c.grounding);
     check(c, &model)?;
     let run = prepare(
         c,

@@ -1,6 +1,12 @@
 //! The world model embedded in-process (the architecture's rule: dream play does not go
 //! through the bus for its steps): a checkpoint loaded with `dropj-world-model`, batched dream
 //! steps with τ sampling, decoding latents to rgb8 frames, and encoding real frames to μ.
+//!
+//! Beyond the paper, a dream step is *grounded* by default ([`Grounding::Reencode`]): the
+//! stepped z is replaced by the VAE's μ of its own decoded frame, z ← μ(decode(z)), so the next
+//! input is what the VAE sees in the frame shown. Without it the quick model's dreams drift off
+//! the VAE's manifold (|z| grows to hundreds, the decoder paints pure green and white) after a
+//! median 69 steps at τ = 1 (`examples/dream_onset.rs` measures it; see the README).
 
 use std::path::{Path, PathBuf};
 
@@ -13,12 +19,24 @@ use rand::Rng;
 
 use crate::PlayError;
 
+/// How a dream step keeps the latent where the VAE decodes it (not in the paper).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Grounding {
+    /// z ← μ(decode(z)) after every step: the dream stays on the VAE's manifold.
+    #[default]
+    Reencode,
+    /// The reference's dream step: z is fed back as sampled.
+    Off,
+}
+
 /// A loaded checkpoint and its device.
 pub struct DreamModel {
     model: WorldModel,
     device: Device,
     manifest: Manifest,
     dir: PathBuf,
+    grounding: Grounding,
 }
 
 impl DreamModel {
@@ -35,6 +53,7 @@ impl DreamModel {
             device,
             manifest,
             dir: dir.to_path_buf(),
+            grounding: Grounding::default(),
         })
     }
 
@@ -45,7 +64,18 @@ impl DreamModel {
             device,
             manifest,
             dir: PathBuf::new(),
+            grounding: Grounding::default(),
         }
+    }
+
+    /// Sets how dream steps are grounded ([`Grounding::Reencode`] unless set).
+    pub fn set_grounding(&mut self, grounding: Grounding) {
+        self.grounding = grounding;
+    }
+
+    /// How dream steps are grounded.
+    pub fn grounding(&self) -> Grounding {
+        self.grounding
     }
 
     /// The checkpoint's manifest.
@@ -98,7 +128,8 @@ impl DreamModel {
     }
 
     /// One dream step for every state of `states` with its action (batched): the LSTM advances
-    /// on `[z, a]` and the next z is produced by `mode` (`Sample(τ)` for dream play).
+    /// on `[z, a]`, the next z is produced by `mode` (`Sample(τ)` for dream play) and then
+    /// grounded as [`DreamModel::grounding`] says.
     pub fn step(
         &self,
         states: &[WorldModelState],
@@ -125,7 +156,15 @@ impl DreamModel {
             .flat_map(|a| [a.steer, a.gas, a.brake])
             .collect();
         let a = Tensor::from_data(TensorData::new(flat, [actions.len(), 3]), &self.device);
-        let next = self.model.step(batch, a, mode, rng).map_err(model_err)?;
+        let mut next = self.model.step(batch, a, mode, rng).map_err(model_err)?;
+        if self.grounding == Grounding::Reencode {
+            let mu = self
+                .model
+                .encode_mu(self.model.decode(next.z.clone()))
+                .map_err(model_err)?;
+            let d = self.z_dim();
+            next.z = Tensor::from_data(TensorData::new(mu, [states.len(), d]), &self.device);
+        }
         self.model.states_from_batch(next).map_err(model_err)
     }
 
