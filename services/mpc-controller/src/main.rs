@@ -57,6 +57,40 @@ struct Models {
     /// Seed of the planner's candidate sampling and of the random policy.
     #[arg(long, default_value_t = 0)]
     policy_seed: u64,
+    /// Replan every R steps (the paper: 4; 1 plans on every step, an option beyond the paper).
+    #[arg(long, default_value_t = 4)]
+    replan_every: usize,
+    /// Planning horizon H (default: 15 for a preference model, 25 for a sparse one).
+    #[arg(long)]
+    horizon: Option<usize>,
+    /// The planner: `paper` (the 15 candidates of the reference) or `cem` (the cross-entropy
+    /// method over the same horizon, an option beyond the paper).
+    #[arg(long, default_value = "paper")]
+    planner: String,
+}
+
+impl Models {
+    /// The planner settings these flags ask for.
+    fn planner(&self) -> Result<dropj_mpc_controller::policy::PlannerOptions, String> {
+        let cem = match self.planner.as_str() {
+            "paper" => false,
+            "cem" => true,
+            p => return Err(format!("--planner {p}: paper or cem")),
+        };
+        if self.replan_every == 0 {
+            return Err("--replan-every 0: at least 1".into());
+        }
+        if self.horizon == Some(0) {
+            return Err("--horizon 0: at least 1".into());
+        }
+        Ok(dropj_mpc_controller::policy::PlannerOptions {
+            seed: self.policy_seed,
+            allow_wm_mismatch: self.allow_wm_mismatch,
+            replan_every: self.replan_every,
+            horizon: self.horizon,
+            cem,
+        })
+    }
 }
 
 #[derive(Args, Debug)]
@@ -125,6 +159,9 @@ struct RunArgs {
 impl Models {
     fn problems(&self, needed: bool) -> Vec<String> {
         let mut p = Vec::new();
+        if let Err(e) = self.planner() {
+            p.push(e);
+        }
         match (&self.wm, &self.reward) {
             (Some(wm), Some(rw)) => {
                 if let Err(e) = dropj_world_model::checkpoint::read_manifest(wm) {
@@ -263,13 +300,8 @@ fn make_policy(
             let (Some(wm), Some(rw)) = (&m.wm, &m.reward) else {
                 anyhow::bail!("the mpc method needs --wm and --reward");
             };
-            let mpc = dropj_mpc_controller::policy::Mpc::load(
-                wm,
-                rw,
-                env,
-                m.policy_seed,
-                m.allow_wm_mismatch,
-            )?;
+            let opts = m.planner().map_err(anyhow::Error::msg)?;
+            let mpc = dropj_mpc_controller::policy::Mpc::load(wm, rw, env, &opts)?;
             Box::new(if decoder { mpc.with_decoder(wm)? } else { mpc })
         }
         Method::Driver => anyhow::bail!("the scripted driver runs inside the simulator"),
@@ -296,6 +328,11 @@ fn metadata(a: &EvalArgs, method: Method, seeds: &[u64]) -> BTreeMap<String, Str
         meta.insert("reward_model".into(), r.display().to_string());
     }
     meta.insert("policy_seed".into(), a.models.policy_seed.to_string());
+    meta.insert("planner".into(), a.models.planner.clone());
+    meta.insert("replan_every".into(), a.models.replan_every.to_string());
+    if let Some(h) = a.models.horizon {
+        meta.insert("horizon".into(), h.to_string());
+    }
     meta
 }
 

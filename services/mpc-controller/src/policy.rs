@@ -146,6 +146,34 @@ pub fn planner_env(env: &str) -> Result<crate::candidates::EnvKind, PolicyError>
     name.parse().map_err(PolicyError::Failed)
 }
 
+/// How the MPC plans: the paper's settings by default (`Default`: seed 0, R = 4, H by the
+/// reward model's kind, the 15 candidates).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannerOptions {
+    /// Seed of the candidate stream.
+    pub seed: u64,
+    /// Plan with a reward model recorded against another world model (experiments only).
+    pub allow_wm_mismatch: bool,
+    /// R: replan every R steps.
+    pub replan_every: usize,
+    /// H; `None`: 15 for a preference model, 25 for a sparse one.
+    pub horizon: Option<usize>,
+    /// The cross-entropy method instead of the 15 candidates.
+    pub cem: bool,
+}
+
+impl Default for PlannerOptions {
+    fn default() -> Self {
+        PlannerOptions {
+            seed: 0,
+            allow_wm_mismatch: false,
+            replan_every: crate::candidates::REPLAN_EVERY,
+            horizon: None,
+            cem: false,
+        }
+    }
+}
+
 /// MPC through the world model and the learned reward: the planner's [`Controller`], with the
 /// per-episode planning figures (replans, mean plan time, refused observations) as extra
 /// columns, and the winner's latents decoded for the dream viewer.
@@ -164,13 +192,19 @@ impl Mpc {
         wm: &std::path::Path,
         reward: &std::path::Path,
         env: &str,
-        seed: u64,
-        allow_wm_mismatch: bool,
+        opts: &PlannerOptions,
     ) -> Result<Mpc, PolicyError> {
         let cfg = crate::controller::ControllerConfig {
             env: planner_env(env)?,
-            seed,
-            allow_wm_mismatch,
+            seed: opts.seed,
+            allow_wm_mismatch: opts.allow_wm_mismatch,
+            replan_every: opts.replan_every,
+            horizon: opts.horizon,
+            mode: if opts.cem {
+                crate::controller::PlanMode::Cem(Default::default())
+            } else {
+                crate::controller::PlanMode::Paper
+            },
             ..Default::default()
         };
         let ctl = crate::controller::Controller::load(wm, reward, cfg)
