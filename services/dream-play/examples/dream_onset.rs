@@ -14,8 +14,9 @@
 //!    on, and the player's unsafe share. Variants: plain τ-sampling (the reference), τ = 0.1
 //!    sampling, the deterministic τ = 0.1 mean, (c, h) zeroed every 50 steps (the MPC's reset),
 //!    (c, h) re-grounded every P steps by replaying the last W dreamed (z, a) from zero, and
-//!    z clipped to the per-dimension range of the real μ or to ±3, and dream play's default
-//!    grounding z ← μ(decode(z)) ([`Grounding::Reencode`]); all others run with it off.
+//!    z clipped to the per-dimension range of the real μ or to ±3, and dream play's grounding
+//!    z ← μ(decode(z)) ([`Grounding::Reencode`], the default for residual heads); all others
+//!    run with it off.
 //!
 //! `cargo build -p dropj-dream-play --examples && target/debug/examples/dream_onset
 //!  CHECKPOINT RECORDINGS [EPISODES] [TAU] [VARIANT-SUBSTRING]` (`SKIP_TF=1` skips part 1)

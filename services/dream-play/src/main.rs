@@ -82,9 +82,10 @@ struct Common {
     #[arg(long, default_value_t = 1.0)]
     temperature: f32,
     /// Grounding of each dream step (beyond the paper): reencode = z <- mu(decode(z)), which
-    /// keeps long dreams on the VAE's manifold; off = the reference's step (the quick model's
-    /// dreams then break into pure green/white frames after about 70 steps).
-    #[arg(long, value_enum, default_value_t = Grounding::Reencode)]
+    /// keeps long dreams on the VAE's manifold; off = the reference's step (a residual-head
+    /// model's dreams then break into pure green/white frames after about 70 steps); auto =
+    /// reencode for a residual MDN head (the quick preset), off for the reference's head.
+    #[arg(long, value_enum, default_value_t = Grounding::Auto)]
     grounding: Grounding,
     /// Seed of the start-state choice, the sampler and the player.
     #[arg(long, default_value_t = 0)]

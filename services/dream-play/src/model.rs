@@ -2,11 +2,14 @@
 //! through the bus for its steps): a checkpoint loaded with `dropj-world-model`, batched dream
 //! steps with τ sampling, decoding latents to rgb8 frames, and encoding real frames to μ.
 //!
-//! Beyond the paper, a dream step is *grounded* by default ([`Grounding::Reencode`]): the
-//! stepped z is replaced by the VAE's μ of its own decoded frame, z ← μ(decode(z)), so the next
-//! input is what the VAE sees in the frame shown. Without it the quick model's dreams drift off
-//! the VAE's manifold (|z| grows to hundreds, the decoder paints pure green and white) after a
-//! median 69 steps at τ = 1 (`examples/dream_onset.rs` measures it; see the README).
+//! Beyond the paper, a dream step can be *grounded* ([`Grounding`]): the stepped z is replaced
+//! by the VAE's μ of its own decoded frame, z ← μ(decode(z)), so the next input is what the VAE
+//! sees in the frame shown. By default ([`Grounding::Auto`]) this happens for checkpoints with a
+//! residual MDN head (the `quick` preset's, means z_t + Δ): fed its own samples, that head
+//! integrates its errors with nothing pulling z back, and the dreams leave the VAE's manifold
+//! (on the driver-mix model |z| grows to ~770, the decoder paints pure green and white, median
+//! onset 69 steps at τ = 1). The reference's head (means predicted directly) stays on the
+//! manifold by itself and is stepped as the reference does. `examples/dream_onset.rs` measures it.
 
 use std::path::{Path, PathBuf};
 
@@ -23,8 +26,10 @@ use crate::PlayError;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Grounding {
-    /// z ← μ(decode(z)) after every step: the dream stays on the VAE's manifold.
+    /// Reencode for a residual MDN head, off for the reference's head.
     #[default]
+    Auto,
+    /// z ← μ(decode(z)) after every step: the dream stays on the VAE's manifold.
     Reencode,
     /// The reference's dream step: z is fed back as sampled.
     Off,
@@ -68,7 +73,7 @@ impl DreamModel {
         }
     }
 
-    /// Sets how dream steps are grounded ([`Grounding::Reencode`] unless set).
+    /// Sets how dream steps are grounded ([`Grounding::Auto`] unless set).
     pub fn set_grounding(&mut self, grounding: Grounding) {
         self.grounding = grounding;
     }
@@ -76,6 +81,15 @@ impl DreamModel {
     /// How dream steps are grounded.
     pub fn grounding(&self) -> Grounding {
         self.grounding
+    }
+
+    /// Whether dream steps are grounded (z ← μ(decode(z))) for this checkpoint.
+    pub fn grounds(&self) -> bool {
+        match self.grounding {
+            Grounding::Auto => self.model.mdn.residual,
+            Grounding::Reencode => true,
+            Grounding::Off => false,
+        }
     }
 
     /// The checkpoint's manifest.
@@ -157,7 +171,7 @@ impl DreamModel {
             .collect();
         let a = Tensor::from_data(TensorData::new(flat, [actions.len(), 3]), &self.device);
         let mut next = self.model.step(batch, a, mode, rng).map_err(model_err)?;
-        if self.grounding == Grounding::Reencode {
+        if self.grounds() {
             let mu = self
                 .model
                 .encode_mu(self.model.decode(next.z.clone()))

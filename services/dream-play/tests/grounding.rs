@@ -1,7 +1,8 @@
-//! Long dreams stay on the VAE's manifold: with dream play's default grounding (z ← μ(decode(z))
-//! after every step) a 600-step τ = 1 dream's latents stay within the range of the μ of real
-//! frames, while the reference's ungrounded step lets them drift away, so that the decoder
-//! paints frames no real frame resembles. The tiny road-world model of the other tests.
+//! Long dreams stay on the VAE's manifold: with dream play's default grounding of a
+//! residual-head checkpoint (z ← μ(decode(z)) after every step) a 600-step τ = 1 dream's
+//! latents stay within the range of the μ of real frames, while the reference's ungrounded step
+//! lets them drift away, so that the decoder paints frames no real frame resembles. The tiny
+//! road-world model of the other tests (the quick preset: residual head).
 
 mod common;
 
@@ -45,11 +46,8 @@ fn grounded_dreams_keep_z_where_real_frames_put_it() {
     let rec = tmp.path().join("real.mcap");
     common::write_recording(&rec, 1, 80, 4);
     let mut model = DreamModel::load(&ckpt).expect("checkpoint loads");
-    assert_eq!(
-        model.grounding(),
-        Grounding::Reencode,
-        "grounding is on by default"
-    );
+    assert_eq!(model.grounding(), Grounding::Auto);
+    assert!(model.grounds(), "a residual head is grounded by default");
     let start = start_states(&model, std::slice::from_ref(&rec), EnvKind::Cr, 0)
         .expect("start state")
         .remove(0)
