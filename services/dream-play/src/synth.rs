@@ -128,7 +128,13 @@ impl SynthPlayer {
         };
         let steer = if self.off_road {
             if !view.is_unsafe() {
-                self.side
+                // Turn away only while the road still runs ahead of the car, then drive
+                // straight off: turning on, the car would leave the road behind it and lose
+                // sight of it.
+                match view.road_ahead_x {
+                    Some(rx) if (rx - view.car_x).abs() > 0.15 * size as f32 => 0.0,
+                    _ => self.side,
+                }
             } else {
                 // On the grass: stay just off the road, never lose it from view.
                 match view.road_ahead_x {
