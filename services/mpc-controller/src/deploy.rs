@@ -37,6 +37,7 @@ pub struct Watchdog {
     last_obs: Option<Instant>,
     last_safe: Option<Instant>,
     new_episode: bool,
+    reset_pending: bool,
     /// The counters.
     pub counters: DeployCounters,
 }
@@ -49,6 +50,7 @@ impl Watchdog {
             last_obs: None,
             last_safe: None,
             new_episode: false,
+            reset_pending: false,
             counters: DeployCounters::default(),
         }
     }
@@ -63,18 +65,33 @@ impl Watchdog {
         self.new_episode = true;
     }
 
-    /// An observation arrived at `now`.
-    pub fn on_obs(&mut self, now: Instant) -> OnObs {
+    /// An observation arrived at `now` (called where observations are received, so a busy
+    /// controller does not make them look stale). The first one, and one after a gap of more
+    /// than two periods, make the controller start over when it takes the next.
+    pub fn arrived(&mut self, now: Instant) {
         let gap = self
             .last_obs
             .is_none_or(|t| now.saturating_duration_since(t) > 2 * self.period);
         self.last_obs = Some(now);
-        if gap || std::mem::take(&mut self.new_episode) {
+        self.reset_pending |= gap;
+    }
+
+    /// The controller takes the latest observation: start over or go on.
+    pub fn take(&mut self) -> OnObs {
+        let reset = std::mem::take(&mut self.reset_pending) | std::mem::take(&mut self.new_episode);
+        if reset {
             self.counters.resets += 1;
             OnObs::Reset
         } else {
             OnObs::Continue
         }
+    }
+
+    /// [`Watchdog::arrived`] and [`Watchdog::take`] at once (an observation acted on as it
+    /// arrives).
+    pub fn on_obs(&mut self, now: Instant) -> OnObs {
+        self.arrived(now);
+        self.take()
     }
 
     /// True when no fresh observation arrived within two periods of `now` (or none ever).
@@ -152,6 +169,23 @@ mod tests {
         assert_eq!(w.on_obs(last + 11 * P), OnObs::Reset);
         assert_eq!(w.on_obs(last + 12 * P), OnObs::Continue);
         assert_eq!(w.counters.resets, 3);
+    }
+
+    #[test]
+    fn observations_arriving_while_the_controller_is_busy_are_fresh() {
+        let t0 = Instant::now();
+        let mut w = Watchdog::new(P);
+        w.arrived(t0);
+        assert_eq!(w.take(), OnObs::Reset);
+        // Observations keep arriving every period; the controller takes one every 3 periods.
+        for k in 1..12u32 {
+            w.arrived(t0 + P * k);
+            assert!(!w.tick(t0 + P * k + P / 2), "fresh at {k}");
+            if k % 3 == 0 {
+                assert_eq!(w.take(), OnObs::Continue, "no gap in the arrivals");
+            }
+        }
+        assert_eq!(w.counters.stale_safe, 0);
     }
 
     #[test]

@@ -149,6 +149,9 @@ struct RunArgs {
     /// Stop after this many seconds (default: until Ctrl-C).
     #[arg(long)]
     duration_secs: Option<f64>,
+    /// Fault injection for tests: every plan takes this much longer (ms).
+    #[arg(long, hide = true, default_value_t = 0)]
+    inject_plan_delay_ms: u64,
     /// Publish the best candidate's dream at most this often, Hz (0: never).
     #[arg(long, default_value_t = 2.0)]
     dream_hz: f64,
@@ -569,11 +572,36 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A policy whose every plan takes `.1` longer (`--inject-plan-delay-ms`, for the deadline test).
+struct Delayed(Box<dyn Policy + Send>, Duration);
+
+impl Policy for Delayed {
+    fn name(&self) -> String {
+        self.0.name()
+    }
+    fn reset(&mut self, seed: u64) {
+        self.0.reset(seed);
+    }
+    fn act(
+        &mut self,
+        obs: &dropj_mpc_controller::policy::Observation<'_>,
+    ) -> Result<dropj_protocol::msg::CarAction, dropj_mpc_controller::policy::PolicyError> {
+        std::thread::sleep(self.1);
+        self.0.act(obs)
+    }
+}
+
 async fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     let problems = a.problems();
     anyhow::ensure!(problems.is_empty(), "{}", problems.join("; "));
     let method = Method::parse(&a.method)?;
-    let policy = make_policy(method, &a.models, &a.env, a.dream_hz > 0.0)?;
+    let mut policy = make_policy(method, &a.models, &a.env, a.dream_hz > 0.0)?;
+    if a.inject_plan_delay_ms > 0 {
+        policy = Box::new(Delayed(
+            policy,
+            Duration::from_millis(a.inject_plan_delay_ms),
+        ));
+    }
     let bus = Arc::new(dropj_bus::Bus::open("mpc", &a.bus).await?);
     let opts = serve::DeployOptions {
         sim_instance: a.sim_instance.clone(),

@@ -222,13 +222,18 @@ pub async fn deploy(
     let latest = Arc::new((Mutex::new(Latest::default()), Condvar::new()));
     let stop = Arc::new(AtomicBool::new(false));
 
-    // Observations → the latest slot (older unprocessed ones are replaced: never act on stale).
-    let l2 = latest.clone();
+    // Observations → the latest slot (older unprocessed ones are replaced: never act on stale);
+    // the watchdog learns of each as it arrives.
+    let (l2, w1) = (latest.clone(), watchdog.clone());
     let obs_task = tokio::spawn(async move {
         while let Some(m) = obs_sub.recv().await {
+            let now = Instant::now();
+            if let Ok(mut w) = w1.lock() {
+                w.arrived(now);
+            }
             let (lock, cv) = &*l2;
             if let Ok(mut g) = lock.lock() {
-                g.obs = Some((m.msg, Instant::now()));
+                g.obs = Some((m.msg, now));
                 cv.notify_one();
             }
         }
@@ -279,7 +284,7 @@ pub async fn deploy(
             let on = w3
                 .lock()
                 .map_err(|_| anyhow::anyhow!("watchdog poisoned"))?
-                .on_obs(arrived);
+                .take();
             if on == OnObs::Reset {
                 policy.reset(u64::from(step));
                 step = 0;

@@ -227,3 +227,62 @@ async fn mpc_deploys_in_real_time_and_publishes_its_dream() {
     println!("{n} actions in 2 s");
     assert!(n >= 50, "{n} actions in 2 s");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_plan_past_its_deadline_is_replaced_by_the_safe_action_and_counted() {
+    let group = "wdlate";
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let bus = probe(group, &endpoint).await;
+    let actions = bus
+        .subscribe::<CarAction>(&format!("dropj/{group}/simulator/sim0/action"))
+        .await
+        .expect("subscribe");
+    let _sim = simulator(group, &endpoint);
+    // Every plan takes 30 ms, more than the 20 ms period.
+    let out = tokio::task::spawn_blocking(move || {
+        Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
+            .args([
+                "run",
+                "--method",
+                "constant",
+                "--group",
+                group,
+                "--instance",
+                "mpc0",
+            ])
+            .args(["--sim-instance", "sim0", "--connect", &endpoint])
+            .args(["--listen", "tcp/127.0.0.1:0", "--duration-secs", "4"])
+            .args(["--inject-plan-delay-ms", "30"])
+            .output()
+            .expect("run dropj-mpc")
+    });
+    let mut seen = Vec::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(3) {
+        if let Ok(Some(m)) = tokio::time::timeout(Duration::from_millis(200), actions.recv()).await
+        {
+            seen.push(m.msg);
+        }
+    }
+    let out = out.await.expect("join");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    println!("{stdout}");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!seen.is_empty(), "no action at all");
+    assert!(
+        seen.iter().all(is_safe),
+        "a late plan's action went out: {:?}",
+        seen.iter().find(|a| !is_safe(a))
+    );
+    let late: u64 = stdout
+        .split(" past the deadline")
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .expect("the deadline count in the summary line");
+    assert!(late >= 20, "{late} late plans counted in 4 s: {stdout}");
+}
