@@ -5,6 +5,6 @@ pub mod error;
 pub mod hostnet;
 pub mod planner;
 pub use error::MpcError;
+pub mod deploy;
 pub mod eval;
 pub mod policy;
-pub mod deploy;
