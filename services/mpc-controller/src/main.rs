@@ -432,11 +432,15 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let seeds2 = seeds.clone();
     let bus2 = bus.clone();
     let t_all = Instant::now();
-    let mut results: Vec<EpisodeResult> = tokio::task::spawn_blocking(move || -> anyhow::Result<_> {
+    let work = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<EpisodeResult>> {
         let a = a2;
         let timeout = Duration::from_secs_f64(a.timeout_secs);
         let mut env = serve::BusSim::new(bus2, rt, &instance, 0, timeout);
-        let ready = if a.connect.is_some() { 2 * timeout } else { (2 * timeout).max(Duration::from_secs(20)) };
+        let ready = if a.connect.is_some() {
+            2 * timeout
+        } else {
+            (2 * timeout).max(Duration::from_secs(20))
+        };
         env.wait_ready(ready)?;
         let mut all = Vec::new();
         for (m, mut policy) in policies {
@@ -456,8 +460,9 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
                     Err(e) => {
                         // Keep what was recorded readable, then stop.
                         let _ = rec.finish();
-                        return Err(anyhow::Error::new(e)
-                            .context(format!("{} on track {seed}", m.name())));
+                        return Err(
+                            anyhow::Error::new(e).context(format!("{} on track {seed}", m.name()))
+                        );
                     }
                 };
                 steps += u64::from(r.steps);
@@ -523,8 +528,21 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
             all.append(&mut d);
         }
         Ok(all)
-    })
-    .await??;
+    });
+    // Ctrl-C or TERM: end the simulator this run started before leaving.
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("installing the TERM handler")?;
+    let mut results = tokio::select! {
+        r = work => r??,
+        _ = tokio::signal::ctrl_c() => {
+            drop(sim);
+            anyhow::bail!("interrupted; the recordings written so far stay in {}", a.out.display());
+        }
+        _ = term.recv() => {
+            drop(sim);
+            anyhow::bail!("terminated; the recordings written so far stay in {}", a.out.display());
+        }
+    };
     drop(sim);
     if let Ok(b) = Arc::try_unwrap(bus) {
         let _ = b.close().await;

@@ -226,3 +226,69 @@ fn eval_drives_a_running_simulator_with_connect() {
         "constant, random, driver: {csv}"
     );
 }
+
+/// True while `pid` is a live (not zombie) process.
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| {
+            !s.rsplit(')')
+                .next()
+                .is_some_and(|r| r.trim_start().starts_with('Z'))
+        })
+        .unwrap_or(false)
+}
+
+#[test]
+fn a_terminated_eval_ends_the_simulator_it_started() {
+    use std::io::BufRead;
+    let tmp = tempfile::tempdir().expect("tmp");
+    let mut child = dropj_tests::Kill(
+        Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
+            .args(["eval", "--method", "random", "--seeds", "0..50", "--out"])
+            .arg(tmp.path())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("eval"),
+    );
+    let stderr = child.0.stderr.take().expect("stderr");
+    // Keep reading stderr to the end (a closed pipe would make the eval's last words fail).
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if let Some(pid) = line
+                .split("pid=")
+                .nth(1)
+                .and_then(|r| r.split_whitespace().next())
+                .and_then(|p| p.parse::<u32>().ok())
+            {
+                let _ = tx.send(pid);
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    let sim_pid = rx.recv_timeout(std::time::Duration::from_secs(30)).ok();
+    let sim_pid = sim_pid.expect("the eval names the simulator it started");
+    assert!(alive(sim_pid));
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let ok = Command::new("kill")
+        .args(["-TERM", &child.0.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(ok.success());
+    let status = child.0.wait().expect("wait");
+    let err = reader.join().expect("stderr");
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(err.contains("terminated"), "{err}");
+    let t0 = std::time::Instant::now();
+    while alive(sim_pid) && t0.elapsed() < std::time::Duration::from_secs(5) {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    assert!(!alive(sim_pid), "the simulator {sim_pid} outlived the eval");
+}
