@@ -1,5 +1,7 @@
 //! Held-out evaluation: the MDN-RNN's next-latent error against the copy-last-latent baseline,
-//! and 15-step open-loop decoded frames against holding the first frame.
+//! 15-step open-loop decoded frames against holding the first frame, and whether long
+//! closed-loop dreams stay where the VAE puts real frames ([`long_dream`]: a model can score
+//! well on 15 steps and still drift off the manifold after 70, as a residual head does).
 //!
 //! Both run the LSTM as deployment does (§3.3 of the reference): teacher-forced on the real
 //! μ and the executed actions, with (c, h) reset to zero every 50 steps, predicting with the
@@ -292,13 +294,108 @@ pub fn open_loop(
     ))
 }
 
-/// Both held-out figures.
+/// How long closed-loop dreams stay near the real latents.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LongDream {
+    /// Dreams run (one per held-out episode long enough).
+    pub dreams: usize,
+    /// Steps per dream.
+    pub horizon: usize,
+    /// Median first step at which ‖z‖ exceeds twice the largest ‖μ‖ of the real frames
+    /// (`horizon` when it never does).
+    pub median_drift_step: usize,
+    /// Share of all dream steps beyond that bound.
+    pub drifted_share: f64,
+    /// Largest ‖μ‖ of the real frames (the bound is twice this).
+    pub real_max_norm: f64,
+}
+
+/// Closed-loop dreams: from step `start` of every episode with `horizon` more actions, (c, h)
+/// teacher-forced from zero through the `start` real steps before it, then `horizon` steps fed
+/// back on the model's own τ = 0.1 mixture mean with the recorded actions. Scores how many
+/// steps pass before ‖z‖ leaves twice the largest real ‖μ‖ (no frame of the VAE lies there).
+pub fn long_dream(
+    model: &WorldModel,
+    lat: &[LatentEpisode],
+    start: usize,
+    horizon: usize,
+    device: &Device,
+) -> Result<LongDream, ModelError> {
+    let d = model.z_dim();
+    let norm = |v: &[f32]| v.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+    let real_max_norm = lat
+        .iter()
+        .flat_map(|e| e.mu.chunks_exact(d.max(1)).map(norm))
+        .fold(0f64, f64::max);
+    let eps: Vec<&LatentEpisode> = lat
+        .iter()
+        .filter(|e| e.actions.len() >= start + horizon && start > 0)
+        .collect();
+    let b = eps.len();
+    if b == 0 {
+        return Ok(LongDream {
+            dreams: 0,
+            horizon,
+            median_drift_step: horizon,
+            drifted_share: 0.0,
+            real_max_norm,
+        });
+    }
+    let mut z = Vec::with_capacity(b * start * d);
+    let mut a: Vec<f32> = Vec::with_capacity(b * start * 3);
+    for e in &eps {
+        z.extend_from_slice(&e.mu[..start * d]);
+        a.extend(e.actions[..start].iter().flatten());
+    }
+    let (_, mut state) = model.mdn.forward_seq(
+        Tensor::from_data(TensorData::new(z, [b, start, d]), device),
+        Tensor::from_data(TensorData::new(a, [b, start, 3]), device),
+        LstmState::zeros(b, model.hidden(), device),
+    );
+    let z0: Vec<f32> = eps
+        .iter()
+        .flat_map(|e| e.mu[start * d..(start + 1) * d].iter().copied())
+        .collect();
+    let mut zt = Tensor::<2>::from_data(TensorData::new(z0, [b, d]), device);
+    let mut first = vec![horizon; b];
+    let mut drifted = 0usize;
+    for j in 0..horizon {
+        let at: Vec<f32> = eps.iter().flat_map(|e| e.actions[start + j]).collect();
+        let (p, st) = model.mdn.step(
+            zt,
+            Tensor::from_data(TensorData::new(at, [b, 3]), device),
+            state,
+        );
+        state = st;
+        zt = mixture_mean::<3, 2>(&p, PLAN_TEMPERATURE);
+        let host = read_vec(zt.clone())?;
+        for (r, row) in host.chunks_exact(d.max(1)).enumerate() {
+            if norm(row) > 2.0 * real_max_norm {
+                drifted += 1;
+                first[r] = first[r].min(j);
+            }
+        }
+    }
+    first.sort_unstable();
+    Ok(LongDream {
+        dreams: b,
+        horizon,
+        median_drift_step: first[b / 2],
+        drifted_share: drifted as f64 / (b * horizon) as f64,
+        real_max_norm,
+    })
+}
+
+/// The held-out figures.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
     /// Next-latent error vs copy-last.
     pub latent: LatentError,
     /// 15-step open-loop frame error vs hold-first.
     pub open_loop: OpenLoopError,
+    /// Closed-loop dreams from step 50 to the episode's end (at most 900 steps).
+    #[serde(default)]
+    pub long_dream: Option<LongDream>,
     /// VAE μ-reconstruction MSE per pixel value.
     pub vae_recon_mse: f64,
 }
@@ -314,6 +411,8 @@ pub fn evaluate(
     let latent = latent_error(model, &lat, 50, device)?;
     let starts = rollout_starts(&lat, 10, 15, 64);
     let (open_loop, _) = open_loop(model, eps, &lat, &starts, 10, 15, device)?;
+    let longest = lat.iter().map(|e| e.actions.len()).max().unwrap_or(0);
+    let long = long_dream(model, &lat, 50, longest.saturating_sub(50).min(900), device)?;
     let mut se = 0f64;
     let mut n = 0usize;
     for e in eps {
@@ -329,6 +428,50 @@ pub fn evaluate(
     Ok(EvalReport {
         latent,
         open_loop,
+        long_dream: (long.dreams > 0 && long.horizon > 0).then_some(long),
         vae_recon_mse: se / n.max(1) as f64,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ArchConfig;
+    use burn::module::Param;
+
+    /// A model whose head outputs its bias alone: every mean is 0.15 (plus z_t when residual).
+    fn constant_head(residual: bool, device: &Device) -> WorldModel {
+        let mut arch = ArchConfig::quick();
+        arch.mdn.hidden = 8;
+        arch.mdn.residual = residual;
+        let mut m = WorldModel::new(&arch, device).expect("model");
+        let out = arch.mdn.z_dim * 3 * arch.mdn.mixtures;
+        m.mdn.head.weight = Param::from_tensor(Tensor::zeros([8, out], device));
+        m.mdn.head.bias = Some(Param::from_tensor(Tensor::full([out], 0.15, device)));
+        m
+    }
+
+    #[test]
+    fn long_dream_flags_a_head_that_integrates_and_passes_one_that_does_not() {
+        let device = Device::flex();
+        let d = 32;
+        let ep = LatentEpisode {
+            z_dim: d,
+            mu: vec![0.5; 301 * d],
+            log_var: vec![0.0; 301 * d],
+            actions: vec![[0.0, 1.0, 0.0]; 300],
+        };
+        let eps = [ep];
+        let drifting =
+            long_dream(&constant_head(true, &device), &eps, 50, 200, &device).expect("long dream");
+        // After step j, z = 0.5 + 0.15·(j + 1) per dimension: beyond 2·‖μ‖ = 2·0.5·√32 (1.0
+        // per dimension) from j = 3 (1.1; 0.95 before).
+        assert_eq!(drifting.dreams, 1);
+        assert_eq!(drifting.median_drift_step, 3, "{drifting:?}");
+        assert!(drifting.drifted_share > 0.95, "{drifting:?}");
+        let steady =
+            long_dream(&constant_head(false, &device), &eps, 50, 200, &device).expect("long dream");
+        assert_eq!(steady.median_drift_step, 200, "{steady:?}");
+        assert_eq!(steady.drifted_share, 0.0);
+    }
 }

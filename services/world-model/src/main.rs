@@ -380,6 +380,21 @@ fn run_eval(a: EvalArgs, sheets: bool) -> anyhow::Result<()> {
         r.latent.target_var,
         100.0 * r.latent.copy_last_mse / r.latent.target_var.max(1e-12)
     );
+    if let Some(l) = r.long_dream {
+        println!(
+            "{}-step closed-loop dreams (tau 0.1 mean, from step 50): |z| beyond twice the real frames' {:.2} from step {} (median of {}), {:.1} % of steps{}",
+            l.horizon,
+            l.real_max_norm,
+            l.median_drift_step,
+            l.dreams,
+            100.0 * l.drifted_share,
+            if l.drifted_share > 0.0 {
+                " (the dreams leave the VAE's manifold)"
+            } else {
+                ""
+            }
+        );
+    }
     println!("VAE reconstruction MSE: {:.5}", r.vae_recon_mse);
     Ok(())
 }
