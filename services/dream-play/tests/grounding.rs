@@ -2,7 +2,7 @@
 //! residual-head checkpoint (z ← μ(decode(z)) after every step) a 600-step τ = 1 dream's
 //! latents stay within the range of the μ of real frames, while the reference's ungrounded step
 //! lets them drift away, so that the decoder paints frames no real frame resembles. The tiny
-//! road-world model of the other tests (the quick preset: residual head).
+//! road-world model of the other tests (the quick preset; residual head when it drifts).
 
 mod common;
 
@@ -46,8 +46,9 @@ fn grounded_dreams_keep_z_where_real_frames_put_it() {
     let rec = tmp.path().join("real.mcap");
     common::write_recording(&rec, 1, 80, 4);
     let mut model = DreamModel::load(&ckpt).expect("checkpoint loads");
+    // Auto (the default) grounds exactly the residual heads.
     assert_eq!(model.grounding(), Grounding::Auto);
-    assert!(model.grounds(), "a residual head is grounded by default");
+    assert_eq!(model.grounds(), model.manifest().arch.mdn.residual);
     let start = start_states(&model, std::slice::from_ref(&rec), EnvKind::Cr, 0)
         .expect("start state")
         .remove(0)
@@ -61,6 +62,8 @@ fn grounded_dreams_keep_z_where_real_frames_put_it() {
         .into_iter()
         .flatten()
         .fold(0f32, |m, v| m.max(v.abs()));
+    model.set_grounding(Grounding::Reencode);
+    assert!(model.grounds());
     let grounded = max_abs_z(&model, &start, 600);
     model.set_grounding(Grounding::Off);
     let off = max_abs_z(&model, &start, 600);
