@@ -140,6 +140,97 @@ async fn dds_only() -> Vec<Duration> {
     rtts
 }
 
+/// Two bus peers in this process: the same round trip with the bus alone (echo on the bus).
+async fn bus_only() -> Vec<Duration> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("port")
+        .port();
+    let listen = format!("tcp/127.0.0.1:{port}");
+    let mut args = BusArgs::loopback("busbench", "pinger", "tcp/127.0.0.1:1");
+    args.listen = vec![listen.clone()];
+    let a = Bus::open("ping", &args).await.expect("bus");
+    let b = Bus::open("ping", &BusArgs::loopback("busbench", "echo", &listen))
+        .await
+        .expect("bus");
+    let inbox = b
+        .subscribe::<CarAction>("dropj/busbench/simulator/a/action")
+        .await
+        .expect("subscriber");
+    let reply = b
+        .publisher_at::<CarAction>(
+            "dropj/busbench/simulator/b/action",
+            Reliability::MustNotLose,
+        )
+        .await
+        .expect("publisher");
+    let echo = tokio::spawn(async move {
+        while let Some(m) = inbox.recv().await {
+            let _ = reply.put(&m.msg).await;
+        }
+        drop(b);
+    });
+    let out = a
+        .publisher_at::<CarAction>(
+            "dropj/busbench/simulator/a/action",
+            Reliability::MustNotLose,
+        )
+        .await
+        .expect("publisher");
+    let back = a
+        .subscribe::<CarAction>("dropj/busbench/simulator/b/action")
+        .await
+        .expect("subscriber");
+    let rtts = time_bus_round_trips(&out, &back).await;
+    echo.abort();
+    rtts
+}
+
+async fn time_bus_round_trips(
+    out: &dropj_bus::Publisher<CarAction>,
+    back: &dropj_bus::Subscriber<CarAction>,
+) -> Vec<Duration> {
+    // Until the whole path is up: probes until one comes back.
+    let started = Instant::now();
+    loop {
+        out.put(&CarAction {
+            steer: 0.0,
+            gas: -1.0,
+            brake: 0.0,
+        })
+        .await
+        .expect("put");
+        if let Ok(Some(_)) = tokio::time::timeout(Duration::from_millis(200), back.recv()).await {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the path never came up"
+        );
+    }
+    let mut rtts = Vec::new();
+    for seq in 0..WARMUP + ROUNDS {
+        let msg = CarAction {
+            steer: 0.0,
+            gas: seq as f32,
+            brake: 0.0,
+        };
+        let t0 = Instant::now();
+        out.put(&msg).await.expect("put");
+        loop {
+            match tokio::time::timeout(Duration::from_secs(5), back.recv()).await {
+                Ok(Some(m)) if m.msg.gas == seq as f32 => break,
+                Ok(Some(_)) => continue,
+                _ => panic!("round trip {seq} timed out"),
+            }
+        }
+        if seq >= WARMUP {
+            rtts.push(t0.elapsed());
+        }
+    }
+    rtts
+}
+
 async fn bridged(bridge_bin: &str, dir: &std::path::Path) -> Vec<Duration> {
     let mapping = dir.join("bench.toml");
     std::fs::write(
@@ -186,44 +277,7 @@ async fn bridged(bridge_bin: &str, dir: &std::path::Path) -> Vec<Duration> {
         .subscribe::<CarAction>("dropj/bench/simulator/b/action")
         .await
         .expect("subscriber");
-    // Until the whole path is up: probes until one comes back.
-    let started = Instant::now();
-    loop {
-        out.put(&CarAction {
-            steer: 0.0,
-            gas: -1.0,
-            brake: 0.0,
-        })
-        .await
-        .expect("put");
-        if let Ok(Some(_)) = tokio::time::timeout(Duration::from_millis(200), back.recv()).await {
-            break;
-        }
-        assert!(
-            started.elapsed() < Duration::from_secs(30),
-            "the bridged path never came up"
-        );
-    }
-    let mut rtts = Vec::new();
-    for seq in 0..WARMUP + ROUNDS {
-        let msg = CarAction {
-            steer: 0.0,
-            gas: seq as f32,
-            brake: 0.0,
-        };
-        let t0 = Instant::now();
-        out.put(&msg).await.expect("put");
-        loop {
-            match tokio::time::timeout(Duration::from_secs(5), back.recv()).await {
-                Ok(Some(m)) if m.msg.gas == seq as f32 => break,
-                Ok(Some(_)) => continue,
-                _ => panic!("bridged round trip {seq} timed out"),
-            }
-        }
-        if seq >= WARMUP {
-            rtts.push(t0.elapsed());
-        }
-    }
+    let rtts = time_bus_round_trips(&out, &back).await;
     let _ = child.kill();
     let _ = child.wait();
     rtts
@@ -261,9 +315,11 @@ fn main() {
         .build()
         .expect("runtime");
     let raw = rt.block_on(dds_only());
+    let bus = rt.block_on(bus_only());
     let via = rt.block_on(bridged(bridge_bin, dir.path()));
     let (rp50, rp99) = summary(raw);
     let (bp50, bp99) = summary(via);
+    let (up50, up99) = summary(bus);
     let us = |d: Duration| d.as_secs_f64() * 1e6;
     println!("## ROS 2 bridge: round trips, {ROUNDS} sequential CarActions (reliable), loopback");
     println!();
@@ -275,6 +331,13 @@ fn main() {
         us(rp99)
     );
     println!(
+        "| bus only (two bus peers, echo on the bus) | {:.0} | {:.0} | {:.2}× | {:.2}× |",
+        us(up50),
+        us(up99),
+        us(up50) / us(rp50),
+        us(up99) / us(rp99)
+    );
+    println!(
         "| bus → bridge → DDS → echo → DDS → bridge → bus | {:.0} | {:.0} | {:.2}× | {:.2}× |",
         us(bp50),
         us(bp99),
@@ -283,6 +346,6 @@ fn main() {
     );
     println!();
     println!(
-        "Goal: bridged ≤ 1.2× DDS only. The bridged path has two bus hops more than the DDS-only one."
+        "Goal: bridged ≤ 1.2× DDS only. The bridged path is the bus-only round trip plus the DDS-only one (two bus hops, two DDS hops), plus the bridge's decode and re-encode."
     );
 }
