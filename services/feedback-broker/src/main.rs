@@ -225,7 +225,12 @@ async fn serve_cmd(a: ServeArgs) -> anyhow::Result<()> {
         tracing::info!("--no-bus: labels stay in the store (export --trainer reads them)");
         None
     } else {
-        let hash = broker.set.model_hash.clone().unwrap_or_default();
+        // The rows are D's states: the model that dreamt D (its metadata), else the decoder's.
+        let hash = broker
+            .set
+            .model_hash
+            .clone()
+            .unwrap_or_else(|| broker.model_hash().to_string());
         let dream = a.dream.clone();
         Some(tokio::spawn(serve::run(
             a.bus.clone(),

@@ -71,6 +71,7 @@ pub async fn run(
             };
             let Some(inc) = next else { return };
             let req = inc.req.clone();
+            let after_req = req.after_label_id;
             let max = if req.max_labels == 0 {
                 feedback::LABELS_PAGE_MAX
             } else {
@@ -88,13 +89,13 @@ pub async fn run(
             })
             .await;
             let r = match page {
-                Ok(Ok((labels, last, more, total))) => {
+                Ok(Ok((labels, _last, more, total))) => {
                     let batch = LabelBatch {
                         header: Header {
                             stamp: Time::from_nanos(now_ns()),
                             frame_id: String::new(),
                         },
-                        last_label_id: labels.last().map_or(last.max(0) as u64, |l| l.label_id),
+                        last_label_id: labels.last().map_or(after_req, |l| l.label_id),
                         labels,
                         more,
                         total: total as u64,

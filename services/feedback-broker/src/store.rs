@@ -100,8 +100,8 @@ pub struct StoredAnswer {
 /// What [`Store::insert_answer`] did.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Inserted {
-    /// Committed with this sequence number.
-    Stored(i64),
+    /// Committed: the answer as stored.
+    Stored(Box<StoredAnswer>),
     /// The labeller had answered this query already: this is the first answer, which stands.
     Duplicate(Box<StoredAnswer>),
 }
@@ -375,6 +375,7 @@ impl Store {
         }
         let events = serde_json::to_string(&a.events).map_err(|e| self.err(e))?;
         let segments = serde_json::to_string(&a.spec.segments).map_err(|e| self.err(e))?;
+        let answered_unix_ms = now_ms();
         let n = self
             .conn
             .execute(
@@ -394,7 +395,7 @@ impl Store {
                     a.reward.map(f64::from),
                     segments,
                     a.spec.t.map(|t| t as i64),
-                    now_ms(),
+                    answered_unix_ms,
                 ],
             )
             .map_err(|e| self.err(e))?;
@@ -404,7 +405,11 @@ impl Store {
                 return Ok(Inserted::Duplicate(Box::new(first)));
             }
         }
-        Ok(Inserted::Stored(self.conn.last_insert_rowid()))
+        Ok(Inserted::Stored(Box::new(StoredAnswer {
+            seq: self.conn.last_insert_rowid(),
+            a: a.clone(),
+            answered_unix_ms,
+        })))
     }
 
     fn row_to_answer(
@@ -703,7 +708,7 @@ mod tests {
             assert!(matches!(
                 s.insert_answer(&answer(&specs[0], "a", Some(1.0)))
                     .expect("insert"),
-                Inserted::Stored(1)
+                Inserted::Stored(x) if x.seq == 1
             ));
             // The second answer is not stored; the first comes back.
             match s

@@ -188,10 +188,12 @@ pub struct Broker {
     episodes: EpisodeCache,
     decoder: Decoder,
     clips: Mutex<ClipCache>,
+    decoding: Mutex<()>,
     clip_cache: usize,
     mode: JustMode,
     weights: Weights,
     commits: broadcast::Sender<StoredAnswer>,
+    labellers: Vec<String>,
 }
 
 impl Broker {
@@ -213,6 +215,7 @@ impl Broker {
             .map(|(i, q)| (q.id.clone(), i))
             .collect();
         let (commits, _) = broadcast::channel(4096);
+        let labellers = store.labellers()?;
         Ok(Broker {
             set,
             queries,
@@ -221,11 +224,23 @@ impl Broker {
             episodes,
             decoder,
             clips: Mutex::new(VecDeque::new()),
+            decoding: Mutex::new(()),
             clip_cache: s.clip_cache.max(2),
             mode: s.mode,
             weights: s.weights.clone(),
             commits,
+            labellers,
         })
+    }
+
+    /// The content hash of the world model that decodes the clips.
+    pub fn model_hash(&self) -> &str {
+        self.decoder.hash()
+    }
+
+    /// Whether `l` is a labeller of the store (labellers are added at start only).
+    pub fn is_labeller(&self, l: &str) -> Result<bool, BrokerError> {
+        Ok(self.labellers.iter().any(|x| x == l))
     }
 
     /// Committed answers, as they commit.
@@ -253,6 +268,15 @@ impl Broker {
         if !self.episodes.dir().join(file).exists() {
             return Err(DreamError::Missing(file.clone()));
         }
+        {
+            let c = self.clips.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some((_, f)) = c.iter().find(|(k, _)| *k == (pos, side)) {
+                return Ok(f.clone());
+            }
+        }
+        // One decode at a time (the decoder is one thread anyway): a request that arrives
+        // while its clip is being prefetched waits for it instead of decoding it again.
+        let _one = self.decoding.lock().unwrap_or_else(|e| e.into_inner());
         {
             let c = self.clips.lock().unwrap_or_else(|e| e.into_inner());
             if let Some((_, f)) = c.iter().find(|(k, _)| *k == (pos, side)) {
@@ -360,9 +384,7 @@ impl Broker {
                 "the labeller id is empty".into(),
             );
         }
-        let known = self
-            .with_store(|s| s.labellers())
-            .map(|v| v.iter().any(|x| x == l));
+        let known = self.is_labeller(l);
         match known {
             Ok(true) => {}
             Ok(false) => {
@@ -446,25 +468,15 @@ impl Broker {
             reward: out.reward,
             spec: spec.clone(),
         };
-        let inserted = self.with_store(|s| {
-            let r = s.insert_answer(&new)?;
-            let stored = match &r {
-                Inserted::Stored(seq) => s.answers_after(seq - 1)?.into_iter().next(),
-                Inserted::Duplicate(_) => None,
-            };
-            Ok::<_, BrokerError>((r, stored))
-        });
-        match inserted {
-            Ok((Inserted::Stored(_), stored)) => {
-                if let Some(a) = stored {
-                    let _ = self.commits.send(a);
-                }
+        match self.with_store(|s| s.insert_answer(&new)) {
+            Ok(Inserted::Stored(a)) => {
+                let _ = self.commits.send(*a);
                 (
                     StatusCode::OK,
                     json!({"stored": true, "mu": out.mu, "reward": out.reward}),
                 )
             }
-            Ok((Inserted::Duplicate(first), _)) => {
+            Ok(Inserted::Duplicate(first)) => {
                 let why = format!("{l} answered {qid} already (answer {} stands)", first.seq);
                 self.refuse("duplicate", Some(l), Some(qid), &why);
                 (
@@ -535,7 +547,7 @@ async fn page() -> Html<&'static str> {
 async fn next(State(b): State<Arc<Broker>>, UrlPath(labeller): UrlPath<String>) -> Response {
     let b2 = b.clone();
     let r = blocking(move || {
-        let known = b2.with_store(|s| s.labellers())?.contains(&labeller);
+        let known = b2.is_labeller(&labeller)?;
         if !known {
             b2.refuse(
                 "unknown_labeller",
@@ -560,13 +572,18 @@ async fn next(State(b): State<Arc<Broker>>, UrlPath(labeller): UrlPath<String>) 
         ),
         Ok(Ok(Some(None))) => StatusCode::NO_CONTENT.into_response(),
         Ok(Ok(Some(Some(pos)))) => {
-            // Decode the clips now, so the page's first frame does not wait for the model.
+            // Decode this query's clips now and the following query's after them, so the
+            // page's first frame does not wait for the model.
             let pre = b.clone();
-            let sides = b.queries[pos].segments.len();
             tokio::task::spawn_blocking(move || {
-                for side in 0..sides {
-                    if let Err(e) = pre.clip_frames(pos, side) {
-                        tracing::debug!("prefetch of {pos}/{side}: {e}");
+                for p in [pos, pos + 1]
+                    .into_iter()
+                    .filter(|p| *p < pre.queries.len())
+                {
+                    for side in 0..pre.queries[p].segments.len() {
+                        if let Err(e) = pre.clip_frames(p, side) {
+                            tracing::debug!("prefetch of {p}/{side}: {e}");
+                        }
                     }
                 }
             });

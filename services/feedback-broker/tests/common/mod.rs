@@ -36,7 +36,11 @@ pub fn tmp(name: &str) -> tempfile::TempDir {
 
 /// Saves an untrained quick-preset world model in `dir`; returns its hash.
 pub fn checkpoint(dir: &Path) -> String {
-    let arch = ArchConfig::quick();
+    checkpoint_of(dir, ArchConfig::quick())
+}
+
+/// Saves an untrained world model of `arch` in `dir`; returns its hash.
+pub fn checkpoint_of(dir: &Path, arch: ArchConfig) -> String {
     let model = WorldModel::new(&arch, &Device::flex()).expect("model");
     save(dir, &model, &Manifest::new(arch, TrainConfig::default())).expect("save checkpoint")
 }
@@ -57,8 +61,12 @@ pub fn value(e: usize, k: usize, i: usize) -> f32 {
 
 /// Writes `n` episodes of [`STEPS`] steps into `dir` as dream play does.
 pub fn write_d(dir: &Path, n: usize, model_hash: &str) {
+    write_d_steps(dir, n, STEPS, &ArchConfig::quick(), model_hash);
+}
+
+/// Writes `n` episodes of `steps` steps of a model of `arch` into `dir` as dream play does.
+pub fn write_d_steps(dir: &Path, n: usize, steps: usize, arch: &ArchConfig, model_hash: &str) {
     std::fs::create_dir_all(dir).expect("D dir");
-    let arch = ArchConfig::quick();
     let (zd, m) = (arch.vae.z_dim, arch.mdn.hidden);
     let base = dropj_protocol::keys::recording_base("test", "dream-play", "dream0");
     for e in 0..n {
@@ -89,7 +97,7 @@ pub fn write_d(dir: &Path, n: usize, model_hash: &str) {
         };
         w.write(&format!("{base}/episode"), t, &start)
             .expect("write");
-        for k in 0..=STEPS {
+        for k in 0..=steps {
             t += 1;
             let v = |off: usize, len: usize| (0..len).map(|i| value(e, k, off + i)).collect();
             let st = WmDreamState {
@@ -128,10 +136,10 @@ pub fn write_d(dir: &Path, n: usize, model_hash: &str) {
             }
         }
         let end = EpisodeEvent {
-            header: header(STEPS),
+            header: header(steps),
             kind: 1,
             env_id: "Dream-cr-test".into(),
-            steps: STEPS as u32,
+            steps: steps as u32,
             end_reason: "time_limit".into(),
             ..EpisodeEvent::default()
         };
