@@ -107,6 +107,7 @@ pub struct Counters {
     forwarded: AtomicU64,
     dropped: [AtomicU64; 4],
     seq_gaps: AtomicU64,
+    write_failed: AtomicU64,
 }
 
 /// A snapshot of [`Counters`].
@@ -124,6 +125,8 @@ pub struct CounterSnapshot {
     pub wrong_type: u64,
     /// Messages missing in the dropj sequence numbers (lost before the bridge).
     pub seq_gaps: u64,
+    /// Messages the other side refused (a full reliable DDS send window, a closed bus).
+    pub write_failed: u64,
 }
 
 impl Counters {
@@ -134,6 +137,10 @@ impl Counters {
     /// Counts a drop; returns the total of that kind (to rate-limit logs: log on powers of two).
     pub fn dropped(&self, why: &BadInput) -> u64 {
         self.dropped[why.slot()].fetch_add(1, Ordering::Relaxed) + 1
+    }
+    /// Counts a message the other side refused; returns the total (log on powers of two).
+    pub fn write_failed(&self) -> u64 {
+        self.write_failed.fetch_add(1, Ordering::Relaxed) + 1
     }
     /// Adds `n` messages missing in the sequence.
     pub fn gaps(&self, n: u64) {
@@ -149,6 +156,7 @@ impl Counters {
             non_finite: d(2),
             wrong_type: d(3),
             seq_gaps: self.seq_gaps.load(Ordering::Relaxed),
+            write_failed: self.write_failed.load(Ordering::Relaxed),
         }
     }
 }

@@ -90,7 +90,12 @@ where
             match map(got.msg) {
                 Ok(out) => match publisher.async_publish(out).await {
                     Ok(()) => c.forwarded(),
-                    Err(e) => tracing::debug!(topic = %dds, "DDS write failed: {e}"),
+                    Err(e) => {
+                        let n = c.write_failed();
+                        if worth_logging(n) {
+                            tracing::warn!(topic = %dds, failed = n, "DDS write failed: {e}");
+                        }
+                    }
                 },
                 Err(bad) => {
                     let n = c.dropped(&bad);
@@ -143,7 +148,12 @@ where
             match mapped {
                 Ok(m) => match publisher.put(&m).await {
                     Ok(()) => c.forwarded(),
-                    Err(e) => tracing::warn!(%key, "bus publish failed: {e}"),
+                    Err(e) => {
+                        let n = c.write_failed();
+                        if worth_logging(n) {
+                            tracing::warn!(%key, failed = n, "bus publish failed: {e}");
+                        }
+                    }
                 },
                 Err(bad) => {
                     let n = c.dropped(&bad);
