@@ -202,10 +202,21 @@ async fn serve_cmd(a: ServeArgs) -> anyhow::Result<()> {
     let broker = Arc::new(tokio::task::spawn_blocking(move || open_broker(&a2)).await??);
     let stop = Arc::new(AtomicBool::new(false));
     let on_signal = stop.clone();
+    // Ctrl-C or SIGTERM stops serving (every acknowledged answer is committed already).
     tokio::spawn(async move {
-        if tokio::signal::ctrl_c().await.is_ok() {
-            on_signal.store(true, Ordering::Relaxed);
+        let term = async {
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(mut s) => {
+                    s.recv().await;
+                }
+                Err(_) => std::future::pending::<()>().await,
+            }
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term => {}
         }
+        on_signal.store(true, Ordering::Relaxed);
     });
     let addr = SocketAddr::new(a.bind, a.port);
     let first = a.labeller.first().cloned().unwrap_or_default();

@@ -1,8 +1,8 @@
 //! `dropj-feedback serve` killed with SIGKILL in the middle of a fast labelling run (a client
 //! answering over HTTP as fast as the broker acknowledges): after the restart every
 //! acknowledged answer is in the store exactly once with its μ, and the labeller resumes at
-//! the next query. Then `export` and `status` read the store, and `--check-args` reports bad
-//! arguments without starting anything.
+//! the next query; SIGTERM then ends it with status 0. Then `export` and `status` read the
+//! store, and `--check-args` reports bad arguments without starting anything.
 
 mod common;
 
@@ -161,7 +161,22 @@ fn a_killed_broker_keeps_every_acknowledged_answer_and_resumes() {
         Some(stored.len() as u64 + 1),
         "resumes at the next query"
     );
-    drop(child2);
+    // SIGTERM ends the broker cleanly.
+    let mut child2 = child2;
+    let st = Command::new("kill")
+        .args(["-TERM", &child2.0.id().to_string()])
+        .status()
+        .expect("kill -TERM");
+    assert!(st.success());
+    let t0 = Instant::now();
+    let code = loop {
+        if let Some(s) = child2.0.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "no exit on SIGTERM");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(code.success(), "exit on SIGTERM: {code:?}");
 
     // export and status read the store.
     let csv = tmp.path().join("a.csv");
