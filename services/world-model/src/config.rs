@@ -62,7 +62,10 @@ pub struct MdnConfig {
     /// Residual mixture means: the head predicts Δ and the means are `z_t + Δ_k` (so an
     /// untrained model starts at "copy the last latent", and at 50 Hz, where consecutive
     /// latents differ little, it only has to learn the change). Off = the reference's head,
-    /// which predicts the means directly (the paper's presets keep it).
+    /// which predicts the means directly (every preset keeps it). Fed its own predictions, a
+    /// residual head integrates its errors with nothing pulling z back: on the driver-mix data
+    /// its closed-loop dreams left the VAE's manifold after about 70-95 steps, the direct head's
+    /// stayed on it for 1000 steps with a lower next-latent error (see the README).
     #[serde(default)]
     pub residual: bool,
 }
@@ -194,11 +197,9 @@ impl ArchConfig {
     }
 
     /// The CPU default: the CR topology at a third of the channels (8-16-32-64-128), LSTM 128,
-    /// residual mixture means (see [`MdnConfig::residual`]).
+    /// the reference's direct mixture means (not residual: see [`MdnConfig::residual`]).
     pub fn quick() -> ArchConfig {
-        let mut a = Self::cr_like("quick", 8, 128);
-        a.mdn.residual = true;
-        a
+        Self::cr_like("quick", 8, 128)
     }
 
     /// The paper's Obstacle Car Racing world model (128×128, d = 64, LSTM 1024, 7 mixtures).

@@ -217,7 +217,7 @@ fn residual_head_adds_the_input_latent_to_every_mean() {
     let (pq, _) = plain.step(z0.clone(), a0, LstmState::zeros(2, 8, &d));
     let want: Tensor<3> = pq.mean + z0.unsqueeze_dim::<3>(2);
     assert!((ps.mean - want).abs().max().into_scalar::<f32>() < 1e-5);
-    assert!(ArchConfig::quick().mdn.residual && !ArchConfig::cr().mdn.residual);
+    assert!(!ArchConfig::quick().mdn.residual && !ArchConfig::cr().mdn.residual);
 }
 
 #[test]
