@@ -7,7 +7,8 @@
 //! `DROPJ_TORCH_PYTHON`); when it cannot run, its columns say "not measured" and the reason
 //! follows the table. Weights are freshly initialised (timings do not depend on their values).
 //! Knobs: `MPC_BENCH_REPS` (default 200), `MPC_BENCH_THREADS` (both sides; default all cores),
-//! `MPC_BENCH_SKIP_TORCH=1`.
+//! `MPC_BENCH_SKIP_TORCH=1`, `MPC_BENCH_ONLY=rollout|encode|replan` (time that part alone, for
+//! profiling).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -34,25 +35,46 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn time_ms(reps: usize, warmup: usize, mut f: impl FnMut()) -> f64 {
+/// Median wall time in ms of `reps` calls after `warmup`.
+fn time_ms(reps: usize, warmup: usize, f: impl FnMut()) -> f64 {
+    median(samples_ms(reps, warmup, f))
+}
+
+/// CPU time of the calling thread in ns (`/proc/thread-self/schedstat`, first field).
+fn thread_cpu_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0)
+}
+
+/// Mean CPU time in ms of `reps` calls on this thread (after one warm-up call).
+fn cpu_ms_per_call(reps: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    let c0 = thread_cpu_ns();
+    for _ in 0..reps {
+        f();
+    }
+    (thread_cpu_ns() - c0) as f64 / 1e6 / reps as f64
+}
+
+fn samples_ms(reps: usize, warmup: usize, mut f: impl FnMut()) -> Vec<f64> {
     for _ in 0..warmup {
         f();
     }
-    median(
-        (0..reps)
-            .map(|_| {
-                let t = Instant::now();
-                f();
-                t.elapsed().as_secs_f64() * 1e3
-            })
-            .collect(),
-    )
+    (0..reps)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect()
 }
 
 /// Scores nothing: isolates the rollout.
 struct Zero;
 impl Scorer for Zero {
-    fn rewards(&mut self, _: &[f32], _: usize, a: &[CarAction]) -> Result<Vec<f32>, MpcError> {
+    fn rewards(&self, _: &[f32], _: usize, a: &[CarAction]) -> Result<Vec<f32>, MpcError> {
         Ok(vec![0.0; a.len()])
     }
     fn name(&self) -> &str {
@@ -93,7 +115,10 @@ fn burn_replan(
         states = wm.states_from_batch(batch.clone()).expect("states");
     }
     let r = reward.reward(&rows.concat()).expect("reward");
-    let scores: Vec<f32> = r.chunks_exact(H_PREFERENCE).map(|c| c.iter().sum()).collect();
+    let scores: Vec<f32> = r
+        .chunks_exact(H_PREFERENCE)
+        .map(|c| c.iter().sum())
+        .collect();
     (0..s_n).fold(0, |b, i| if scores[i] > scores[b] { i } else { b })
 }
 
@@ -178,26 +203,60 @@ fn main() {
     let reward = RewardModel::Preference(pref.clone());
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let state = WorldModelState {
-        z: (0..net.z_dim()).map(|_| rng.random_range(-1.0..1.0)).collect(),
-        c: (0..net.hidden()).map(|_| rng.random_range(-0.9..0.9)).collect(),
-        h: (0..net.hidden()).map(|_| rng.random_range(-0.9..0.9)).collect(),
+        z: (0..net.z_dim())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect(),
+        c: (0..net.hidden())
+            .map(|_| rng.random_range(-0.9..0.9))
+            .collect(),
+        h: (0..net.hidden())
+            .map(|_| rng.random_range(-0.9..0.9))
+            .collect(),
     };
     let frame: Vec<u8> = (0..84 * 84 * 3).map(|_| rng.random()).collect();
 
     let mut planner = Planner::new(net.clone(), PlannerConfig::default());
-    let mut scorer = RewardScorer::new(reward.clone());
+    if let Ok(only) = std::env::var("MPC_BENCH_ONLY") {
+        // Profiling: time one part alone, many times.
+        let mut sampler = CandidateSampler::new(EnvKind::Cr, H_PREFERENCE, 3).expect("sampler");
+        let scorer = RewardScorer::new(reward.clone());
+        let mut v = samples_ms(reps, 10, || match only.as_str() {
+            "rollout" => {
+                planner
+                    .plan(&state, &sampler.sample(), &Zero)
+                    .expect("plan");
+            }
+            "encode" => {
+                net.encode_mu(&frame).expect("encode");
+            }
+            _ => {
+                planner
+                    .plan(&state, &sampler.sample(), &scorer)
+                    .expect("plan");
+            }
+        });
+        v.sort_by(f64::total_cmp);
+        println!(
+            "{only}: median {:.3} ms, p10 {:.3} ms, min {:.3} ms of {reps}",
+            v[v.len() / 2],
+            v[v.len() / 10],
+            v[0]
+        );
+        return;
+    }
+    let scorer = RewardScorer::new(reward.clone());
     let mut sampler = CandidateSampler::new(EnvKind::Cr, H_PREFERENCE, 3).expect("sampler");
     let mut rows = Vec::new();
     let replan = time_ms(reps, 10, || {
         let p = planner
-            .plan(&state, &sampler.sample(), &mut scorer)
+            .plan(&state, &sampler.sample(), &scorer)
             .expect("plan");
         rows.push(p.rows as f64);
     });
     let mean_rows = rows.iter().sum::<f64>() / rows.len() as f64;
     let rollout = time_ms(reps, 10, || {
         planner
-            .plan(&state, &sampler.sample(), &mut Zero)
+            .plan(&state, &sampler.sample(), &Zero)
             .expect("plan");
     });
     let burn = time_ms((reps / 10).max(5), 2, || {
@@ -217,20 +276,45 @@ fn main() {
         path: "bench".into(),
         sha256: "bench".into(),
     });
-    let mut ctl =
-        Controller::new(&wm, "bench", reward, &man, ControllerConfig::default()).expect("ctl");
+    let cfg = ControllerConfig::default();
+    let mut ctl = Controller::new(&wm, "bench", reward.clone(), &man, cfg.clone()).expect("ctl");
     let steps = (reps * 4).max(200);
-    for _ in 0..20 {
-        ctl.step(&frame).expect("warm-up step");
-    }
-    let t = Instant::now();
-    for i in 0..steps {
-        if i % 1000 == 0 {
-            ctl.reset();
+    let run_steps = |ctl: &mut Controller, n: usize| {
+        for i in 0..n {
+            if i % 1000 == 0 {
+                ctl.reset();
+            }
+            ctl.step(&frame).expect("step");
         }
-        ctl.step(&frame).expect("step");
-    }
+    };
+    run_steps(&mut ctl, 20);
+    let t = Instant::now();
+    run_steps(&mut ctl, steps);
     let per_step = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
+
+    // CPU time of the same work on a one-thread pool, read from the thread's own scheduler
+    // statistics: what a call costs whatever else the shared machine runs.
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("one-thread pool");
+    let cpu_replan = one.install(|| {
+        cpu_ms_per_call(reps, || {
+            planner
+                .plan(&state, &sampler.sample(), &scorer)
+                .expect("plan");
+        })
+    });
+    let cpu_encode = one.install(|| {
+        cpu_ms_per_call(reps, || {
+            net.encode_mu(&frame).expect("encode");
+        })
+    });
+    let mut ctl1 = Controller::new(&wm, "bench", reward, &man, cfg).expect("ctl");
+    let cpu_step = one.install(|| {
+        run_steps(&mut ctl1, 20);
+        cpu_ms_per_call(1, || run_steps(&mut ctl1, steps)) / steps as f64
+    });
 
     let torch = torch_figures(threads);
     let tget = |k: &str| -> Option<f64> {
@@ -254,32 +338,33 @@ fn main() {
     );
     println!();
     println!(
-        "| measurement | dropj | PyTorch, one candidate at a time (original) | PyTorch, batched | vs original | vs batched |"
+        "| measurement | dropj, {threads} threads (wall) | dropj, CPU on 1 thread | PyTorch, one candidate at a time (original) | PyTorch, batched | vs original | vs batched |"
     );
-    println!("|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|");
     println!(
-        "| one replan, S = 15, H = 15, ensemble of 3 (host kernels, {mean_rows:.0} distinct rows of 225) | {replan:.2} ms | {} | {} | {} | {} |",
+        "| one replan, S = 15, H = 15, ensemble of 3 ({mean_rows:.0} distinct rows of 225) | {replan:.2} ms | {cpu_replan:.2} ms | {} | {} | {} | {} |",
         fmt_ms(t_seq),
         fmt_ms(t_bat),
         ratio(t_seq, replan),
         ratio(t_bat, replan)
     );
-    println!("| of which the rollout alone | {rollout:.2} ms | | | | |");
+    println!("| of which the rollout alone | {rollout:.2} ms | | | | | |");
     println!(
-        "| one replan on burn flex (world model's batched API, 225 rows) | {burn:.2} ms | {} | {} | {} | {} |",
+        "| one replan on burn flex (the world model's batched API, 225 rows) | {burn:.2} ms | | {} | {} | {} | {} |",
         fmt_ms(t_seq),
         fmt_ms(t_bat),
         ratio(t_seq, burn),
         ratio(t_bat, burn)
     );
     println!(
-        "| encode one 84×84 frame (host kernels / burn flex {encode_burn:.2} ms) | {encode:.2} ms | {} | | {} | |",
+        "| encode one 84×84 frame (burn flex: {encode_burn:.2} ms) | {encode:.2} ms | {cpu_encode:.2} ms | {} | | {} | |",
         fmt_ms(tget("encode_frame")),
         ratio(tget("encode_frame"), encode)
     );
     println!(
-        "| deployment compute per env step (encode + (c, h) + replan / 4), mean of {steps} | {per_step:.2} ms ({:.0} steps/s) | {} | {} | {} | {} |",
+        "| deployment compute per env step (encode + (c, h) + replan / 4), mean of {steps} | {per_step:.2} ms = {:.0} steps/s | {cpu_step:.2} ms = {:.0} steps/s | {} | {} | {} | {} |",
         1e3 / per_step,
+        1e3 / cpu_step,
         fmt_ms(t_dseq),
         fmt_ms(t_dbat),
         ratio(t_dseq, per_step),

@@ -191,17 +191,13 @@ impl CandidateSampler {
     pub fn sample(&mut self) -> CandidateSet {
         let h = self.horizon;
         let stages = self.mags.stages();
-        let mut seqs: Vec<Vec<CarAction>> = self
-            .mags
-            .constants()
-            .iter()
-            .map(|a| vec![a.clone(); h])
-            .collect();
+        let mut seqs: Vec<Vec<CarAction>> =
+            self.mags.constants().iter().map(|a| vec![*a; h]).collect();
         for first in &stages {
             let l = self.rng.random_range(1..h);
             let second = &stages[self.stage2.sample(&mut self.rng)];
-            let mut seq = vec![first.clone(); l];
-            seq.resize(h, second.clone());
+            let mut seq = vec![*first; l];
+            seq.resize(h, *second);
             seqs.push(seq);
         }
         CandidateSet { horizon: h, seqs }
@@ -289,8 +285,11 @@ mod tests {
             for (i, q) in set.seqs[CONSTANT..].iter().enumerate() {
                 // The stage-2 action sits at the last step; L is where it starts, unless it
                 // equals the stage-1 action (then L is unobservable from the sequence).
-                let last = q[h - 1].clone();
-                let j = stages.iter().position(|a| *a == last).expect("a stage action");
+                let last = q[h - 1];
+                let j = stages
+                    .iter()
+                    .position(|a| *a == last)
+                    .expect("a stage action");
                 pick_count[j] += 1;
                 if stages[i] != last {
                     let l = q.iter().take_while(|a| **a == stages[i]).count();

@@ -341,7 +341,7 @@ impl Controller {
             let plan = match self.cfg.mode {
                 PlanMode::Paper => {
                     let cands = self.sampler.sample();
-                    self.planner.plan(&state, &cands, self.scorer.as_mut())
+                    self.planner.plan(&state, &cands, self.scorer.as_ref())
                 }
                 PlanMode::Cem(cem) => {
                     self.cem_seed = self.cem_seed.wrapping_add(1);
@@ -350,7 +350,7 @@ impl Controller {
                         self.horizon,
                         &cem,
                         self.cem_seed,
-                        self.scorer.as_mut(),
+                        self.scorer.as_ref(),
                     )
                 }
             };
@@ -374,7 +374,7 @@ impl Controller {
             .queue
             .pop_front()
             .ok_or_else(|| MpcError::Shape("the plan has no actions".into()))?;
-        self.prev = Some((mu.to_vec(), a.clone()));
+        self.prev = Some((mu.to_vec(), a));
         self.last_state = Some(state);
         self.t += 1;
         self.stats.steps += 1;

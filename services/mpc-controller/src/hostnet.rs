@@ -35,6 +35,7 @@ struct ConvL {
 /// Work buffers of one batched step (resized on demand, reused across calls).
 #[derive(Debug, Default, Clone)]
 pub struct StepScratch {
+    x: Vec<f32>,
     gates: Vec<f32>,
     head: Vec<f32>,
 }
@@ -47,12 +48,10 @@ pub struct HostWorldModel {
     k: usize,
     residual: bool,
     size_px: usize,
-    /// `[d + A, 4m]`.
-    w_ih: Vec<f32>,
+    /// `[W_ih; W_hh]`: `[d + A + m, 4m]`.
+    w_x: Vec<f32>,
     /// b_ih + b_hh, `[4m]`.
     b_gates: Vec<f32>,
-    /// `[m, 4m]`.
-    w_hh: Vec<f32>,
     /// `[m, d·3K]`.
     w_head: Vec<f32>,
     b_head: Vec<f32>,
@@ -114,9 +113,12 @@ impl HostWorldModel {
             k: mspec.mixtures,
             residual: mspec.residual,
             size_px: vspec.input_size_px,
-            w_ih: take(ms, &mp, "lstm_ih.weight")?.to_vec(),
+            w_x: [
+                take(ms, &mp, "lstm_ih.weight")?,
+                take(ms, &mp, "lstm_hh.weight")?,
+            ]
+            .concat(),
             b_gates: b_ih.iter().zip(b_hh).map(|(a, b)| a + b).collect(),
-            w_hh: take(ms, &mp, "lstm_hh.weight")?.to_vec(),
             w_head: take(ms, &mp, "head.weight")?.to_vec(),
             b_head: take(ms, &mp, "head.bias")?.to_vec(),
             enc,
@@ -174,7 +176,17 @@ impl HostWorldModel {
             for (row, &b) in y.chunks_exact_mut(p).zip(&l.b) {
                 row.fill(b);
             }
-            matmul(l.c_out, p, g.rows(), &l.w, Op::N, &cols, Op::N, &mut y, true);
+            matmul(
+                l.c_out,
+                p,
+                g.rows(),
+                &l.w,
+                Op::N,
+                &cols,
+                Op::N,
+                &mut y,
+                true,
+            );
             for v in &mut y {
                 *v = v.max(0.0);
             }
@@ -182,7 +194,17 @@ impl HostWorldModel {
         }
         debug_assert_eq!(x.len(), self.flat);
         let mut mu = self.b_mu.clone();
-        matmul(1, self.d, self.flat, &x, Op::N, &self.w_mu, Op::N, &mut mu, true);
+        matmul(
+            1,
+            self.d,
+            self.flat,
+            &x,
+            Op::N,
+            &self.w_mu,
+            Op::N,
+            &mut mu,
+            true,
+        );
         Ok(mu)
     }
 
@@ -204,39 +226,48 @@ impl HostWorldModel {
     ) {
         let (d, m, k) = (self.d, self.m, self.k);
         let g4 = 4 * m;
+        // Row-major [b, 4m] outputs: gemm computes them column-major as [4m, b], so the
+        // weights' 4m outputs are its microkernel's rows even for a batch of ~10.
+        // One product for both gate inputs: [z | a | h] · [W_ih; W_hh].
+        let kx = d + ACTION_DIM + m;
+        scratch.x.clear();
+        for r in 0..b {
+            scratch.x.extend_from_slice(&z[r * d..(r + 1) * d]);
+            scratch
+                .x
+                .extend_from_slice(&a[r * ACTION_DIM..(r + 1) * ACTION_DIM]);
+            scratch.x.extend_from_slice(&h[r * m..(r + 1) * m]);
+        }
         scratch.gates.resize(b * g4, 0.0);
         let gates = &mut scratch.gates[..b * g4];
         for row in gates.chunks_exact_mut(g4) {
             row.copy_from_slice(&self.b_gates);
         }
-        matmul(b, g4, d, z, Op::N, &self.w_ih[..d * g4], Op::N, gates, true);
-        matmul(
-            b,
-            g4,
-            ACTION_DIM,
-            a,
-            Op::N,
-            &self.w_ih[d * g4..],
-            Op::N,
-            gates,
-            true,
-        );
-        matmul(b, g4, m, h, Op::N, &self.w_hh, Op::N, gates, true);
+        matmul(b, g4, kx, &scratch.x, Op::N, &self.w_x, Op::N, gates, true);
+        // Gate activations in place, in contiguous runs (so the loops vectorise), then the cell.
         for r in 0..b {
-            let g = &gates[r * g4..(r + 1) * g4];
-            let (c0, c1, h1) = (
-                &c[r * m..(r + 1) * m],
-                &mut c_out[r * m..(r + 1) * m],
-                &mut h_out[r * m..(r + 1) * m],
-            );
-            for u in 0..m {
-                let i = sigmoid(g[u]);
-                let f = sigmoid(g[m + u]);
-                let gg = g[2 * m + u].tanh();
-                let o = sigmoid(g[3 * m + u]);
-                let cn = f * c0[u] + i * gg;
-                c1[u] = cn;
-                h1[u] = o * cn.tanh();
+            let g = &mut gates[r * g4..(r + 1) * g4];
+            let (ifg, o) = g.split_at_mut(3 * m);
+            let (if_, gg) = ifg.split_at_mut(2 * m);
+            if_.iter_mut().for_each(|v| *v = sigmoid(*v));
+            o.iter_mut().for_each(|v| *v = sigmoid(*v));
+            gg.iter_mut().for_each(|v| *v = tanh(*v));
+            let (i, f) = if_.split_at(m);
+            let c1 = &mut c_out[r * m..(r + 1) * m];
+            for (((cn, &c0), (&iv, &fv)), &gv) in c1
+                .iter_mut()
+                .zip(&c[r * m..(r + 1) * m])
+                .zip(i.iter().zip(f.iter()))
+                .zip(gg.iter())
+            {
+                *cn = fv * c0 + iv * gv;
+            }
+            for ((hn, &cn), &ov) in h_out[r * m..(r + 1) * m]
+                .iter_mut()
+                .zip(c1.iter())
+                .zip(o.iter())
+            {
+                *hn = ov * tanh(cn);
             }
         }
         let hw = d * 3 * k;
@@ -251,10 +282,10 @@ impl HostWorldModel {
             for j in 0..d {
                 let p = &head[r * hw + j * 3 * k..r * hw + (j + 1) * 3 * k];
                 let (logit, mean) = (&p[..k], &p[k..2 * k]);
-                let mx = logit.iter().fold(f32::NEG_INFINITY, |a, &v| a.max(v));
+                let mx = logit.iter().fold(f32::NEG_INFINITY, |acc, &v| acc.max(v));
                 let (mut num, mut den) = (0f32, 0f32);
                 for (&l, &mu) in logit.iter().zip(mean) {
-                    let w = ((l - mx) * inv_tau).exp();
+                    let w = exp_fast((l - mx) * inv_tau);
                     num += w * mu;
                     den += w;
                 }
@@ -265,7 +296,64 @@ impl HostWorldModel {
     }
 }
 
-#[inline]
+/// eˣ to about 2 ulp for x in [−60, 88] (clamped outside), branch-free so loops over it
+/// vectorise: Cephes' expf (2ⁿ · e^r, |r| ≤ ½ ln 2, degree-7 polynomial), the one
+/// `dropj-kernels`' MDN-RNN training uses.
+#[inline(always)]
+fn exp_fast(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³: adding it rounds to an integer
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let x = x.clamp(-60.0, 88.0);
+    let t = x * LOG2E + MAGIC;
+    let nf = t - MAGIC;
+    let ni = (t.to_bits() as i32).wrapping_sub(0x4B40_0000);
+    let r = x - nf * LN2_HI - nf * LN2_LO;
+    let mut p = 1.987_569_1e-4_f32;
+    p = p * r + 1.398_199_9e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 0.166_666_65;
+    p = p * r + 0.5;
+    let er = p * r * r + r + 1.0;
+    er * f32::from_bits((ni.wrapping_add(127) as u32) << 23)
+}
+
+/// σ(x) = 1 / (1 + e⁻ˣ) (absolute error ≲ 2e-7).
+#[inline(always)]
 fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
+    1.0 / (1.0 + exp_fast(-x))
+}
+
+/// tanh x = sign(x) · (1 − e^{−2|x|}) / (1 + e^{−2|x|}) (absolute error ≲ 3e-7).
+#[inline(always)]
+fn tanh(x: f32) -> f32 {
+    let e = exp_fast(-2.0 * x.abs());
+    ((1.0 - e) / (1.0 + e)).copysign(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_exp_sigmoid_and_tanh_match_f64() {
+        let mut worst = [0f64; 3];
+        for i in 0..=200_000 {
+            let x = -100.0 + i as f32 * 1e-3;
+            let x64 = f64::from(x);
+            if (-60.0..=88.0).contains(&x) {
+                let e = x64.exp();
+                worst[0] = worst[0].max((f64::from(exp_fast(x)) - e).abs() / e);
+            }
+            let s = 1.0 / (1.0 + (-x64).exp());
+            worst[1] = worst[1].max((f64::from(sigmoid(x)) - s).abs());
+            worst[2] = worst[2].max((f64::from(tanh(x)) - x64.tanh()).abs());
+        }
+        assert!(worst[0] < 3e-7, "exp rel {}", worst[0]);
+        assert!(worst[1] < 2e-7, "sigmoid abs {}", worst[1]);
+        assert!(worst[2] < 3e-7, "tanh abs {}", worst[2]);
+        assert_eq!((tanh(-50.0), tanh(50.0), sigmoid(200.0)), (-1.0, 1.0, 1.0));
+    }
 }

@@ -3,14 +3,17 @@
 //! the first action, s_H never scored — by a [`Scorer`]; the highest score wins and ties go to
 //! the first candidate (the constant `[0, 0.2, 0]`).
 //!
-//! **One batch, no repeated work.** The rollout is deterministic, so two candidates whose first
-//! t actions agree are in the same state at step t, and a row (s_t, a_t) is a function of the
-//! action prefix a_0 … a_t alone. The planner therefore steps and scores each distinct prefix
-//! once: at step t the batch is the distinct prefixes of length t + 1 (with the paper's set,
-//! 9 rows at t = 0, since six two-stage candidates start with a constant candidate's action,
-//! and on average about 180 rows instead of 225 over H = 15), all steps' rows go to the scorer
-//! in one call, and each candidate's score is the sum of its H rows, in step order. The result
-//! is the one the one-candidate-at-a-time loop of the original gives (tested against it).
+//! **Batched, no repeated work, both cores.** The rollout is deterministic, so two candidates
+//! whose first t actions agree are in the same state at step t, and a row (s_t, a_t) is a
+//! function of the action prefix a_0 … a_t alone. The planner therefore steps and scores each
+//! distinct prefix once: at step t the batch is the distinct prefixes of length t + 1 (with
+//! the paper's set 9 rows at t = 0, since six two-stage candidates start with a constant
+//! candidate's action, and about 172 rows instead of 225 over H = 15), all steps' rows go to
+//! the scorer in one call, and each candidate's score is the sum of its H rows, in step order.
+//! Candidates with different first actions share no row, so the set is split into one part
+//! per core (whole first-action groups, balanced by row count), each rolled out and scored as
+//! one batch on its own thread, with a single join at the end. The result is the one the
+//! one-candidate-at-a-time loop of the original gives (tested against it).
 //!
 //! Beyond the paper: [`Planner::plan_cem`], the cross-entropy method over the same horizon and
 //! the same scorer.
@@ -28,12 +31,13 @@ use crate::candidates::CandidateSet;
 use crate::error::check_finite;
 use crate::hostnet::{ACTION_DIM, HostWorldModel, StepScratch};
 
-/// Per-row rewards of rolled-out states: what a candidate's score sums.
-pub trait Scorer {
+/// Per-row rewards of rolled-out states: what a candidate's score sums. Called from the
+/// planner's worker threads (one call per core per replan), hence `&self` and `Sync`.
+pub trait Scorer: Sync {
     /// r(s, a) for each of the `actions.len()` rows: `states` is `[n, state_dim]`, each row
     /// `[z | c | h]` (z first, `z_dim` values), `actions` raw (unscaled).
     fn rewards(
-        &mut self,
+        &self,
         states: &[f32],
         state_dim: usize,
         actions: &[CarAction],
@@ -48,16 +52,12 @@ pub trait Scorer {
 #[derive(Debug, Clone)]
 pub struct RewardScorer {
     model: RewardModel,
-    rows: Vec<f32>,
 }
 
 impl RewardScorer {
     /// Wraps a loaded reward model.
     pub fn new(model: RewardModel) -> RewardScorer {
-        RewardScorer {
-            model,
-            rows: Vec::new(),
-        }
+        RewardScorer { model }
     }
 
     /// The model.
@@ -68,7 +68,7 @@ impl RewardScorer {
 
 impl Scorer for RewardScorer {
     fn rewards(
-        &mut self,
+        &self,
         states: &[f32],
         state_dim: usize,
         actions: &[CarAction],
@@ -83,29 +83,31 @@ impl Scorer for RewardScorer {
             )));
         }
         let scaled = matches!(self.model, RewardModel::Preference(_));
-        self.rows.clear();
-        self.rows.reserve(n * width);
+        let mut rows = Vec::with_capacity(n * width);
         for (s, a) in states.chunks_exact(state_dim).zip(actions) {
-            self.rows.extend_from_slice(s);
-            let a = if scaled { scale_action(a) } else { a.clone() };
-            self.rows.extend_from_slice(&[a.steer, a.gas, a.brake]);
+            rows.extend_from_slice(s);
+            let a = if scaled { scale_action(a) } else { *a };
+            rows.extend_from_slice(&[a.steer, a.gas, a.brake]);
         }
-        // Rows split evenly over the pool (each part runs every member), so the three
-        // members of the preference ensemble keep two cores equally busy.
-        let parts = rayon::current_num_threads().clamp(1, n.max(1));
-        let per = n.div_ceil(parts).max(1) * width;
-        let out: Result<Vec<Vec<f32>>, _> = self
-            .rows
-            .par_chunks(per)
-            .map(|chunk| match &self.model {
-                RewardModel::Preference(m) => m.reward(chunk),
-                RewardModel::Sparse(m) => m.class_reward(chunk),
-            })
-            .collect();
-        let out: Vec<f32> = out
-            .map_err(|e| MpcError::Reward(e.to_string()))?
-            .concat();
-        Ok(out)
+        check_finite("reward rows", &rows)?;
+        match &self.model {
+            // The members one after the other on this thread (the planner already runs one
+            // scorer call per core); the mean as the ensemble's `reward` takes it.
+            RewardModel::Preference(m) => {
+                let k = m.members() as f32;
+                let mut out = vec![0f32; n];
+                for i in 0..m.members() {
+                    let (r, _) = m.spec().forward(m.member(i), &rows, n, false);
+                    for (o, v) in out.iter_mut().zip(&r) {
+                        *o += v / k;
+                    }
+                }
+                Ok(out)
+            }
+            RewardModel::Sparse(m) => m
+                .class_reward(&rows)
+                .map_err(|e| MpcError::Reward(e.to_string())),
+        }
     }
 
     fn name(&self) -> &str {
@@ -223,7 +225,7 @@ impl Planner {
         &mut self,
         state: &WorldModelState,
         cands: &CandidateSet,
-        scorer: &mut dyn Scorer,
+        scorer: &dyn Scorer,
     ) -> Result<Plan, MpcError> {
         self.check_state(state)?;
         let (s_n, h_n) = (cands.len(), cands.horizon);
@@ -232,109 +234,57 @@ impl Planner {
                 "candidate set of {s_n} sequences is not [S ≥ 1][H = {h_n} ≥ 1]"
             )));
         }
-        let (d, m) = (self.net.z_dim(), self.net.hidden());
-        let sd = self.net.state_dim();
-        // Distinct states of the current step, [U, sd] ([z | c | h] per row).
-        let mut level: Vec<f32> = state.to_vec();
-        // Each candidate's state at the current step (index into `level`).
-        let mut parent = vec![0usize; s_n];
-        // All scored rows: their state and action, and each (candidate, step)'s row.
-        let mut rows_state: Vec<f32> = Vec::with_capacity(s_n * h_n * sd);
-        let mut rows_action: Vec<CarAction> = Vec::with_capacity(s_n * h_n);
-        let mut index = vec![0usize; s_n * h_n];
-        let (mut z, mut a, mut c, mut h) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let (mut z2, mut c2, mut h2) = (Vec::new(), Vec::new(), Vec::new());
-        for t in 0..h_n {
-            // Distinct (state, action) pairs of this step, in first-seen candidate order.
-            let mut keys: Vec<(usize, [u32; 3])> = Vec::with_capacity(s_n);
-            let first_row = rows_action.len();
-            let mut local = vec![0usize; s_n];
-            for i in 0..s_n {
-                let act = &cands.seqs[i][t];
-                let key = (parent[i], action_key(act));
-                let u = match keys.iter().position(|k| *k == key) {
-                    Some(u) => u,
-                    None => {
-                        keys.push(key);
-                        let p = parent[i];
-                        rows_state.extend_from_slice(&level[p * sd..(p + 1) * sd]);
-                        rows_action.push(act.clone());
-                        keys.len() - 1
-                    }
-                };
-                local[i] = u;
-                index[i * h_n + t] = first_row + u;
+        // Candidates with different first actions share no row: one part per core, whole
+        // first-action groups each, balanced by their row counts.
+        let mut groups: Vec<([u32; 3], Vec<usize>)> = Vec::new();
+        for (i, q) in cands.seqs.iter().enumerate() {
+            let key = action_key(&q[0]);
+            match groups.iter_mut().find(|(k, _)| *k == key) {
+                Some((_, members)) => members.push(i),
+                None => groups.push((key, vec![i])),
             }
-            if t + 1 == h_n {
-                break;
-            }
-            // Step every distinct row to the next step's states.
-            let u_n = keys.len();
-            z.clear();
-            a.clear();
-            c.clear();
-            h.clear();
-            for r in first_row..first_row + u_n {
-                let row = &rows_state[r * sd..(r + 1) * sd];
-                z.extend_from_slice(&row[..d]);
-                c.extend_from_slice(&row[d..d + m]);
-                h.extend_from_slice(&row[d + m..]);
-                let act = &rows_action[r];
-                a.extend_from_slice(&[act.steer, act.gas, act.brake]);
-            }
-            z2.resize(u_n * d, 0.0);
-            c2.resize(u_n * m, 0.0);
-            h2.resize(u_n * m, 0.0);
-            self.net.step_mean(
-                u_n,
-                &z,
-                &a,
-                &c,
-                &h,
-                self.cfg.tau,
-                &mut z2,
-                &mut c2,
-                &mut h2,
-                &mut self.scratch,
-            );
-            level.clear();
-            for u in 0..u_n {
-                level.extend_from_slice(&z2[u * d..(u + 1) * d]);
-                level.extend_from_slice(&c2[u * m..(u + 1) * m]);
-                level.extend_from_slice(&h2[u * m..(u + 1) * m]);
-            }
-            parent = local;
         }
-        let r = scorer.rewards(&rows_state, sd, &rows_action)?;
-        if r.len() != rows_action.len() {
-            return Err(MpcError::Scorer {
-                name: scorer.name().into(),
-                why: format!("{} rewards for {} rows", r.len(), rows_action.len()),
-            });
-        }
-        check_finite(&format!("rewards of {}", scorer.name()), &r)?;
-        let scores: Vec<f32> = (0..s_n)
-            .map(|i| {
-                index[i * h_n..(i + 1) * h_n]
-                    .iter()
-                    .map(|&row| f64::from(r[row]))
-                    .sum::<f64>() as f32
-            })
+        let mut sized: Vec<(usize, Vec<usize>)> = groups
+            .into_iter()
+            .map(|(_, members)| (prefix_rows(cands, &members), members))
             .collect();
+        sized.sort_by_key(|s| std::cmp::Reverse(s.0));
+        let parts_n = rayon::current_num_threads().clamp(1, sized.len());
+        let mut parts: Vec<(usize, Vec<usize>)> = vec![(0, Vec::new()); parts_n];
+        for (rows, members) in sized {
+            let lightest = (0..parts_n).min_by_key(|&p| parts[p].0).unwrap_or(0);
+            parts[lightest].0 += rows;
+            parts[lightest].1.extend(members);
+        }
+        let net = &self.net;
+        let tau = self.cfg.tau;
+        let done: Vec<Result<Part, MpcError>> = parts
+            .par_iter()
+            .map(|(_, members)| rollout_and_score(net, tau, state, cands, members, scorer))
+            .collect();
+        let mut scores = vec![0f32; s_n];
+        let mut latents: Vec<Vec<Vec<f32>>> = vec![Vec::new(); s_n];
+        let mut last: Vec<Vec<f32>> = vec![Vec::new(); s_n];
+        let mut rows = 0;
+        for part in done {
+            let mut part = part?;
+            rows += part.rows;
+            for (j, &i) in part.members.iter().enumerate() {
+                scores[i] = part.scores[j];
+                latents[i] = std::mem::take(&mut part.latents[j]);
+                last[i] = std::mem::take(&mut part.last[j]);
+            }
+        }
         let mut best = 0;
         for (i, &s) in scores.iter().enumerate() {
             if s > scores[best] {
                 best = i;
             }
         }
-        // The winner's latents: its rows' z, then one more step for z_H (never scored).
-        let mut latents: Vec<Vec<f32>> = index[best * h_n..(best + 1) * h_n]
-            .iter()
-            .map(|&row| rows_state[row * sd..row * sd + d].to_vec())
-            .collect();
-        let last = index[best * h_n + h_n - 1];
-        let row = &rows_state[last * sd..(last + 1) * sd];
-        let act = &rows_action[last];
+        // The winner's z_H: one more step from its last scored row (never scored itself).
+        let (d, m) = (self.net.z_dim(), self.net.hidden());
+        let row = &last[best];
+        let act = &cands.seqs[best][h_n - 1];
         let (mut zl, mut cl, mut hl) = (vec![0f32; d], vec![0f32; m], vec![0f32; m]);
         self.net.step_mean(
             1,
@@ -342,19 +292,20 @@ impl Planner {
             &[act.steer, act.gas, act.brake],
             &row[d..d + m],
             &row[d + m..],
-            self.cfg.tau,
+            tau,
             &mut zl,
             &mut cl,
             &mut hl,
             &mut self.scratch,
         );
-        latents.push(zl);
+        let mut best_latents = std::mem::take(&mut latents[best]);
+        best_latents.push(zl);
         Ok(Plan {
             best,
             scores,
             actions: cands.seqs[best].clone(),
-            latents,
-            rows: rows_action.len(),
+            latents: best_latents,
+            rows,
         })
     }
 
@@ -366,7 +317,7 @@ impl Planner {
         horizon: usize,
         cfg: &CemConfig,
         seed: u64,
-        scorer: &mut dyn Scorer,
+        scorer: &dyn Scorer,
     ) -> Result<Plan, MpcError> {
         if cfg.population == 0 || cfg.elites == 0 || cfg.elites > cfg.population {
             return Err(MpcError::Shape(format!(
@@ -438,4 +389,161 @@ impl Planner {
         best.map(|(_, p)| p)
             .ok_or_else(|| MpcError::Shape("CEM ran no iteration".into()))
     }
+}
+
+/// Distinct action prefixes of lengths 1..=H among `members` of `cands`: the rows a rollout of
+/// them steps and scores.
+fn prefix_rows(cands: &CandidateSet, members: &[usize]) -> usize {
+    let mut parent = vec![0usize; members.len()];
+    let mut total = 0;
+    for t in 0..cands.horizon {
+        let mut keys: Vec<(usize, [u32; 3])> = Vec::with_capacity(members.len());
+        for (j, &i) in members.iter().enumerate() {
+            let key = (parent[j], action_key(&cands.seqs[i][t]));
+            parent[j] = match keys.iter().position(|k| *k == key) {
+                Some(u) => u,
+                None => {
+                    keys.push(key);
+                    keys.len() - 1
+                }
+            };
+        }
+        total += keys.len();
+    }
+    total
+}
+
+/// What one core's share of a replan returns.
+struct Part {
+    members: Vec<usize>,
+    scores: Vec<f32>,
+    /// Per member: its z_0 … z_{H−1}.
+    latents: Vec<Vec<Vec<f32>>>,
+    /// Per member: its last scored row's state s_{H−1}.
+    last: Vec<Vec<f32>>,
+    rows: usize,
+}
+
+/// Rolls out `members` of `cands` from `state`, each distinct action prefix once, and scores
+/// all their rows in one call of `scorer`.
+fn rollout_and_score(
+    net: &HostWorldModel,
+    tau: f32,
+    state: &WorldModelState,
+    cands: &CandidateSet,
+    members: &[usize],
+    scorer: &dyn Scorer,
+) -> Result<Part, MpcError> {
+    let (s_n, h_n) = (members.len(), cands.horizon);
+    let (d, m) = (net.z_dim(), net.hidden());
+    let sd = net.state_dim();
+    let mut scratch = StepScratch::default();
+    // Distinct states of the current step, [U, sd] ([z | c | h] per row).
+    let mut level: Vec<f32> = state.to_vec();
+    // Each member's state at the current step (index into `level`).
+    let mut parent = vec![0usize; s_n];
+    // All scored rows: their state and action, and each (member, step)'s row.
+    let mut rows_state: Vec<f32> = Vec::with_capacity(s_n * h_n * sd);
+    let mut rows_action: Vec<CarAction> = Vec::with_capacity(s_n * h_n);
+    let mut index = vec![0usize; s_n * h_n];
+    let (mut z, mut a, mut c, mut h) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut z2, mut c2, mut h2) = (Vec::new(), Vec::new(), Vec::new());
+    for t in 0..h_n {
+        // Distinct (state, action) pairs of this step, in first-seen member order.
+        let mut keys: Vec<(usize, [u32; 3])> = Vec::with_capacity(s_n);
+        let first_row = rows_action.len();
+        let mut local = vec![0usize; s_n];
+        for (j, &i) in members.iter().enumerate() {
+            let act = &cands.seqs[i][t];
+            let key = (parent[j], action_key(act));
+            let u = match keys.iter().position(|k| *k == key) {
+                Some(u) => u,
+                None => {
+                    keys.push(key);
+                    let p = parent[j];
+                    rows_state.extend_from_slice(&level[p * sd..(p + 1) * sd]);
+                    rows_action.push(*act);
+                    keys.len() - 1
+                }
+            };
+            local[j] = u;
+            index[j * h_n + t] = first_row + u;
+        }
+        if t + 1 == h_n {
+            break;
+        }
+        // Step every distinct row to the next step's states.
+        let u_n = keys.len();
+        z.clear();
+        a.clear();
+        c.clear();
+        h.clear();
+        for r in first_row..first_row + u_n {
+            let row = &rows_state[r * sd..(r + 1) * sd];
+            z.extend_from_slice(&row[..d]);
+            c.extend_from_slice(&row[d..d + m]);
+            h.extend_from_slice(&row[d + m..]);
+            let act = &rows_action[r];
+            a.extend_from_slice(&[act.steer, act.gas, act.brake]);
+        }
+        z2.resize(u_n * d, 0.0);
+        c2.resize(u_n * m, 0.0);
+        h2.resize(u_n * m, 0.0);
+        net.step_mean(
+            u_n,
+            &z,
+            &a,
+            &c,
+            &h,
+            tau,
+            &mut z2,
+            &mut c2,
+            &mut h2,
+            &mut scratch,
+        );
+        level.clear();
+        for u in 0..u_n {
+            level.extend_from_slice(&z2[u * d..(u + 1) * d]);
+            level.extend_from_slice(&c2[u * m..(u + 1) * m]);
+            level.extend_from_slice(&h2[u * m..(u + 1) * m]);
+        }
+        parent = local;
+    }
+    let r = scorer.rewards(&rows_state, sd, &rows_action)?;
+    if r.len() != rows_action.len() {
+        return Err(MpcError::Scorer {
+            name: scorer.name().into(),
+            why: format!("{} rewards for {} rows", r.len(), rows_action.len()),
+        });
+    }
+    check_finite(&format!("rewards of {}", scorer.name()), &r)?;
+    let scores = (0..s_n)
+        .map(|j| {
+            index[j * h_n..(j + 1) * h_n]
+                .iter()
+                .map(|&row| f64::from(r[row]))
+                .sum::<f64>() as f32
+        })
+        .collect();
+    let latents = (0..s_n)
+        .map(|j| {
+            index[j * h_n..(j + 1) * h_n]
+                .iter()
+                .map(|&row| rows_state[row * sd..row * sd + d].to_vec())
+                .collect()
+        })
+        .collect();
+    let last = (0..s_n)
+        .map(|j| {
+            let row = index[j * h_n + h_n - 1];
+            rows_state[row * sd..(row + 1) * sd].to_vec()
+        })
+        .collect();
+    Ok(Part {
+        members: members.to_vec(),
+        scores,
+        latents,
+        last,
+        rows: rows_action.len(),
+    })
 }

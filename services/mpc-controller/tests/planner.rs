@@ -7,11 +7,11 @@
 
 use burn::prelude::*;
 use dropj_env::keyboard::scale_action;
+use dropj_kernels::mdn::MdnNet;
+use dropj_kernels::vae::VaeNet;
 use dropj_mpc_controller::MpcError;
 use dropj_mpc_controller::candidates::{CandidateSampler, CandidateSet, EnvKind, H_PREFERENCE};
-use dropj_mpc_controller::controller::{
-    Controller, ControllerConfig, PlanMode, WorldModelCheck,
-};
+use dropj_mpc_controller::controller::{Controller, ControllerConfig, PlanMode, WorldModelCheck};
 use dropj_mpc_controller::hostnet::{HostWorldModel, StepScratch};
 use dropj_mpc_controller::planner::{CemConfig, Planner, PlannerConfig, RewardScorer, Scorer};
 use dropj_protocol::msg::CarAction;
@@ -19,6 +19,7 @@ use dropj_reward_trainer::checkpoint::{InputFile, Manifest, RewardModel};
 use dropj_reward_trainer::{PrefEnsemble, SparseClassifier};
 use dropj_world_model::config::ArchConfig;
 use dropj_world_model::data::frames_to_tensor;
+use dropj_world_model::mirror::{mdn_spec, vae_spec, write_params};
 use dropj_world_model::{WorldModel, WorldModelState};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -26,12 +27,41 @@ use rand_chacha::ChaCha8Rng;
 const HASH: &str = "0123abcd";
 const SHARPEN: f32 = 2.0;
 
+/// Seeded weights, U(±1/√fan_in) per tensor (burn's own initialisation draws from a global
+/// stream that parallel tests share, so it is not reproducible here).
+fn seeded<M: burn::module::Module>(module: &mut M, slots: &[dropj_kernels::Slot], seed: u64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut flat = Vec::new();
+    let mut bound = 1.0f32;
+    for s in slots {
+        if s.name.ends_with("weight") {
+            let fan_in: usize = if s.shape.len() == 4 {
+                s.shape[1..].iter().product()
+            } else {
+                s.shape[0]
+            };
+            bound = 1.0 / (fan_in.max(1) as f32).sqrt();
+        }
+        flat.extend((0..s.len()).map(|_| rng.random_range(-bound..bound)));
+    }
+    write_params(module, slots, &flat).expect("seeded weights");
+}
+
 fn tiny_wm() -> WorldModel {
     let mut arch = ArchConfig::quick();
     arch.mdn.hidden = 16;
-    let dev = Device::flex();
-    dev.seed(5);
-    WorldModel::new(&arch, &dev).expect("tiny world model")
+    let mut wm = WorldModel::new(&arch, &Device::flex()).expect("tiny world model");
+    let vslots = VaeNet::new(vae_spec(&wm.vae).expect("spec"))
+        .expect("net")
+        .slots()
+        .to_vec();
+    let mslots = MdnNet::new(mdn_spec(&wm.mdn).expect("spec"))
+        .expect("net")
+        .slots()
+        .to_vec();
+    seeded(&mut wm.vae, &vslots, 5);
+    seeded(&mut wm.mdn, &mslots, 6);
+    wm
 }
 
 fn input(wm: &WorldModel) -> usize {
@@ -84,7 +114,10 @@ fn the_host_kernels_compute_burns_encoder_mean_and_dream_step() {
         .encode_mu(frames_to_tensor(&[&frame], 84, &Device::flex()))
         .expect("burn encode");
     assert_close("μ", &ours, &theirs, 1e-4);
-    assert!(matches!(net.encode_mu(&frame[3..]), Err(MpcError::Frame(_))));
+    assert!(matches!(
+        net.encode_mu(&frame[3..]),
+        Err(MpcError::Frame(_))
+    ));
 
     let b = 4;
     let states: Vec<_> = (0..b).map(|_| random_state(&wm, &mut rng)).collect();
@@ -145,7 +178,8 @@ fn reference_scores(
                 };
                 total += f64::from(r);
                 let batch = wm.batch_from_states(&[s], &dev).expect("batch");
-                let at = Tensor::from_data(TensorData::new(vec![a.steer, a.gas, a.brake], [1, 3]), &dev);
+                let at =
+                    Tensor::from_data(TensorData::new(vec![a.steer, a.gas, a.brake], [1, 3]), &dev);
                 s = wm
                     .states_from_batch(wm.step_mean(batch, at, 0.1))
                     .expect("states")
@@ -164,13 +198,13 @@ fn batched_scores_equal_the_one_candidate_at_a_time_loop() {
         HostWorldModel::from_burn(&wm).expect("host"),
         PlannerConfig::default(),
     );
-    let mut scorer = RewardScorer::new(reward.clone());
+    let scorer = RewardScorer::new(reward.clone());
     let mut sampler = CandidateSampler::new(EnvKind::Cr, H_PREFERENCE, 9).expect("sampler");
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     for _ in 0..3 {
         let state = random_state(&wm, &mut rng);
         let cands = sampler.sample();
-        let plan = planner.plan(&state, &cands, &mut scorer).expect("plan");
+        let plan = planner.plan(&state, &cands, &scorer).expect("plan");
         let want = reference_scores(&wm, &state, &cands, &reward);
         assert_close("scores", &plan.scores, &want, 2e-4);
         let best = (0..want.len()).fold(0, |b, i| if want[i] > want[b] { i } else { b });
@@ -178,7 +212,10 @@ fn batched_scores_equal_the_one_candidate_at_a_time_loop() {
         assert_eq!(plan.actions, cands.seqs[best]);
         assert_eq!(plan.latents.len(), H_PREFERENCE + 1);
         assert_eq!(plan.latents[0], state.z);
-        assert!(plan.rows < 15 * H_PREFERENCE, "shared prefixes are scored once");
+        assert!(
+            plan.rows < 15 * H_PREFERENCE,
+            "shared prefixes are scored once"
+        );
     }
 }
 
@@ -195,34 +232,59 @@ fn sparse_models_score_class_rewards_of_raw_actions_over_h_25() {
         HostWorldModel::from_burn(&wm).expect("host"),
         PlannerConfig::default(),
     );
-    let mut scorer = RewardScorer::new(reward.clone());
+    let scorer = RewardScorer::new(reward.clone());
     let mut sampler = CandidateSampler::new(EnvKind::Cr, 25, 4).expect("sampler");
-    let state = random_state(&wm, &mut ChaCha8Rng::seed_from_u64(3));
-    let cands = sampler.sample();
-    let plan = planner.plan(&state, &cands, &mut scorer).expect("plan");
-    let want = reference_scores(&wm, &state, &cands, &reward);
-    // Class rewards are −1, 0 or 10: a sum of 25 of them is exact.
-    assert_eq!(plan.scores, want);
-    let distinct: std::collections::BTreeSet<i64> = want.iter().map(|&v| v as i64).collect();
-    assert!(distinct.len() > 2, "the test needs candidates that score differently: {want:?}");
+    // Every state's scores must equal the reference's; the states are drawn until one gives
+    // candidates that score differently (a random tiny model often gives one class everywhere).
+    let mut distinct_seen = Vec::new();
+    for seed in 3..43 {
+        let state = random_state(&wm, &mut ChaCha8Rng::seed_from_u64(seed));
+        let cands = sampler.sample();
+        let plan = planner.plan(&state, &cands, &scorer).expect("plan");
+        let want = reference_scores(&wm, &state, &cands, &reward);
+        // Class rewards are −1, 0 or 10: a sum of 25 of them is exact.
+        assert_eq!(plan.scores, want);
+        let distinct: std::collections::BTreeSet<i64> = want.iter().map(|&v| v as i64).collect();
+        if distinct.len() >= 2 {
+            let best = (0..want.len()).fold(0, |b, i| if want[i] > want[b] { i } else { b });
+            assert_eq!(plan.best, best);
+            return;
+        }
+        distinct_seen.push(want[0]);
+    }
+    panic!("no state among 40 gave candidates that score differently: {distinct_seen:?}");
 }
 
 /// Records the rows it is asked to score and scores each by a fixed rule.
 struct Recorder {
-    rows: Vec<(Vec<f32>, CarAction)>,
+    rows: std::sync::Mutex<Vec<(Vec<f32>, CarAction)>>,
     rule: fn(&[f32], &CarAction) -> f32,
+}
+
+impl Recorder {
+    fn new(rule: fn(&[f32], &CarAction) -> f32) -> Recorder {
+        Recorder {
+            rows: std::sync::Mutex::new(Vec::new()),
+            rule,
+        }
+    }
+
+    fn rows(&self) -> Vec<(Vec<f32>, CarAction)> {
+        self.rows.lock().expect("rows").clone()
+    }
 }
 
 impl Scorer for Recorder {
     fn rewards(
-        &mut self,
+        &self,
         states: &[f32],
         sd: usize,
         actions: &[CarAction],
     ) -> Result<Vec<f32>, MpcError> {
         let mut out = Vec::new();
+        let mut rows = self.rows.lock().expect("rows");
         for (s, a) in states.chunks_exact(sd).zip(actions) {
-            self.rows.push((s.to_vec(), a.clone()));
+            rows.push((s.to_vec(), *a));
             out.push((self.rule)(s, a));
         }
         Ok(out)
@@ -242,14 +304,24 @@ fn ties_go_to_the_first_candidate_and_s_h_is_never_scored() {
     let mut sampler = CandidateSampler::new(EnvKind::Cr, H_PREFERENCE, 1).expect("sampler");
     let state = random_state(&wm, &mut ChaCha8Rng::seed_from_u64(4));
     let cands = sampler.sample();
-    let mut flat = Recorder {
-        rows: Vec::new(),
-        rule: |_, _| 0.5,
-    };
-    let plan = planner.plan(&state, &cands, &mut flat).expect("plan");
-    assert_eq!(plan.best, 0, "all equal: the first candidate, [0, 0.2, 0] held");
-    assert_eq!(plan.actions[0], CarAction { steer: 0.0, gas: 0.2, brake: 0.0 });
-    assert!(plan.scores.iter().all(|&s| (s - 7.5).abs() < 1e-5), "15 rows of 0.5 each");
+    let flat = Recorder::new(|_, _| 0.5);
+    let plan = planner.plan(&state, &cands, &flat).expect("plan");
+    assert_eq!(
+        plan.best, 0,
+        "all equal: the first candidate, [0, 0.2, 0] held"
+    );
+    assert_eq!(
+        plan.actions[0],
+        CarAction {
+            steer: 0.0,
+            gas: 0.2,
+            brake: 0.0
+        }
+    );
+    assert!(
+        plan.scores.iter().all(|&s| (s - 7.5).abs() < 1e-5),
+        "15 rows of 0.5 each"
+    );
 
     // Exactly the distinct action prefixes of lengths 1..=H are scored: the real state with
     // every distinct first action, never a state after the last action.
@@ -259,26 +331,32 @@ fn ties_go_to_the_first_candidate_and_s_h_is_never_scored() {
             prefixes.insert(format!("{:?}", &seq[..t]));
         }
     }
-    assert_eq!(flat.rows.len(), prefixes.len());
+    assert_eq!(flat.rows().len(), prefixes.len());
     assert_eq!(plan.rows, prefixes.len());
     let s0 = state.to_vec();
     let firsts: std::collections::BTreeSet<String> =
         cands.seqs.iter().map(|q| format!("{:?}", q[0])).collect();
-    let at_s0 = flat.rows.iter().filter(|(s, _)| *s == s0).count();
-    assert_eq!(at_s0, firsts.len(), "s_0 is scored once per distinct first action");
+    let at_s0 = flat.rows().iter().filter(|(s, _)| *s == s0).count();
+    assert_eq!(
+        at_s0,
+        firsts.len(),
+        "s_0 is scored once per distinct first action"
+    );
     let z_h = plan.latents.last().expect("z_H");
     assert!(
-        flat.rows.iter().all(|(s, _)| &s[..wm.z_dim()] != z_h.as_slice()),
+        flat.rows()
+            .iter()
+            .all(|(s, _)| &s[..wm.z_dim()] != z_h.as_slice()),
         "s_H is never scored"
     );
 
     // A rule that prefers steering right picks the first candidate that steers right longest.
-    let mut right = Recorder {
-        rows: Vec::new(),
-        rule: |_, a| a.steer,
-    };
-    let plan = planner.plan(&state, &cands, &mut right).expect("plan");
-    assert_eq!(plan.best, 2, "[1, 0.1, 0] held ties with [1, 0.2, 0] held and comes first");
+    let right = Recorder::new(|_, a| a.steer);
+    let plan = planner.plan(&state, &cands, &right).expect("plan");
+    assert_eq!(
+        plan.best, 2,
+        "[1, 0.1, 0] held ties with [1, 0.2, 0] held and comes first"
+    );
 }
 
 fn controller(wm: &WorldModel, cfg: ControllerConfig) -> Controller {
@@ -326,7 +404,11 @@ fn the_lstm_state_resets_every_50_steps_and_follows_the_real_mu_and_action() {
         prev = Some((mu, a));
     }
     let st = ctl.stats();
-    assert_eq!((st.steps, st.resets, st.replans), (105, 3, 27), "replans at t % 4 == 0");
+    assert_eq!(
+        (st.steps, st.resets, st.replans),
+        (105, 3, 27),
+        "replans at t % 4 == 0"
+    );
     // The executed action replaces the planned one in the next advance.
     ctl.reset();
     assert_eq!(ctl.t(), 0);
@@ -370,25 +452,49 @@ fn executed_actions_come_from_the_plan_r_at_a_time_or_every_step() {
 fn misfit_models_and_bad_observations_are_refused() {
     let wm = tiny_wm();
     let wrong = RewardModel::Preference(PrefEnsemble::new(input(&wm) + 1, 1));
-    let e = Controller::new(&wm, HASH, wrong.clone(), &manifest(&wrong, Some(HASH)), ControllerConfig::default())
-        .expect_err("input size");
+    let e = Controller::new(
+        &wm,
+        HASH,
+        wrong.clone(),
+        &manifest(&wrong, Some(HASH)),
+        ControllerConfig::default(),
+    )
+    .expect_err("input size");
     assert!(matches!(e, MpcError::InputSize { .. }), "{e}");
     assert!(e.to_string().contains("z 32 + c 16 + h 16 + 3"), "{e}");
 
     let reward = RewardModel::Preference(PrefEnsemble::new(input(&wm), 1));
     let other = manifest(&reward, Some("ffff"));
-    let e = Controller::new(&wm, HASH, reward.clone(), &other, ControllerConfig::default())
-        .expect_err("hash");
+    let e = Controller::new(
+        &wm,
+        HASH,
+        reward.clone(),
+        &other,
+        ControllerConfig::default(),
+    )
+    .expect_err("hash");
     assert!(matches!(e, MpcError::WorldModelHash { .. }), "{e}");
-    assert!(e.to_string().contains("ffff") && e.to_string().contains(HASH), "{e}");
+    assert!(
+        e.to_string().contains("ffff") && e.to_string().contains(HASH),
+        "{e}"
+    );
     let allowed = ControllerConfig {
         allow_wm_mismatch: true,
         ..ControllerConfig::default()
     };
     let ctl = Controller::new(&wm, HASH, reward.clone(), &other, allowed).expect("allowed");
-    assert!(matches!(ctl.world_model_check(), WorldModelCheck::Overridden { .. }));
-    let ctl = Controller::new(&wm, HASH, reward.clone(), &manifest(&reward, None), ControllerConfig::default())
-        .expect("unrecorded");
+    assert!(matches!(
+        ctl.world_model_check(),
+        WorldModelCheck::Overridden { .. }
+    ));
+    let ctl = Controller::new(
+        &wm,
+        HASH,
+        reward.clone(),
+        &manifest(&reward, None),
+        ControllerConfig::default(),
+    )
+    .expect("unrecorded");
     assert_eq!(ctl.world_model_check(), &WorldModelCheck::Unrecorded);
 
     let mut ctl = controller(&wm, ControllerConfig::default());
@@ -400,7 +506,10 @@ fn misfit_models_and_bad_observations_are_refused() {
     let e = ctl.step(&[0u8; 10]).expect_err("short frame");
     assert!(matches!(e, MpcError::Frame(_)), "{e}");
     assert_eq!((ctl.stats().steps, ctl.stats().refused), (3, 2));
-    assert!(ctl.step(&vec![128u8; 84 * 84 * 3]).is_ok(), "continues after refusals");
+    assert!(
+        ctl.step(&vec![128u8; 84 * 84 * 3]).is_ok(),
+        "continues after refusals"
+    );
     let cfg = ControllerConfig {
         replan_every: 16,
         ..ControllerConfig::default()
