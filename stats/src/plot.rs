@@ -125,8 +125,9 @@ fn text_width(text: &str, scale: u32) -> f32 {
     (text.chars().count() as u32 * 8 * scale) as f32
 }
 
-/// Draws `text` with its top-left corner at (x, y), each font pixel `scale` pixels wide.
-fn text(pm: &mut Pixmap, s: &str, x: f32, y: f32, scale: u32, p: &Paint) {
+/// Draws `text` with its top-left corner at (x, y), each font pixel `scale` pixels wide (8×8
+/// font8x8 glyphs; other crates draw their PNG labels with it too).
+pub fn text(pm: &mut Pixmap, s: &str, x: f32, y: f32, scale: u32, p: &Paint) {
     let k = scale as f32;
     for (n, c) in s.chars().enumerate() {
         let gx = x + (n as u32 * 8 * scale) as f32;

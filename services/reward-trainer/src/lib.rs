@@ -16,6 +16,7 @@ pub mod labels_file;
 pub mod mlp;
 pub mod online;
 pub mod pref;
+pub mod sheet;
 pub mod sparse;
 
 pub use labels::{PrefLabels, SparseLabels};

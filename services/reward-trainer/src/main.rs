@@ -54,6 +54,12 @@ enum Kind {
 
 #[derive(Subcommand, Debug)]
 enum Cmd {
+    /// Does r̂ go down on grass? r̂ along a real recorded episode in the states the MPC
+    /// controller sees there (μ of each frame, (c, h) advanced with the recorded actions and
+    /// reset every 50 steps), compared on the simulator's off-road steps and road steps (the
+    /// flags only measure; the model never sees them): prints the means, their difference and
+    /// a one-sided Mann–Whitney U p-value, and writes sheet.png, steps.csv and summary.json.
+    Sheet(SheetArgs),
     /// One training run from a label file; writes a checkpoint directory.
     Train {
         /// JSON lines of labels (see the crate README).
@@ -236,10 +242,157 @@ impl ServeCli {
     }
 }
 
+/// `dropj-reward sheet`.
+#[derive(clap::Args, Debug)]
+struct SheetArgs {
+    /// The world-model checkpoint the reward model was trained with.
+    #[arg(long)]
+    wm: PathBuf,
+    /// The reward-model checkpoint directory.
+    #[arg(long)]
+    reward: PathBuf,
+    /// Real recordings (MCAP files or directories; held out from the world model's training
+    /// for a fair reading).
+    #[arg(long, required = true, num_args = 1..)]
+    recordings: Vec<PathBuf>,
+    /// Which episode of the recordings (in the dataset's order), or `all`.
+    #[arg(long, default_value = "0")]
+    episode: String,
+    /// Output folder (one subfolder per episode with `all`).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl SheetArgs {
+    fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        if !self.wm.join("world-model.json").is_file() {
+            p.push(format!(
+                "--wm {}: not a world-model checkpoint",
+                self.wm.display()
+            ));
+        }
+        if !self.reward.is_dir() {
+            p.push(format!(
+                "--reward {}: no such folder",
+                self.reward.display()
+            ));
+        }
+        for r in &self.recordings {
+            if !r.exists() {
+                p.push(format!(
+                    "--recordings {}: no such file or folder",
+                    r.display()
+                ));
+            }
+        }
+        if self.episode != "all" && self.episode.parse::<usize>().is_err() {
+            p.push(format!("--episode {}: a number or `all`", self.episode));
+        }
+        p
+    }
+}
+
+fn sheet(a: SheetArgs) -> anyhow::Result<()> {
+    use dropj_reward_trainer::sheet;
+    let device = dropj_world_model::device(false);
+    let (wm, wm_manifest) = dropj_world_model::checkpoint::load(&a.wm, None, &device)?;
+    let (reward, manifest) = checkpoint::load(&a.reward, None)?;
+    let trained_on = manifest
+        .inputs
+        .iter()
+        .find(|i| i.role == "world-model" || i.role == "world_model")
+        .map(|i| i.sha256.clone())
+        .or_else(|| {
+            manifest
+                .train
+                .get("world_model_hash")
+                .and_then(|v| v.as_str())
+                .map(str::to_string)
+        });
+    if let Some(h) = &trained_on
+        && *h != wm_manifest.content_hash
+    {
+        bail!(
+            "the reward model was trained on world model {h}, --wm {} is {}",
+            a.wm.display(),
+            wm_manifest.content_hash
+        );
+    }
+    let ds = dropj_dataset::Dataset::open(&a.recordings)?;
+    let eps = ds.episodes();
+    if eps.is_empty() {
+        bail!(
+            "no episode in the recordings ({} skipped)",
+            ds.skipped().len()
+        );
+    }
+    let which: Vec<usize> = if a.episode == "all" {
+        (0..eps.len()).collect()
+    } else {
+        let n: usize = a.episode.parse()?;
+        if n >= eps.len() {
+            bail!("--episode {n}: the recordings hold {} episodes", eps.len());
+        }
+        vec![n]
+    };
+    let size = wm_manifest.arch.vae.input_size_px;
+    let mut all = Vec::new();
+    println!(
+        "| episode | seed | steps | grass steps | mean r̂ road | mean r̂ grass | difference | p (grass lower) |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for &n in &which {
+        let ep = ds.load(&eps[n])?;
+        let readings = sheet::readings(&wm, size, &device, &reward, &ep)?;
+        let summary = sheet::summarize(&readings);
+        let dir = if which.len() > 1 {
+            a.out.join(format!("episode-{n:03}"))
+        } else {
+            a.out.clone()
+        };
+        let png = sheet::write_sheet(&dir, &ep, &readings, &summary)?;
+        println!(
+            "| {n} | {} | {} | {} | {:.4} | {:.4} | {:.4} | {} |",
+            ep.seed,
+            summary.steps,
+            summary.grass_steps,
+            summary.road_mean,
+            summary.grass_mean,
+            summary.difference,
+            summary
+                .p_grass_lower
+                .map_or("-".into(), |p| format!("{p:.3e}"))
+        );
+        tracing::info!("sheet: {}", png.display());
+        all.extend(readings);
+    }
+    if which.len() > 1 {
+        let s = sheet::summarize(&all);
+        println!(
+            "| all | | {} | {} | {:.4} | {:.4} | {:.4} | {} |",
+            s.steps,
+            s.grass_steps,
+            s.road_mean,
+            s.grass_mean,
+            s.difference,
+            s.p_grass_lower.map_or("-".into(), |p| format!("{p:.3e}"))
+        );
+        std::fs::create_dir_all(&a.out)?;
+        std::fs::write(
+            a.out.join("summary.json"),
+            serde_json::to_string_pretty(&s)?,
+        )?;
+    }
+    println!("sheets and steps.csv in {}", a.out.display());
+    Ok(())
+}
+
 impl Cli {
     fn problems(&self) -> Vec<String> {
         let (labels, input, segment, heldout) = match &self.cmd {
             Cmd::Serve(s) => return s.problems(),
+            Cmd::Sheet(s) => return s.problems(),
             Cmd::Train {
                 labels,
                 input,
@@ -265,6 +418,7 @@ impl Cli {
 fn run(cli: Cli) -> anyhow::Result<()> {
     let cmd = match cli.cmd {
         Cmd::Serve(_) => bail!("serve runs on the bus runtime"),
+        Cmd::Sheet(a) => return sheet(a),
         train => train,
     };
     let Cmd::Train {
