@@ -4,7 +4,7 @@
 //! in `bgr8`; the bridge makes them the model's input on `simulator/robot0/obs`; an MPC
 //! controller (`dropj-mpc run --sim-instance robot0`, the constant policy, which needs no
 //! model) answers each one; the robot receives the actions through the bridge as
-//! `dropj_msgs/CarAction` and `geometry_msgs/Twist` at ≥ 45 Hz over 9 s, and when its camera
+//! `dropj_msgs/CarAction` and `geometry_msgs/Twist` at ≥ 45 Hz over 10 s (after a second of start-up), and when its camera
 //! stops the controller's watchdog brakes within a second. Runs in a loopback-only network
 //! namespace (see `netns`).
 
@@ -81,7 +81,7 @@ fn inside_the_namespace() {
         .arg(&script)
         .arg("--bag")
         .arg(&rec)
-        .args(["--secs", "10", "--rate", "50", "--min-hz", "45"])
+        .args(["--secs", "11", "--rate", "50", "--min-hz", "45"])
         .output()
         .expect("run the cyclonedds robot");
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
