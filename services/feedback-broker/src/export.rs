@@ -5,6 +5,10 @@
 //! labels `{"states_a", "states_b", "mu"}` with rows `[z | c | h | a_scaled]`, sparse labels
 //! `{"row", "reward"}` with the row `[z | c | h | a_raw]` of s_{t−1}, a_{t−1}. Skipped answers
 //! give no label. An answer whose D file has gone is left out of the label file and reported.
+//! The label file keeps the newest answer of each labeller to each query: an answer that a
+//! re-check's answer supersedes (`recheck_of`) is left out, even when the re-answer is a skip
+//! (the doubted answer was not confirmed). The CSV / JSON exports keep every answer, each with
+//! its `recheck_of`.
 
 use std::io::Write;
 use std::path::Path;
@@ -140,6 +144,7 @@ pub fn to_json(a: &StoredAnswer) -> Value {
         "segments": a.a.spec.segments,
         "t": a.a.spec.t,
         "answered_unix_ms": a.answered_unix_ms,
+        "recheck_of": a.recheck_of,
     })
 }
 
@@ -157,7 +162,8 @@ fn opt<T: ToString>(v: Option<T>) -> String {
 
 /// The CSV header.
 pub const CSV_HEADER: &str = "seq,query,protocol,labeller,skipped,answer,responses,repeats,\
-total_s,mu,reward,file_a,episode_a,start_a,len_a,file_b,episode_b,start_b,len_b,t,answered_unix_ms";
+total_s,mu,reward,file_a,episode_a,start_a,len_a,file_b,episode_b,start_b,len_b,t,answered_unix_ms,\
+recheck_of";
 
 /// One answer as a CSV line (no newline).
 pub fn csv_line(a: &StoredAnswer) -> String {
@@ -192,6 +198,7 @@ pub fn csv_line(a: &StoredAnswer) -> String {
     f.extend(seg(1));
     f.push(opt(a.a.spec.t));
     f.push(a.answered_unix_ms.to_string());
+    f.push(opt(a.recheck_of));
     f.join(",")
 }
 
@@ -234,6 +241,8 @@ pub struct TrainerReport {
     pub sparse: u64,
     /// Skipped answers (no label).
     pub skipped: u64,
+    /// Answers superseded by a re-check's answer (left out: the newest answer stands).
+    pub superseded: u64,
     /// `query/labeller: why` of answers whose rows could not be read from D.
     pub missing: Vec<String>,
 }
@@ -264,7 +273,8 @@ pub fn trainer_line(a: &StoredAnswer, d: &EpisodeCache) -> Result<Option<Value>,
     }
 }
 
-/// Writes the reward trainer's label file from `answers` (atomically).
+/// Writes the reward trainer's label file from `answers` (atomically): one label per answer
+/// that no re-check's answer among `answers` supersedes, skips left out.
 pub fn write_trainer_labels(
     path: &Path,
     answers: &[StoredAnswer],
@@ -274,7 +284,13 @@ pub fn write_trainer_labels(
     let mut out =
         std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(|e| export_err(&tmp, e))?);
     let mut rep = TrainerReport::default();
+    let superseded: std::collections::HashSet<i64> =
+        answers.iter().filter_map(|a| a.recheck_of).collect();
     for a in answers {
+        if superseded.contains(&a.seq) {
+            rep.superseded += 1;
+            continue;
+        }
         match trainer_line(a, d) {
             Ok(None) => rep.skipped += 1,
             Ok(Some(v)) => {
@@ -298,9 +314,14 @@ pub fn write_trainer_labels(
     Ok(rep)
 }
 
+/// The prefix of a re-answer's `header.frame_id` on the bus: `recheck_of=<label_id>`.
+pub const RECHECK_OF: &str = "recheck_of=";
+
 /// The bus label of a committed answer (`None` for a skip): the rows of both segments read
 /// from D, `label_id` = the store's sequence number. `wm_hash` is the world model whose states
-/// D holds.
+/// D holds. A re-check's answer is a label like any other (same `query_id`, a newer
+/// `label_id`: the newest stands) whose `header.frame_id` names the label it supersedes,
+/// [`RECHECK_OF`]`<label_id>` (the message has no field of its own for it); empty otherwise.
 pub fn feedback_label(
     a: &StoredAnswer,
     d: &EpisodeCache,
@@ -341,7 +362,10 @@ pub fn feedback_label(
     };
     let header = Header {
         stamp: Time::from_nanos((a.answered_unix_ms.max(0) as u64) * 1_000_000),
-        frame_id: String::new(),
+        frame_id: a
+            .recheck_of
+            .map(|r| format!("{RECHECK_OF}{r}"))
+            .unwrap_or_default(),
     };
     let mut l = FeedbackLabel {
         header,
@@ -423,6 +447,7 @@ mod tests {
                 },
             },
             answered_unix_ms: 1,
+            recheck_of: None,
         }
     }
 
@@ -453,10 +478,14 @@ mod tests {
             "{line}"
         );
         assert!(
-            line.ends_with(",0.75,,dream-00000.mcap,0,5,20,dream-00001.mcap,1,9,20,,1"),
+            line.ends_with(",0.75,,dream-00000.mcap,0,5,20,dream-00001.mcap,1,9,20,,1,"),
             "{line}"
         );
-        assert_eq!(CSV_HEADER.split(',').count(), 21);
+        assert_eq!(CSV_HEADER.split(',').count(), 22);
+        let mut re = a.clone();
+        re.recheck_of = Some(3);
+        assert!(csv_line(&re).ends_with(",1,3"), "{}", csv_line(&re));
+        assert_eq!(to_json(&re)["recheck_of"], 3);
         let mut s = a.clone();
         s.a.skipped = true;
         assert_eq!(responses(&s), json!("Skipped"));

@@ -10,13 +10,24 @@
 //! - `answers`: per answer the query id, protocol, labeller, the answer (JSON), every event with
 //!   its time since the previous one (JSON `[{"what", "ms"}]`), repeats, skipped, total time,
 //!   μ (preferences), reward (sparse), the segment references into D (JSON, file / episode /
-//!   start / length, and t), the time of the commit. `UNIQUE(query, labeller)`: idempotent, the
-//!   first answer stands ([`Inserted::Duplicate`] returns it).
+//!   start / length, and t), the time of the commit, and `recheck_of`: 0 for a first answer,
+//!   else the `seq` of the answer this one re-checks. `UNIQUE(query, labeller, recheck_of)`:
+//!   idempotent, the first answer stands ([`Inserted::Duplicate`] returns it) until a re-check
+//!   asks for another one.
+//! - `rechecks`: each re-check request a reward trainer sent ([`Store::add_recheck`]): the
+//!   label doubted (`label` = its `answers.seq`, UNIQUE, so a repeated request is idempotent),
+//!   its query and labeller, the request's figures (JSON), when it came, and `answer`, the
+//!   `seq` of the re-answer (NULL while pending).
 //! - `refused`: each refused request (kind, labeller, query, why, time), for the counts.
 //!
 //! Every labeller's queue is the whole query set in `pos` order; [`Store::next_for`] is the
-//! first query the labeller has neither answered nor skipped (resume). [`Store::agreement`]
-//! compares the labels of two labellers on the queries both answered.
+//! first pending re-check of that labeller (in arrival order), else the first query the
+//! labeller has neither answered nor skipped (resume). [`Store::agreement`] compares the labels
+//! of two labellers on the queries both answered (each labeller's newest answer).
+//!
+//! A store written before re-checks existed (`answers` without `recheck_of`) is migrated when
+//! it is opened: `answers` is rebuilt with the new column in one transaction (every row and
+//! its `seq` kept), and `rechecks` is created.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -95,6 +106,73 @@ pub struct StoredAnswer {
     pub a: NewAnswer,
     /// When it was committed, ms since the Unix epoch.
     pub answered_unix_ms: i64,
+    /// The `seq` of the answer this one re-checks (it supersedes it), `None` for a first answer.
+    #[serde(default)]
+    pub recheck_of: Option<i64>,
+}
+
+/// A reward trainer's request to have a label asked again (the store's side of the bus's
+/// `LabelRecheck`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecheckRequest {
+    /// The label doubted: the `seq` of its answer.
+    pub label: i64,
+    /// The query it answered.
+    pub query: String,
+    /// Who answered.
+    pub labeller: String,
+    /// The answer's μ as the trainer read it.
+    pub mu: f32,
+    /// Mean of the ensemble's μ̂.
+    pub mu_hat_mean: f32,
+    /// Standard deviation of the ensemble's μ̂.
+    pub mu_hat_std: f32,
+    /// τ_mean applied.
+    pub tau_mean: f32,
+    /// τ_std applied.
+    pub tau_std: f32,
+    /// Content hash of the reward model that judged.
+    pub reward_hash: String,
+    /// Where it came from (the bus key).
+    pub from: String,
+}
+
+/// What [`Store::add_recheck`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RecheckOutcome {
+    /// Stored: the query is at the front of the labeller's queue (`seq` of the request).
+    Queued(i64),
+    /// This label was asked again already (pending or answered): nothing changed.
+    Duplicate,
+    /// Not stored: the kind it is counted under (`recheck_malformed`, `recheck_unknown_query`,
+    /// `recheck_unknown_label`, `recheck_again`) and why.
+    Refused {
+        /// The count's kind.
+        kind: &'static str,
+        /// Why, in words.
+        why: String,
+    },
+}
+
+/// The labeller's next query: its position in the queue, and the label it re-checks when it
+/// is a re-check.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Next {
+    /// 0-based position of the query.
+    pub pos: usize,
+    /// The label asked again (`seq` of its answer), `None` for a query of the queue.
+    pub recheck_of: Option<i64>,
+}
+
+/// Re-check requests: received, still to be answered, answered.
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+pub struct RecheckCounts {
+    /// Requests stored.
+    pub received: u64,
+    /// Waiting for the re-answer.
+    pub pending: u64,
+    /// Re-answered (the re-answer may be a skip).
+    pub answered: u64,
 }
 
 /// What [`Store::insert_answer`] did.
@@ -117,6 +195,8 @@ pub struct Progress {
     pub next: Option<u64>,
     /// Queue length.
     pub total: u64,
+    /// Re-checks of this labeller's answers waiting to be answered (served first).
+    pub rechecks_pending: u64,
 }
 
 /// Agreement over the queries answered (not skipped) by two or more labellers.
@@ -145,16 +225,9 @@ fn now_ms() -> i64 {
         .unwrap_or(0)
 }
 
-const SCHEMA: &str = "
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS queries (
-    pos INTEGER PRIMARY KEY,
-    id TEXT NOT NULL UNIQUE,
-    protocol TEXT NOT NULL,
-    spec TEXT NOT NULL
-);
-CREATE TABLE IF NOT EXISTS labellers (id TEXT PRIMARY KEY, added_unix_ms INTEGER NOT NULL);
-CREATE TABLE IF NOT EXISTS answers (
+/// The `answers` table (`{name}`: the table's name, `answers` or the migration's copy).
+const ANSWERS: &str = "
+CREATE TABLE IF NOT EXISTS {name} (
     seq INTEGER PRIMARY KEY AUTOINCREMENT,
     query TEXT NOT NULL REFERENCES queries(id),
     protocol TEXT NOT NULL,
@@ -169,8 +242,20 @@ CREATE TABLE IF NOT EXISTS answers (
     segments TEXT NOT NULL,
     t INTEGER,
     answered_unix_ms INTEGER NOT NULL,
-    UNIQUE (query, labeller)
+    recheck_of INTEGER NOT NULL DEFAULT 0,
+    UNIQUE (query, labeller, recheck_of)
 );
+";
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS queries (
+    pos INTEGER PRIMARY KEY,
+    id TEXT NOT NULL UNIQUE,
+    protocol TEXT NOT NULL,
+    spec TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS labellers (id TEXT PRIMARY KEY, added_unix_ms INTEGER NOT NULL);
 CREATE TABLE IF NOT EXISTS refused (
     seq INTEGER PRIMARY KEY AUTOINCREMENT,
     kind TEXT NOT NULL,
@@ -181,6 +266,54 @@ CREATE TABLE IF NOT EXISTS refused (
 );
 ";
 
+const RECHECKS: &str = "
+CREATE TABLE IF NOT EXISTS rechecks (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    label INTEGER NOT NULL UNIQUE REFERENCES answers(seq),
+    query TEXT NOT NULL REFERENCES queries(id),
+    labeller TEXT NOT NULL REFERENCES labellers(id),
+    request TEXT NOT NULL,
+    received_unix_ms INTEGER NOT NULL,
+    answer INTEGER REFERENCES answers(seq)
+);
+CREATE INDEX IF NOT EXISTS rechecks_pending ON rechecks (labeller, answer);
+";
+
+/// The columns of the `answers` table before re-checks (a store of an older broker).
+const ANSWERS_V1_COLS: &str = "seq, query, protocol, labeller, answer, events, repeats, \
+    skipped, total_ms, mu, reward, segments, t, answered_unix_ms";
+
+/// Rebuilds an `answers` table without `recheck_of` (an older store) in one transaction:
+/// every row and its `seq` are kept, `recheck_of` = 0 (each was a first answer).
+fn migrate(conn: &mut Connection) -> rusqlite::Result<bool> {
+    let has_answers: i64 = conn.query_row(
+        "SELECT count(*) FROM sqlite_master WHERE type = 'table' AND name = 'answers'",
+        [],
+        |r| r.get(0),
+    )?;
+    if has_answers == 0 {
+        return Ok(false);
+    }
+    let has_col: i64 = conn.query_row(
+        "SELECT count(*) FROM pragma_table_info('answers') WHERE name = 'recheck_of'",
+        [],
+        |r| r.get(0),
+    )?;
+    if has_col > 0 {
+        return Ok(false);
+    }
+    let tx = conn.transaction()?;
+    tx.execute_batch(&ANSWERS.replace("{name}", "answers_v2"))?;
+    tx.execute_batch(&format!(
+        "INSERT INTO answers_v2 ({ANSWERS_V1_COLS}, recheck_of) \
+         SELECT {ANSWERS_V1_COLS}, 0 FROM answers ORDER BY seq;\
+         DROP TABLE answers;\
+         ALTER TABLE answers_v2 RENAME TO answers;"
+    ))?;
+    tx.commit()?;
+    Ok(true)
+}
+
 impl Store {
     /// Opens (creating) the store at `path`: WAL, `synchronous=FULL`, foreign keys on.
     pub fn open(path: &Path) -> Result<Store, BrokerError> {
@@ -188,7 +321,7 @@ impl Store {
             path: path.display().to_string(),
             why: e.to_string(),
         };
-        let conn = Connection::open(path).map_err(err)?;
+        let mut conn = Connection::open(path).map_err(err)?;
         let mode: String = conn
             .query_row("PRAGMA journal_mode=WAL", [], |r| r.get(0))
             .map_err(err)?;
@@ -203,6 +336,12 @@ impl Store {
         conn.busy_timeout(std::time::Duration::from_secs(5))
             .map_err(err)?;
         conn.execute_batch(SCHEMA).map_err(err)?;
+        if migrate(&mut conn).map_err(err)? {
+            tracing::info!(store = %path.display(), "migrated answers: added recheck_of");
+        }
+        conn.execute_batch(&ANSWERS.replace("{name}", "answers"))
+            .map_err(err)?;
+        conn.execute_batch(RECHECKS).map_err(err)?;
         Ok(Store {
             conn,
             path: path.to_path_buf(),
@@ -350,9 +489,21 @@ impl Store {
         Ok(v)
     }
 
-    /// The 0-based position of the labeller's next query: the first one it has neither
-    /// answered nor skipped; `None` when its queue is done.
+    /// The 0-based position of the labeller's next query: its first pending re-check, else
+    /// the first query it has neither answered nor skipped; `None` when its queue is done.
     pub fn next_for(&self, labeller: &str) -> Result<Option<usize>, BrokerError> {
+        Ok(self.next_item(labeller)?.map(|n| n.pos))
+    }
+
+    /// The labeller's next query and whether it is a re-check: the oldest pending re-check of
+    /// its answers comes before the queue's next query.
+    pub fn next_item(&self, labeller: &str) -> Result<Option<Next>, BrokerError> {
+        if let Some((pos, label)) = self.pending_recheck(labeller, None)? {
+            return Ok(Some(Next {
+                pos,
+                recheck_of: Some(label),
+            }));
+        }
         let pos: Option<i64> = self
             .conn
             .query_row(
@@ -364,24 +515,59 @@ impl Store {
             )
             .optional()
             .map_err(|e| self.err(e))?;
-        Ok(pos.map(|p| p as usize))
+        Ok(pos.map(|p| Next {
+            pos: p as usize,
+            recheck_of: None,
+        }))
+    }
+
+    /// The oldest pending re-check of `labeller` (of `query` only, when given): the query's
+    /// position and the label asked again.
+    fn pending_recheck(
+        &self,
+        labeller: &str,
+        query: Option<&str>,
+    ) -> Result<Option<(usize, i64)>, BrokerError> {
+        self.conn
+            .query_row(
+                "SELECT q.pos, r.label FROM rechecks r JOIN queries q ON q.id = r.query \
+                 WHERE r.labeller = ?1 AND r.answer IS NULL AND (?2 IS NULL OR r.query = ?2) \
+                 ORDER BY r.seq LIMIT 1",
+                params![labeller, query],
+                |r| Ok((r.get::<_, i64>(0)? as usize, r.get::<_, i64>(1)?)),
+            )
+            .optional()
+            .map_err(|e| self.err(e))
     }
 
     /// Commits an answer (one transaction, durable when this returns). A second answer of
-    /// the same labeller to the same query is not stored: the first is returned.
+    /// the same labeller to the same query is not stored (the newest stored answer is
+    /// returned), unless a re-check of its answer is pending: then it is stored as the
+    /// re-answer (`recheck_of` = the label doubted) and the re-check is closed, in the same
+    /// transaction.
     pub fn insert_answer(&mut self, a: &NewAnswer) -> Result<Inserted, BrokerError> {
+        let mut recheck_of = None;
         if let Some(first) = self.answer_of(&a.query, &a.labeller)? {
-            return Ok(Inserted::Duplicate(Box::new(first)));
+            match self.pending_recheck(&a.labeller, Some(&a.query))? {
+                Some((_, label)) => recheck_of = Some(label),
+                None => return Ok(Inserted::Duplicate(Box::new(first))),
+            }
         }
         let events = serde_json::to_string(&a.events).map_err(|e| self.err(e))?;
         let segments = serde_json::to_string(&a.spec.segments).map_err(|e| self.err(e))?;
         let answered_unix_ms = now_ms();
-        let n = self
-            .conn
+        let path = self.path.display().to_string();
+        let err = |e: rusqlite::Error| BrokerError::Store {
+            path: path.clone(),
+            why: e.to_string(),
+        };
+        let tx = self.conn.transaction().map_err(err)?;
+        let n = tx
             .execute(
                 "INSERT OR IGNORE INTO answers (query, protocol, labeller, answer, events, \
-                 repeats, skipped, total_ms, mu, reward, segments, t, answered_unix_ms) \
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+                 repeats, skipped, total_ms, mu, reward, segments, t, answered_unix_ms, \
+                 recheck_of) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
                 params![
                     a.query,
                     a.protocol.name(),
@@ -396,9 +582,21 @@ impl Store {
                     segments,
                     a.spec.t.map(|t| t as i64),
                     answered_unix_ms,
+                    recheck_of.unwrap_or(0),
                 ],
             )
-            .map_err(|e| self.err(e))?;
+            .map_err(err)?;
+        let seq = tx.last_insert_rowid();
+        if n > 0
+            && let Some(label) = recheck_of
+        {
+            tx.execute(
+                "UPDATE rechecks SET answer = ?1 WHERE label = ?2 AND answer IS NULL",
+                params![seq, label],
+            )
+            .map_err(err)?;
+        }
+        tx.commit().map_err(err)?;
         if n == 0 {
             // Another connection answered between the check and the insert.
             if let Some(first) = self.answer_of(&a.query, &a.labeller)? {
@@ -406,10 +604,113 @@ impl Store {
             }
         }
         Ok(Inserted::Stored(Box::new(StoredAnswer {
-            seq: self.conn.last_insert_rowid(),
+            seq,
             a: a.clone(),
             answered_unix_ms,
+            recheck_of,
         })))
+    }
+
+    /// Stores a reward trainer's request to ask `r.label` again (durable when this returns).
+    /// The label must be a committed, not skipped, first answer of `r.query` by `r.labeller`;
+    /// the paper asks a doubted answer again once, so a re-answer is not asked again
+    /// (`recheck_again`) and a second request for the same label changes nothing
+    /// ([`RecheckOutcome::Duplicate`]).
+    pub fn add_recheck(&mut self, r: &RecheckRequest) -> Result<RecheckOutcome, BrokerError> {
+        let refused = |kind: &'static str, why: String| Ok(RecheckOutcome::Refused { kind, why });
+        if r.label <= 0 || r.query.trim().is_empty() {
+            return refused(
+                "recheck_malformed",
+                format!(
+                    "label_id {} and query_id {:?}: a label id from 1 and a query id are needed",
+                    r.label, r.query
+                ),
+            );
+        }
+        let known: i64 = self
+            .conn
+            .query_row(
+                "SELECT count(*) FROM queries WHERE id = ?1",
+                params![r.query],
+                |x| x.get(0),
+            )
+            .map_err(|e| self.err(e))?;
+        if known == 0 {
+            return refused(
+                "recheck_unknown_query",
+                format!("label {}: unknown query {:?}", r.label, r.query),
+            );
+        }
+        let row: Option<(String, String, bool, i64)> = self
+            .conn
+            .query_row(
+                "SELECT query, labeller, skipped, recheck_of FROM answers WHERE seq = ?1",
+                params![r.label],
+                |x| Ok((x.get(0)?, x.get(1)?, x.get(2)?, x.get(3)?)),
+            )
+            .optional()
+            .map_err(|e| self.err(e))?;
+        let Some((query, labeller, skipped, recheck_of)) = row else {
+            return refused(
+                "recheck_unknown_label",
+                format!("no committed label {} (query {})", r.label, r.query),
+            );
+        };
+        if query != r.query || labeller != r.labeller {
+            return refused(
+                "recheck_unknown_label",
+                format!(
+                    "label {} answers {query} by {labeller}, the re-check names {} by {}",
+                    r.label, r.query, r.labeller
+                ),
+            );
+        }
+        if skipped {
+            return refused(
+                "recheck_unknown_label",
+                format!("label {} is a skip (no label was published)", r.label),
+            );
+        }
+        if recheck_of != 0 {
+            return refused(
+                "recheck_again",
+                format!(
+                    "label {} is the re-answer of label {recheck_of}: a doubted answer is asked \
+                     again once",
+                    r.label
+                ),
+            );
+        }
+        let request = serde_json::to_string(r).map_err(|e| self.err(e))?;
+        let n = self
+            .conn
+            .execute(
+                "INSERT OR IGNORE INTO rechecks (label, query, labeller, request, \
+                 received_unix_ms) VALUES (?1, ?2, ?3, ?4, ?5)",
+                params![r.label, r.query, r.labeller, request, now_ms()],
+            )
+            .map_err(|e| self.err(e))?;
+        if n == 0 {
+            return Ok(RecheckOutcome::Duplicate);
+        }
+        Ok(RecheckOutcome::Queued(self.conn.last_insert_rowid()))
+    }
+
+    /// Re-check requests received, pending and answered.
+    pub fn recheck_counts(&self) -> Result<RecheckCounts, BrokerError> {
+        let (received, pending): (i64, i64) = self
+            .conn
+            .query_row(
+                "SELECT count(*), coalesce(sum(answer IS NULL), 0) FROM rechecks",
+                [],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .map_err(|e| self.err(e))?;
+        Ok(RecheckCounts {
+            received: received as u64,
+            pending: pending as u64,
+            answered: (received - pending) as u64,
+        })
     }
 
     fn row_to_answer(
@@ -429,6 +730,7 @@ impl Store {
         let mu: Option<f64> = r.get(9)?;
         let reward: Option<f64> = r.get(10)?;
         let answered_unix_ms: i64 = r.get(11)?;
+        let recheck_of: i64 = r.get(12)?;
         let build = || -> Result<StoredAnswer, BrokerError> {
             let protocol = Protocol::from_name(&protocol)
                 .ok_or_else(|| self.err(format!("unknown protocol {protocol:?} in answers")))?;
@@ -452,13 +754,14 @@ impl Store {
                     spec,
                 },
                 answered_unix_ms,
+                recheck_of: (recheck_of != 0).then_some(recheck_of),
             })
         };
         Ok(build())
     }
 
     const COLS: &'static str = "seq, query, protocol, labeller, answer, events, repeats, \
-                                skipped, total_ms, mu, reward, answered_unix_ms";
+                                skipped, total_ms, mu, reward, answered_unix_ms, recheck_of";
 
     fn specs(&self) -> Result<BTreeMap<String, QuerySpec>, BrokerError> {
         Ok(self
@@ -485,7 +788,8 @@ impl Store {
         Ok(out)
     }
 
-    /// The stored answer of `labeller` to `query`.
+    /// The stored answer of `labeller` to `query` (the newest: a re-answer supersedes the
+    /// answer it re-checks).
     pub fn answer_of(
         &self,
         query: &str,
@@ -494,19 +798,17 @@ impl Store {
         let has: Option<i64> = self
             .conn
             .query_row(
-                "SELECT seq FROM answers WHERE query = ?1 AND labeller = ?2",
+                "SELECT seq FROM answers WHERE query = ?1 AND labeller = ?2 \
+                 ORDER BY seq DESC LIMIT 1",
                 params![query, labeller],
                 |r| r.get(0),
             )
             .optional()
             .map_err(|e| self.err(e))?;
-        if has.is_none() {
+        let Some(seq) = has else {
             return Ok(None);
-        }
-        Ok(self
-            .select("WHERE query = ?1 AND labeller = ?2", &[&query, &labeller])?
-            .into_iter()
-            .next())
+        };
+        Ok(self.select("WHERE seq = ?1", &[&seq])?.into_iter().next())
     }
 
     /// Every answer with a sequence number above `after`, in commit order.
@@ -578,12 +880,20 @@ impl Store {
                 .conn
                 .query_row(
                     "SELECT coalesce(sum(skipped = 0), 0), coalesce(sum(skipped = 1), 0) \
-                     FROM answers WHERE labeller = ?1",
+                     FROM answers WHERE labeller = ?1 AND recheck_of = 0",
                     params![l],
                     |r| Ok((r.get(0)?, r.get(1)?)),
                 )
                 .map_err(|e| self.err(e))?;
             let next = self.next_for(&l)?.map(|p| p as u64 + 1);
+            let pending: i64 = self
+                .conn
+                .query_row(
+                    "SELECT count(*) FROM rechecks WHERE labeller = ?1 AND answer IS NULL",
+                    params![l],
+                    |r| r.get(0),
+                )
+                .map_err(|e| self.err(e))?;
             out.insert(
                 l,
                 Progress {
@@ -591,6 +901,7 @@ impl Store {
                     skipped: skipped as u64,
                     next,
                     total,
+                    rechecks_pending: pending as u64,
                 },
             );
         }
@@ -598,12 +909,15 @@ impl Store {
     }
 
     /// Agreement between labellers on the queries two or more answered (not skipped): per
-    /// query, every pair of labellers, equal when their μ (or sparse reward) are equal.
+    /// query, every pair of labellers, equal when their μ (or sparse reward) are equal. An
+    /// answer superseded by its re-check's answer is left out (each labeller's newest counts).
     pub fn agreement(&self) -> Result<Agreement, BrokerError> {
         let mut st = self
             .conn
             .prepare(
-                "SELECT query, coalesce(mu, reward) FROM answers WHERE skipped = 0 ORDER BY query",
+                "SELECT query, coalesce(mu, reward) FROM answers a WHERE skipped = 0 \
+                 AND NOT EXISTS (SELECT 1 FROM answers b WHERE b.recheck_of = a.seq) \
+                 ORDER BY query",
             )
             .map_err(|e| self.err(e))?;
         let rows = st
@@ -768,5 +1082,262 @@ mod tests {
         s.record_refused("duplicate", Some("a"), Some("q000000"), "second answer")
             .expect("refused");
         assert_eq!(s.refused_counts().expect("counts")["duplicate"], 1);
+    }
+
+    fn recheck(label: i64, q: &QuerySpec, l: &str) -> RecheckRequest {
+        RecheckRequest {
+            label,
+            query: q.id.clone(),
+            labeller: l.into(),
+            mu: 1.0,
+            mu_hat_mean: 0.1,
+            mu_hat_std: 0.05,
+            tau_mean: 0.5,
+            tau_std: 0.2,
+            reward_hash: "h".into(),
+            from: "dropj/g/reward-trainer/rt0/recheck".into(),
+        }
+    }
+
+    #[test]
+    fn rechecks_come_first_once_and_survive_reopening() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("s.sqlite");
+        let specs: Vec<QuerySpec> = (0..5).map(spec).collect();
+        {
+            let mut s = Store::open(&path).expect("open");
+            s.init_queries(&set(), &specs).expect("init");
+            s.add_labeller("a").expect("add");
+            s.add_labeller("b").expect("add");
+            for (i, mu) in [Some(1.0), None, Some(0.0)].into_iter().enumerate() {
+                s.insert_answer(&answer(&specs[i], "a", mu)).expect("a");
+            }
+            s.insert_answer(&answer(&specs[0], "b", Some(1.0)))
+                .expect("b");
+            assert_eq!(s.next_for("a").expect("next"), Some(3));
+            // Refused: unknown query, unknown label, a label of another query or labeller, a
+            // skip; none of them is stored.
+            let mut bad = recheck(1, &specs[0], "a");
+            bad.query = "q999999".into();
+            let kind = |o: RecheckOutcome| match o {
+                RecheckOutcome::Refused { kind, .. } => kind,
+                other => panic!("{other:?}"),
+            };
+            assert_eq!(
+                kind(s.add_recheck(&bad).expect("r")),
+                "recheck_unknown_query"
+            );
+            for r in [
+                recheck(99, &specs[0], "a"),
+                recheck(1, &specs[2], "a"),
+                recheck(1, &specs[0], "b"),
+                recheck(2, &specs[1], "a"),
+            ] {
+                assert_eq!(kind(s.add_recheck(&r).expect("r")), "recheck_unknown_label");
+            }
+            assert_eq!(
+                kind(s.add_recheck(&recheck(0, &specs[0], "a")).expect("r")),
+                "recheck_malformed"
+            );
+            assert_eq!(s.recheck_counts().expect("c").received, 0);
+            // Label 3 (a's answer to q2) and then label 1 (q0) are doubted: both come before
+            // the queue's next query, in arrival order; a repeat changes nothing.
+            assert!(matches!(
+                s.add_recheck(&recheck(3, &specs[2], "a")).expect("r"),
+                RecheckOutcome::Queued(_)
+            ));
+            assert!(matches!(
+                s.add_recheck(&recheck(1, &specs[0], "a")).expect("r"),
+                RecheckOutcome::Queued(_)
+            ));
+            assert_eq!(
+                s.add_recheck(&recheck(3, &specs[2], "a")).expect("r"),
+                RecheckOutcome::Duplicate
+            );
+            assert_eq!(
+                s.next_item("a").expect("next"),
+                Some(Next {
+                    pos: 2,
+                    recheck_of: Some(3)
+                })
+            );
+            assert_eq!(
+                s.next_for("b").expect("next"),
+                Some(1),
+                "b's queue unchanged"
+            );
+            assert_eq!(s.progress().expect("p")["a"].rechecks_pending, 2);
+        }
+        // Reopened: still pending, in the same order.
+        let mut s = Store::open(&path).expect("reopen");
+        assert_eq!(
+            s.recheck_counts().expect("c"),
+            RecheckCounts {
+                received: 2,
+                pending: 2,
+                answered: 0
+            }
+        );
+        assert_eq!(
+            s.next_item("a").expect("n").map(|n| n.recheck_of),
+            Some(Some(3))
+        );
+        // The re-answer is a new answer that references the label it re-checks.
+        let re = match s
+            .insert_answer(&answer(&specs[2], "a", Some(1.0)))
+            .expect("re-answer")
+        {
+            Inserted::Stored(x) => x,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!((re.seq, re.recheck_of), (5, Some(3)));
+        assert_eq!(
+            s.next_item("a").expect("n"),
+            Some(Next {
+                pos: 0,
+                recheck_of: Some(1)
+            })
+        );
+        // Once: a third answer is a duplicate (the re-answer stands), a repeated request for
+        // the label changes nothing, and the re-answer itself is not asked again.
+        match s
+            .insert_answer(&answer(&specs[2], "a", Some(0.0)))
+            .expect("third")
+        {
+            Inserted::Duplicate(x) => assert_eq!(x.seq, 5),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(
+            s.add_recheck(&recheck(3, &specs[2], "a")).expect("r"),
+            RecheckOutcome::Duplicate
+        );
+        assert!(matches!(
+            s.add_recheck(&recheck(5, &specs[2], "a")).expect("r"),
+            RecheckOutcome::Refused {
+                kind: "recheck_again",
+                ..
+            }
+        ));
+        // Skipping the re-check closes it too.
+        s.insert_answer(&answer(&specs[0], "a", None))
+            .expect("skip");
+        assert_eq!(
+            s.next_item("a").expect("n"),
+            Some(Next {
+                pos: 3,
+                recheck_of: None
+            })
+        );
+        drop(s);
+        let s = Store::open(&path).expect("reopen");
+        let all = s.answers().expect("answers");
+        let refs: Vec<(i64, Option<i64>)> = all.iter().map(|a| (a.seq, a.recheck_of)).collect();
+        assert_eq!(
+            refs,
+            vec![
+                (1, None),
+                (2, None),
+                (3, None),
+                (4, None),
+                (5, Some(3)),
+                (6, Some(1))
+            ]
+        );
+        assert_eq!(
+            s.recheck_counts().expect("c"),
+            RecheckCounts {
+                received: 2,
+                pending: 0,
+                answered: 2
+            }
+        );
+        let p = s.progress().expect("p");
+        assert_eq!(
+            (p["a"].answered, p["a"].skipped, p["a"].rechecks_pending),
+            (2, 1, 0)
+        );
+        // Agreement uses each labeller's newest answer: a's q0 is now a skip, so no pair.
+        assert_eq!(s.agreement().expect("a").pairs, 0);
+    }
+
+    #[test]
+    fn a_store_written_before_rechecks_opens_and_keeps_its_answers() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("old.sqlite");
+        let specs: Vec<QuerySpec> = (0..3).map(spec).collect();
+        {
+            // The schema of the broker before re-checks, with one answer.
+            let c = Connection::open(&path).expect("open");
+            c.execute_batch(
+                "PRAGMA journal_mode=WAL;
+                 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+                 CREATE TABLE queries (pos INTEGER PRIMARY KEY, id TEXT NOT NULL UNIQUE,
+                     protocol TEXT NOT NULL, spec TEXT NOT NULL);
+                 CREATE TABLE labellers (id TEXT PRIMARY KEY, added_unix_ms INTEGER NOT NULL);
+                 CREATE TABLE answers (seq INTEGER PRIMARY KEY AUTOINCREMENT,
+                     query TEXT NOT NULL REFERENCES queries(id), protocol TEXT NOT NULL,
+                     labeller TEXT NOT NULL REFERENCES labellers(id), answer TEXT NOT NULL,
+                     events TEXT NOT NULL, repeats INTEGER NOT NULL, skipped INTEGER NOT NULL,
+                     total_ms REAL NOT NULL, mu REAL, reward REAL, segments TEXT NOT NULL,
+                     t INTEGER, answered_unix_ms INTEGER NOT NULL, UNIQUE (query, labeller));
+                 CREATE TABLE refused (seq INTEGER PRIMARY KEY AUTOINCREMENT, kind TEXT NOT NULL,
+                     labeller TEXT, query TEXT, why TEXT NOT NULL, unix_ms INTEGER NOT NULL);",
+            )
+            .expect("old schema");
+            c.execute(
+                "INSERT INTO meta (key, value) VALUES ('query_set', ?1)",
+                params![serde_json::to_string(&set()).expect("json")],
+            )
+            .expect("meta");
+            for (i, q) in specs.iter().enumerate() {
+                c.execute(
+                    "INSERT INTO queries (pos, id, protocol, spec) VALUES (?1, ?2, 'drope', ?3)",
+                    params![i as i64, q.id, serde_json::to_string(q).expect("json")],
+                )
+                .expect("query");
+            }
+            c.execute("INSERT INTO labellers VALUES ('a', 0)", [])
+                .expect("labeller");
+            c.execute(
+                "INSERT INTO answers (seq, query, protocol, labeller, answer, events, repeats, \
+                 skipped, total_ms, mu, segments, answered_unix_ms) VALUES \
+                 (7, 'q000000', 'drope', 'a', '{\"preference\":\"left\"}', '[]', 0, 0, 1.0, 1.0, \
+                 '[]', 1)",
+                [],
+            )
+            .expect("answer");
+        }
+        let mut s = Store::open(&path).expect("an old store opens");
+        let all = s.answers().expect("answers");
+        assert_eq!(all.len(), 1);
+        assert_eq!(
+            (all[0].seq, all[0].recheck_of, all[0].a.mu),
+            (7, None, Some(1.0))
+        );
+        assert_eq!(s.next_for("a").expect("next"), Some(1));
+        // New answers continue the sequence; the old answer can be re-checked and re-answered.
+        match s
+            .insert_answer(&answer(&specs[1], "a", Some(0.0)))
+            .expect("new")
+        {
+            Inserted::Stored(x) => assert_eq!(x.seq, 8),
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(
+            s.add_recheck(&recheck(7, &specs[0], "a")).expect("r"),
+            RecheckOutcome::Queued(_)
+        ));
+        assert_eq!(s.next_for("a").expect("next"), Some(0));
+        match s
+            .insert_answer(&answer(&specs[0], "a", Some(0.5)))
+            .expect("re")
+        {
+            Inserted::Stored(x) => assert_eq!((x.seq, x.recheck_of), (9, Some(7))),
+            other => panic!("{other:?}"),
+        }
+        drop(s);
+        // Opening again does not migrate again.
+        let s = Store::open(&path).expect("reopen");
+        assert_eq!(s.answers().expect("answers").len(), 3);
     }
 }
