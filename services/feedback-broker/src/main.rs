@@ -284,11 +284,13 @@ fn export_cmd(a: ExportArgs) -> anyhow::Result<()> {
             eprintln!("{NAME}: left out {m}");
         }
         println!(
-            "{}: {} preference and {} sparse labels ({} skipped, {} unreadable from D)",
+            "{}: {} preference and {} sparse labels ({} skipped, {} superseded by a re-check's \
+             answer, {} unreadable from D)",
             p.display(),
             r.preference,
             r.sparse,
             r.skipped,
+            r.superseded,
             r.missing.len()
         );
     }
@@ -304,6 +306,7 @@ fn status_cmd(store: PathBuf) -> anyhow::Result<()> {
         "labellers": s.progress()?,
         "errors": s.refused_counts()?,
         "agreement": s.agreement()?,
+        "rechecks": s.recheck_counts()?,
     });
     println!("{}", serde_json::to_string_pretty(&v)?);
     Ok(())

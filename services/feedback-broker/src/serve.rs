@@ -3,6 +3,13 @@
 //! bus was slow, or before a kill, are published after the restart; the trainer de-duplicates
 //! by `label_id`), and the `labels-all` queryable replies with pages of every committed label,
 //! so the reward trainer can read the whole set again at any time.
+//!
+//! Re-checks: the broker subscribes to `recheck` of every reward trainer of its group
+//! (`dropj/<group>/reward-trainer/*/recheck`). Each valid `LabelRecheck` is stored and puts
+//! its query at the front of the queue of the labeller who answered it
+//! ([`Broker::recheck`]); a sample that is not a `LabelRecheck` of this protocol version, or
+//! one naming no committed first answer, is logged, counted in `/api/status`'s `errors` and
+//! dropped.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -13,9 +20,12 @@ use anyhow::Context;
 use dropj_bus::{Bus, BusArgs};
 use dropj_feedback_broker::dream::EpisodeCache;
 use dropj_feedback_broker::export::feedback_label;
+use dropj_feedback_broker::store::RecheckRequest;
 use dropj_feedback_broker::web::Broker;
-use dropj_protocol::msg::{FeedbackLabel, Header, LabelBatch, LabelsRequest, Time};
-use dropj_protocol::topics::feedback;
+use dropj_protocol::keys::ROOT;
+use dropj_protocol::msg::{FeedbackLabel, Header, LabelBatch, LabelRecheck, LabelsRequest, Time};
+use dropj_protocol::topics::{feedback, reward};
+use dropj_protocol::{Envelope, Message};
 
 const CURSOR: &str = "bus_published_seq";
 
@@ -45,6 +55,82 @@ fn labels_after(
     Ok((out, last, false))
 }
 
+/// The key of every reward trainer's re-check requests in `group`.
+pub fn recheck_key(group: &str) -> String {
+    format!("{ROOT}/{group}/reward-trainer/*/{}", reward::RECHECK.name)
+}
+
+/// Decodes one `recheck` sample: the dropj envelope of this protocol version, then a
+/// `LabelRecheck` with finite figures.
+fn decode_recheck(
+    key: &str,
+    attachment: Option<&[u8]>,
+    payload: &[u8],
+) -> Result<RecheckRequest, String> {
+    Envelope::parse_checked(attachment.unwrap_or(&[])).map_err(|e| e.to_string())?;
+    let m: LabelRecheck = dropj_protocol::decode(payload).map_err(|e| e.to_string())?;
+    let figures = [m.mu, m.mu_hat_mean, m.mu_hat_std, m.tau_mean, m.tau_std];
+    if !figures.iter().all(|x| x.is_finite()) {
+        return Err(format!(
+            "{} of label {} has a figure that is not finite: {figures:?}",
+            LabelRecheck::TYPE_NAME,
+            m.label_id
+        ));
+    }
+    Ok(RecheckRequest {
+        label: i64::try_from(m.label_id).unwrap_or(i64::MAX),
+        query: m.query_id,
+        labeller: m.labeller,
+        mu: m.mu,
+        mu_hat_mean: m.mu_hat_mean,
+        mu_hat_std: m.mu_hat_std,
+        tau_mean: m.tau_mean,
+        tau_std: m.tau_std,
+        reward_hash: m.reward_hash,
+        from: key.to_string(),
+    })
+}
+
+/// Takes re-check requests until the session closes: each valid one is stored (the query is
+/// asked again), every other one is counted and dropped; nothing here ends the broker.
+async fn take_rechecks(bus: &Bus, b: Arc<Broker>) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+    let key = recheck_key(&bus.addr().group);
+    let sub = bus
+        .session()
+        .declare_subscriber(key.clone())
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
+    tracing::info!(%key, "re-check requests taken");
+    Ok(tokio::spawn(async move {
+        while let Ok(sample) = sub.recv_async().await {
+            let from = sample.key_expr().as_str().to_string();
+            let att = sample.attachment().map(|a| a.to_bytes().into_owned());
+            let payload = sample.payload().to_bytes().into_owned();
+            let b2 = b.clone();
+            let r = tokio::task::spawn_blocking(move || {
+                match decode_recheck(&from, att.as_deref(), &payload) {
+                    Ok(req) => b2.recheck(&req).map(|_| ()),
+                    Err(why) => {
+                        b2.refuse(
+                            "recheck_malformed",
+                            None,
+                            None,
+                            &format!("a sample on {from} is not a valid re-check: {why}"),
+                        );
+                        Ok(())
+                    }
+                }
+            })
+            .await;
+            match r {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => tracing::error!("storing a re-check: {e}"),
+                Err(e) => tracing::error!("re-check worker failed: {e}"),
+            }
+        }
+    }))
+}
+
 /// Joins the group and serves until `stop`.
 pub async fn run(
     args: BusArgs,
@@ -61,6 +147,7 @@ pub async fn run(
     let server = bus.serve::<LabelsRequest, LabelBatch>(&key).await?;
     let d = Arc::new(EpisodeCache::new(&dream, 16));
     tracing::info!(%key, "labels on the bus");
+    let rechecks = take_rechecks(&bus, b.clone()).await?;
 
     let (b2, d2, h2, stop2) = (b.clone(), d.clone(), hash.clone(), stop.clone());
     let queryable = tokio::spawn(async move {
@@ -143,6 +230,7 @@ pub async fn run(
         }
     }
     queryable.abort();
+    rechecks.abort();
     bus.close().await?;
     Ok(())
 }

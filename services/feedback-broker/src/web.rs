@@ -34,7 +34,9 @@ use crate::BrokerError;
 use crate::dream::{ClipModel, DreamError, DreamIndex, EpisodeCache, clip_actions, clip_latents};
 use crate::protocol::{AnswerError, JustMode, Protocol, Weights, outcome, parse_answer};
 use crate::queries::{QuerySpec, SelectionRule, Sizes, make_queries, usable};
-use crate::store::{Event, Inserted, NewAnswer, QuerySet, Store, StoredAnswer};
+use crate::store::{
+    Event, Inserted, NewAnswer, QuerySet, RecheckOutcome, RecheckRequest, Store, StoredAnswer,
+};
 
 /// The labelling page.
 pub const PAGE: &str = include_str!("page.html");
@@ -254,7 +256,8 @@ impl Broker {
         f(&mut s)
     }
 
-    fn refuse(&self, kind: &str, labeller: Option<&str>, query: Option<&str>, why: &str) {
+    /// Logs a refused request and counts it under `kind` (`/api/status`'s `errors`).
+    pub fn refuse(&self, kind: &str, labeller: Option<&str>, query: Option<&str>, why: &str) {
         tracing::warn!(kind, labeller, query, "refused: {why}");
         if let Err(e) = self.with_store(|s| s.record_refused(kind, labeller, query, why)) {
             tracing::error!("counting a refusal: {e}");
@@ -301,6 +304,43 @@ impl Broker {
         Ok(bytes)
     }
 
+    /// Takes a reward trainer's re-check request (blocking): stored and put at the front of
+    /// the labeller's queue, or, when it names no committed first answer, counted under its
+    /// kind and dropped; a repeated request is counted as `recheck_duplicate` and changes
+    /// nothing.
+    pub fn recheck(&self, r: &RecheckRequest) -> Result<RecheckOutcome, BrokerError> {
+        let out = self.with_store(|s| s.add_recheck(r))?;
+        match &out {
+            RecheckOutcome::Queued(_) => tracing::info!(
+                label = r.label,
+                query = %r.query,
+                labeller = %r.labeller,
+                mu = r.mu,
+                mu_hat_mean = r.mu_hat_mean,
+                mu_hat_std = r.mu_hat_std,
+                "re-check: the query is asked again"
+            ),
+            RecheckOutcome::Duplicate => self.refuse(
+                "recheck_duplicate",
+                Some(&r.labeller),
+                Some(&r.query),
+                &format!("label {} was asked again already", r.label),
+            ),
+            RecheckOutcome::Refused { kind, why } => {
+                self.refuse(kind, Some(&r.labeller), Some(&r.query), why)
+            }
+        }
+        Ok(out)
+    }
+
+    /// The API's `Query` object of query `pos` for a labeller (`recheck_of`: the label it asks
+    /// again, when it is a re-check).
+    pub fn query_json_of(&self, pos: usize, recheck_of: Option<i64>) -> Value {
+        let mut v = self.query_json(pos);
+        v["recheck_of"] = json!(recheck_of);
+        v
+    }
+
     /// The API's `Query` object of query `pos` for a labeller.
     pub fn query_json(&self, pos: usize) -> Value {
         let q = &self.queries[pos];
@@ -345,6 +385,7 @@ impl Broker {
                 "labellers": s.progress()?,
                 "errors": s.refused_counts()?,
                 "agreement": s.agreement()?,
+                "rechecks": s.recheck_counts()?,
                 "protocol": self.set.protocol.name(),
                 "env": self.set.env,
             }))
@@ -557,7 +598,7 @@ async fn next(State(b): State<Arc<Broker>>, UrlPath(labeller): UrlPath<String>) 
             );
             return Ok(None);
         }
-        Ok::<_, BrokerError>(Some(b2.with_store(|s| s.next_for(&labeller))?))
+        Ok::<_, BrokerError>(Some(b2.with_store(|s| s.next_item(&labeller))?))
     })
     .await;
     match r {
@@ -571,7 +612,8 @@ async fn next(State(b): State<Arc<Broker>>, UrlPath(labeller): UrlPath<String>) 
             &json!({"error": "unknown labeller (name it with serve --labeller)"}),
         ),
         Ok(Ok(Some(None))) => StatusCode::NO_CONTENT.into_response(),
-        Ok(Ok(Some(Some(pos)))) => {
+        Ok(Ok(Some(Some(item)))) => {
+            let pos = item.pos;
             // Decode this query's clips now and the following query's after them, so the
             // page's first frame does not wait for the model.
             let pre = b.clone();
@@ -587,7 +629,7 @@ async fn next(State(b): State<Arc<Broker>>, UrlPath(labeller): UrlPath<String>) 
                     }
                 }
             });
-            json_response(StatusCode::OK, &b.query_json(pos))
+            json_response(StatusCode::OK, &b.query_json_of(pos, item.recheck_of))
         }
     }
 }
