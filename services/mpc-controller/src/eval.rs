@@ -20,7 +20,7 @@ pub enum EvalError {
     #[error("seeds `{0}`: write a range `0..9` (both ends included), `0..=9`, or a list `0,3,7`")]
     Seeds(String),
     /// An unknown method name.
-    #[error("unknown method `{0}` (mpc, constant, random, driver)")]
+    #[error("unknown method `{0}` (mpc, oracle, constant, random, driver)")]
     Method(String),
     /// The environment (simulator) failed or stopped answering.
     #[error("simulator: {0}")]
@@ -78,6 +78,9 @@ pub enum Method {
     Random,
     /// The simulator's scripted driver (an upper reference on the same tracks).
     Driver,
+    /// The same planner with the simulator itself as the model and the true reward rule
+    /// (`--diagnose`; see `diagnose.rs`): the planner's upper bound.
+    Oracle,
 }
 
 impl Method {
@@ -88,6 +91,7 @@ impl Method {
             Method::Constant => "constant",
             Method::Random => "random",
             Method::Driver => "driver",
+            Method::Oracle => "oracle",
         }
     }
 
@@ -98,6 +102,7 @@ impl Method {
             "constant" => Ok(Method::Constant),
             "random" => Ok(Method::Random),
             "driver" | "scripted" => Ok(Method::Driver),
+            "oracle" => Ok(Method::Oracle),
             other => Err(EvalError::Method(other.to_string())),
         }
     }

@@ -6,5 +6,6 @@ pub mod hostnet;
 pub mod planner;
 pub use error::MpcError;
 pub mod deploy;
+pub mod diagnose;
 pub mod eval;
 pub mod policy;

@@ -9,7 +9,8 @@ mod serve;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use dropj_bus::BusArgs;
-use dropj_mpc_controller::eval::{self, EpisodeRecorder, EpisodeResult, Method};
+use dropj_mpc_controller::diagnose::{self, DiagnosedMpc, Oracle, PlanSpec, ShadowedEnv};
+use dropj_mpc_controller::eval::{self, EnvClient, EpisodeRecorder, EpisodeResult, Method};
 use dropj_mpc_controller::policy::{Constant, Policy, UniformRandom};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -128,6 +129,31 @@ struct EvalArgs {
     /// simulator ends the episode, 1000 steps or out of the playfield).
     #[arg(long)]
     max_steps: Option<u32>,
+    /// Diagnostics that separate planner, world model and reward, printed after the table and
+    /// written to diagnose.md, diagnose.csv (per mpc episode) and diagnose-replans.csv in
+    /// --out. An in-process copy of the simulator (same seeded track and config) is stepped
+    /// beside the bus simulator and checked against it step by step; its snapshots give the
+    /// true H-step future of any candidate. (1) Oracle MPC: an extra method row `oracle`, the
+    /// same planner (the 15 candidates, H, replan every R) with the simulator itself as the
+    /// model, each candidate scored by the simulator's own step rewards (the return this table
+    /// reports; see --oracle-grass-penalty): the planner's upper bound on the same seeds.
+    /// (2) Planning fidelity of the world model: at every k-th replan of mpc
+    /// (--diagnose-every), Spearman ρ between the candidates' dream scores and their true
+    /// scores, how often the dream's pick is the true best / in the true top 3, and the true
+    /// score it gives up. (3) Reward fidelity: on the same rollouts, Σ r̂ of the real states
+    /// (real frames encoded by the world model's VAE, (c, h) advanced along the real actions)
+    /// against the true scores (ρ per replan, averaged per episode). Needs --planner paper.
+    #[arg(long)]
+    diagnose: bool,
+    /// With --diagnose: diagnose every k-th replan of mpc (1 = every replan; each costs S·H
+    /// rendered simulator steps and as many VAE encodes).
+    #[arg(long, default_value_t = diagnose::DEFAULT_EVERY)]
+    diagnose_every: usize,
+    /// With --diagnose: an extra penalty per off-road step (the flag the grass rate counts) in
+    /// the oracle's and the true scores, on top of the simulator's own −1 (0: the simulator's
+    /// reward alone).
+    #[arg(long, default_value_t = 0.0)]
+    oracle_grass_penalty: f64,
 }
 
 #[derive(Args, Debug)]
@@ -203,6 +229,9 @@ impl EvalArgs {
         if asked.is_empty() && self.models.wm.is_some() && self.models.reward.is_some() {
             asked.push(Method::Mpc);
         }
+        if self.diagnose && !asked.contains(&Method::Oracle) {
+            asked.push(Method::Oracle);
+        }
         Ok(Method::with_baselines(&asked))
     }
 
@@ -231,7 +260,31 @@ impl EvalArgs {
         if self.max_steps == Some(0) {
             p.push("--max-steps 0: at least one step".into());
         }
+        if self.diagnose_every == 0 {
+            p.push("--diagnose-every 0: at least 1 (every replan)".into());
+        }
+        if !(self.oracle_grass_penalty >= 0.0 && self.oracle_grass_penalty.is_finite()) {
+            p.push(format!(
+                "--oracle-grass-penalty {}: must be ≥ 0",
+                self.oracle_grass_penalty
+            ));
+        }
+        if self.diagnose && self.models.planner != "paper" && methods.contains(&Method::Mpc) {
+            p.push("--diagnose: the fidelity figures need --planner paper".into());
+        }
         p
+    }
+
+    /// The true rule of the diagnostics.
+    fn rule(&self) -> diagnose::TrueRule {
+        diagnose::TrueRule {
+            grass_penalty: self.oracle_grass_penalty,
+        }
+    }
+
+    /// Methods stepped beside the in-process simulator.
+    fn shadowed(&self, m: Method) -> bool {
+        m == Method::Oracle || (self.diagnose && m == Method::Mpc)
     }
 }
 
@@ -308,6 +361,7 @@ fn make_policy(
             Box::new(if decoder { mpc.with_decoder(wm)? } else { mpc })
         }
         Method::Driver => anyhow::bail!("the scripted driver runs inside the simulator"),
+        Method::Oracle => anyhow::bail!("the oracle needs the in-process simulator"),
     })
 }
 
@@ -408,9 +462,60 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let rec_dir = a.out.join("recordings");
     std::fs::create_dir_all(&rec_dir).with_context(|| format!("creating {}", rec_dir.display()))?;
     // Load the models first: a refused checkpoint fails before anything starts.
-    let mut policies: Vec<(Method, Box<dyn Policy + Send>)> = Vec::new();
+    let shadow = methods
+        .iter()
+        .any(|&m| a.shadowed(m))
+        .then(|| diagnose::sim_config(&a.env).map(diagnose::Shadow::shared))
+        .transpose()?;
+    let sink: diagnose::DiagnosisSink = Default::default();
+    let mut spec: Option<PlanSpec> = None;
+    let mut loaded: Vec<(Method, Option<Box<dyn Policy + Send>>)> = Vec::new();
     for &m in methods.iter().filter(|m| **m != Method::Driver) {
-        policies.push((m, make_policy(m, &a.models, &a.env, false)?));
+        let p: Option<Box<dyn Policy + Send>> = match (m, &shadow) {
+            (Method::Oracle, _) => None,
+            (Method::Mpc, Some(sh)) if a.diagnose => {
+                let (Some(wm), Some(rw)) = (&a.models.wm, &a.models.reward) else {
+                    anyhow::bail!("the mpc method needs --wm and --reward");
+                };
+                let opts = a.models.planner().map_err(anyhow::Error::msg)?;
+                let mpc = dropj_mpc_controller::policy::Mpc::load(wm, rw, &a.env, &opts)?;
+                spec = Some(diagnose::plan_spec(&mpc));
+                Some(Box::new(DiagnosedMpc::new(
+                    mpc,
+                    rw,
+                    sh.clone(),
+                    a.diagnose_every,
+                    a.rule(),
+                    sink.clone(),
+                )?))
+            }
+            _ => Some(make_policy(m, &a.models, &a.env, false)?),
+        };
+        loaded.push((m, p));
+    }
+    let spec = match spec {
+        Some(s) => s,
+        None => PlanSpec {
+            env: dropj_mpc_controller::policy::planner_env(&a.env)?,
+            horizon: a
+                .models
+                .horizon
+                .unwrap_or(dropj_mpc_controller::candidates::H_PREFERENCE),
+            replan_every: a.models.replan_every,
+            seed: a.models.policy_seed,
+        },
+    };
+    let mut policies: Vec<(Method, Box<dyn Policy + Send>)> = Vec::new();
+    for (m, p) in loaded {
+        let p = match (p, &shadow) {
+            (Some(p), _) => p,
+            (None, Some(sh)) => {
+                Box::new(Oracle::new(sh.clone(), spec, a.rule()).map_err(anyhow::Error::msg)?)
+                    as Box<dyn Policy + Send>
+            }
+            (None, None) => anyhow::bail!("the oracle needs the in-process simulator"),
+        };
+        policies.push((m, p));
     }
     let (sim, endpoint, group) = match &a.connect {
         Some(c) => (None, c.clone(), a.group.clone()),
@@ -431,6 +536,7 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     let a2 = a.clone();
     let seeds2 = seeds.clone();
     let bus2 = bus.clone();
+    let shadow2 = shadow.clone();
     let t_all = Instant::now();
     let work = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<EpisodeResult>> {
         let a = a2;
@@ -449,8 +555,16 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
             let t0 = Instant::now();
             let mut steps = 0u64;
             for &seed in &seeds2 {
+                let mut shadowed;
+                let env_ref: &mut dyn EnvClient = match &shadow2 {
+                    Some(sh) if a.shadowed(m) => {
+                        shadowed = ShadowedEnv::new(&mut env, sh.clone());
+                        &mut shadowed
+                    }
+                    _ => &mut env,
+                };
                 let r = match eval::run_episode(
-                    &mut env,
+                    env_ref,
                     policy.as_mut(),
                     seed,
                     a.max_steps,
@@ -566,6 +680,45 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     println!("{}", report.markdown());
     if !versus.is_empty() {
         println!("{versus}");
+    }
+    let diag_files = match &shadow {
+        Some(sh) if a.diagnose => {
+            let (compared, mismatches) = {
+                let s = sh.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                (s.compared, s.mismatches)
+            };
+            let diags = sink
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .clone();
+            let settings = diagnose::ReportSettings {
+                title: format!(
+                    "dropj eval --diagnose: {} on {} tracks ({})",
+                    a.env,
+                    seeds.len(),
+                    a.seeds
+                ),
+                spec,
+                candidates: dropj_mpc_controller::candidates::CANDIDATES,
+                every: a.diagnose_every,
+                rule: a.rule(),
+                compared,
+                mismatches,
+            };
+            let (md, files) = diagnose::write_report(&a.out, &results, &diags, &settings)
+                .context("writing the diagnostics")?;
+            println!("{md}");
+            Some(files)
+        }
+        _ => None,
+    };
+    if let Some(f) = diag_files {
+        println!(
+            "diagnostics: {} (CSV: {}, {})",
+            f.markdown.display(),
+            f.csv.display(),
+            f.replans_csv.display()
+        );
     }
     println!(
         "evaluated {} methods on {} tracks in {:.1} s",
