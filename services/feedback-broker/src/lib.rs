@@ -5,9 +5,11 @@
 //!
 //! `queries.rs` draws the queries from D (preference pairs, sparse transitions, a pluggable
 //! selection rule); `protocol.rs` holds the five protocols and the answer → μ rules;
-//! `store.rs` the SQLite store (answers, queues, resume, agreement, exports); `dream.rs` reads D
-//! and decodes clips with the embedded world model; `web.rs` is the axum server and its page.
-//! Nothing here opens the bus: the binary's `serve.rs` publishes committed labels.
+//! `store.rs` the SQLite store (answers, queues, resume, re-checks, agreement, exports);
+//! `dream.rs` reads D and decodes clips with the embedded world model; `web.rs` is the axum
+//! server and its page.
+//! Nothing here opens the bus: the binary's `serve.rs` publishes committed labels and takes the
+//! reward trainers' re-check requests.
 
 pub mod dream;
 pub mod export;

@@ -1,5 +1,6 @@
-//! The interim label file `dropj-reward train` reads until the feedback broker's store exists:
-//! JSON lines, one label per line, blank lines ignored.
+//! The label file `dropj-reward train` reads, written from the feedback broker's store by
+//! `dropj feedback export --trainer` (`serve` takes the labels over the bus instead): JSON
+//! lines, one label per line, blank lines ignored.
 //!
 //! - preference: `{"states_a": [[x; D]; k], "states_b": [[x; D]; k], "mu": μ}`, each row the
 //!   model's input `[z | c | h | a_scaled]` of one step;
