@@ -75,7 +75,7 @@ echo "== 8. train the reward ensemble (3 members, Bradley-Terry on the DROPJ lab
 # A row is [z | c | h | a]: z_dim + 2 x hidden + 3 values of this world model.
 wm_dim() { grep -o "\"$1\": *[0-9]*" "$OUT/wm/world-model.json" | head -1 | grep -o '[0-9]*$'; }
 ROW=$(( $(wm_dim z_dim) + 2 * $(wm_dim hidden) + 3 ))
-"$BIN/dropj" reward train --labels "$OUT/labels.jsonl" --out "$OUT/reward" --input "$ROW"
+"$BIN/dropj" reward train --labels "$OUT/labels.jsonl" --out "$OUT/reward" --input "$ROW" --wm "$OUT/wm"
 
 echo "== 9. MPC through the world model and the learned reward drives ${DEMO_EVAL_TRACKS:-5} seeded tracks of the simulator, beside the baselines"
 "$BIN/dropj" eval --wm "$OUT/wm" --reward "$OUT/reward" --env cr --seeds "0..$(( ${DEMO_EVAL_TRACKS:-5} - 1 ))" \

@@ -95,6 +95,11 @@ enum Cmd {
         /// (every 5 epochs).
         #[arg(long)]
         resume: bool,
+        /// The world-model checkpoint whose dream states the labels' rows hold: its content
+        /// hash goes into the manifest, so MPC refuses this reward model with another world
+        /// model.
+        #[arg(long)]
+        wm: Option<PathBuf>,
     },
     /// Train online from the feedback broker's labels on the bus: read every committed label
     /// at start (the broker's labels-all queryable), subscribe to new ones, retrain every
@@ -432,6 +437,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         train_fraction,
         seed,
         resume,
+        wm,
     } = cmd
     else {
         bail!("not a training command");
@@ -440,6 +446,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         role: "labels".into(),
         path: labels.display().to_string(),
         sha256: checkpoint::file_hash(&labels)?,
+    };
+    let wm_file = match &wm {
+        Some(dir) => Some(InputFile {
+            role: "world-model".into(),
+            path: dir.display().to_string(),
+            sha256: dropj_world_model::checkpoint::read_manifest(dir)
+                .with_context(|| format!("--wm {}", dir.display()))?
+                .content_hash,
+        }),
+        None => None,
     };
     let t0 = std::time::Instant::now();
     let (trained, mut manifest) = match model {
@@ -616,6 +632,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         .insert("train_secs".into(), t0.elapsed().as_secs_f64());
     if manifest.inputs.is_empty() {
         manifest.inputs.push(labels_file);
+    }
+    if let Some(w) = wm_file {
+        manifest.inputs.retain(|i| i.role != "world-model");
+        manifest.inputs.push(w);
     }
     let hash = checkpoint::save(&out, &trained, &manifest)
         .with_context(|| format!("saving the checkpoint to {}", out.display()))?;
