@@ -786,6 +786,8 @@ pub struct ReportSettings {
     pub title: String,
     /// H, R, S.
     pub spec: PlanSpec,
+    /// The oracle's H (the planner's unless asked otherwise).
+    pub oracle_horizon: usize,
     /// Candidates per replan.
     pub candidates: usize,
     /// k.
@@ -845,7 +847,10 @@ pub fn markdown(
             format!(" − {} per off-road step", s.rule.grass_penalty)
         }
     ));
-    md.push_str("## Oracle MPC (the simulator as the model) and the other methods\n\n");
+    md.push_str(&format!(
+        "## Oracle MPC (the simulator as the model, H = {}) and the other methods\n\n",
+        s.oracle_horizon
+    ));
     md.push_str("| method | episodes | mean return | median return | mean grass rate | mean tiles |\n|---|---:|---:|---:|---:|---:|\n");
     for m in crate::eval::method_order(results) {
         let mut rets: Vec<f64> = results

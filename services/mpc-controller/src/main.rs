@@ -154,6 +154,10 @@ struct EvalArgs {
     /// reward alone).
     #[arg(long, default_value_t = 0.0)]
     oracle_grass_penalty: f64,
+    /// With --diagnose: the oracle's planning horizon (default: the mpc's H, so that the oracle
+    /// is the same planner; a longer one shows what the horizon alone costs).
+    #[arg(long)]
+    oracle_horizon: Option<usize>,
 }
 
 #[derive(Args, Debug)]
@@ -259,6 +263,9 @@ impl EvalArgs {
         }
         if self.max_steps == Some(0) {
             p.push("--max-steps 0: at least one step".into());
+        }
+        if self.oracle_horizon.is_some_and(|h| h < 2) {
+            p.push("--oracle-horizon: at least 2 (the two-stage candidates)".into());
         }
         if self.diagnose_every == 0 {
             p.push("--diagnose-every 0: at least 1 (every replan)".into());
@@ -505,14 +512,17 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
             seed: a.models.policy_seed,
         },
     };
+    let oracle_spec = PlanSpec {
+        horizon: a.oracle_horizon.unwrap_or(spec.horizon),
+        ..spec
+    };
     let mut policies: Vec<(Method, Box<dyn Policy + Send>)> = Vec::new();
     for (m, p) in loaded {
         let p = match (p, &shadow) {
             (Some(p), _) => p,
-            (None, Some(sh)) => {
-                Box::new(Oracle::new(sh.clone(), spec, a.rule()).map_err(anyhow::Error::msg)?)
-                    as Box<dyn Policy + Send>
-            }
+            (None, Some(sh)) => Box::new(
+                Oracle::new(sh.clone(), oracle_spec, a.rule()).map_err(anyhow::Error::msg)?,
+            ) as Box<dyn Policy + Send>,
             (None, None) => anyhow::bail!("the oracle needs the in-process simulator"),
         };
         policies.push((m, p));
@@ -699,6 +709,7 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
                     a.seeds
                 ),
                 spec,
+                oracle_horizon: oracle_spec.horizon,
                 candidates: dropj_mpc_controller::candidates::CANDIDATES,
                 every: a.diagnose_every,
                 rule: a.rule(),

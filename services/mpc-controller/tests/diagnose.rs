@@ -340,3 +340,27 @@ fn eval_diagnose_adds_the_oracle_row_and_writes_the_fidelity_figures() {
     let last = stdout.lines().last().expect("output");
     assert!(last.starts_with("table: "), "{last}");
 }
+
+#[test]
+fn check_args_refuses_bad_diagnose_settings() {
+    let o = Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
+        .args(["--check-args", "eval", "--method", "constant", "--diagnose"])
+        .args(["--diagnose-every", "0", "--oracle-horizon", "1"])
+        .arg("--oracle-grass-penalty=-1")
+        .output()
+        .expect("run dropj-mpc");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    for needle in [
+        "--diagnose-every 0",
+        "--oracle-horizon",
+        "--oracle-grass-penalty -1",
+    ] {
+        assert!(stderr.contains(needle), "{needle}: {stderr}");
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
+        .args(["--check-args", "eval", "--method", "constant", "--diagnose"])
+        .output()
+        .expect("run dropj-mpc");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
