@@ -321,6 +321,7 @@ pub struct Oracle {
     queue: VecDeque<CarAction>,
     t: usize,
     replans: u64,
+    tied: u64,
     plan_secs: f64,
 }
 
@@ -337,6 +338,7 @@ impl Oracle {
             queue: VecDeque::new(),
             t: 0,
             replans: 0,
+            tied: 0,
             plan_secs: 0.0,
         })
     }
@@ -350,6 +352,7 @@ impl Policy for Oracle {
         self.queue.clear();
         self.t = 0;
         self.replans = 0;
+        self.tied = 0;
         self.plan_secs = 0.0;
     }
     fn act(&mut self, _obs: &Observation<'_>) -> Result<CarAction, PolicyError> {
@@ -373,6 +376,8 @@ impl Policy for Oracle {
                 .map_err(|e| PolicyError::Failed(e.to_string()))?;
             let scores: Vec<f64> = fut.iter().map(|f| f.score).collect();
             let best = argmax_first(&scores);
+            // No candidate truly better than another: the tie goes to candidate 0.
+            self.tied += u64::from(scores.iter().all(|&v| v == scores[0]));
             self.queue.clear();
             self.queue.extend(
                 cands.seqs[best]
@@ -394,6 +399,10 @@ impl Policy for Oracle {
             (
                 "plan_ms".into(),
                 1e3 * self.plan_secs / self.replans.max(1) as f64,
+            ),
+            (
+                "tied_replans".into(),
+                self.tied as f64 / self.replans.max(1) as f64,
             ),
         ]
     }

@@ -229,6 +229,16 @@ fn the_oracle_plans_on_its_shadow_and_beats_the_constant_policy() {
         .map(|(_, v)| *v)
         .expect("replans");
     assert_eq!(replans, 75.0, "one replan every R = 4 steps");
+    let tied = o
+        .extras
+        .iter()
+        .find(|(k, _)| k == "tied_replans")
+        .map(|(_, v)| *v)
+        .expect("tied_replans");
+    assert!(
+        (0.0..1.0).contains(&tied),
+        "a share, and not every replan tied: {tied}"
+    );
 }
 
 #[test]
