@@ -1,7 +1,8 @@
 //! Key → frame latency through the dream-play page, measured by the page itself in headless
 //! Chromium: `dropj-dream-play play` runs at `--rate 50` (the issue's sustained rate), the bench
 //! presses and releases arrow keys through WebDriver (`fantoccini`) for ~20 s, and the page
-//! records, for each key press, the time from its `keydown` to the next frame it draws
+//! records, for each key press, the time from its `keydown` to the first drawn frame of a step
+//! taken after it, i.e. the first frame the key's action can have changed
 //! (`window.dream.latencies`, `performance.now()` in the page). Also the step rate the session
 //! sustained meanwhile (steps in the status the page received over wall time).
 //!
@@ -94,7 +95,7 @@ async fn main() {
         .map(PathBuf::from)
         .unwrap_or_else(|| root.join("runs/demo/data/cr"));
     println!(
-        "Dream play in the browser: key → next drawn frame (ms, the page's clock), --rate {RATE}"
+        "Dream play in the browser: key → first frame stepped with it (ms, the page's clock), --rate {RATE}"
     );
     println!();
     if !wm.join("world-model.json").exists() || !rec.exists() {
@@ -158,7 +159,7 @@ async fn main() {
             println!("| what | n | p50 ms | p99 ms | max ms | goal |");
             println!("|---|---|---|---|---|---|");
             println!(
-                "| key → frame, quick model in a {wall:.0}-s session | {} | {:.1} | {:.1} | {:.1} | p99 < 20 |",
+                "| key → first frame stepped with it, quick model in a {wall:.0}-s session | {} | {:.1} | {:.1} | {:.1} | p99 < 20 |",
                 lat.len(),
                 pct(&lat, 50),
                 pct(&lat, 99),

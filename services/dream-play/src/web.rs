@@ -137,10 +137,10 @@ ws.onmessage=e=>{ if(typeof e.data==='string'){st=JSON.parse(e.data);window.drea
   const im=x.createImageData(n,n); let sum=0;
   for(let i=0,j=0;i<n*n;i++,j+=3){im.data[4*i]=d[j];im.data[4*i+1]=d[j+1];im.data[4*i+2]=d[j+2];im.data[4*i+3]=255;sum+=d[j]+3*d[j+1]+7*d[j+2];}
   x.putImageData(im,0,0); const w=window.dream; w.frames++; w.sum=sum;
-  const now=performance.now(); for(const k in w.keyAt){w.latencies.push(now-w.keyAt[k]);delete w.keyAt[k];} };
+  const now=performance.now(); for(const k in w.keyAt){ if(st&&st.step>w.keyAt[k].step){w.latencies.push(now-w.keyAt[k].t);delete w.keyAt[k];}} };
 ws.onclose=()=>{s.textContent='disconnected';};
 function send(o){ if(ws.readyState===1) ws.send(JSON.stringify(o)); }
-addEventListener('keydown',e=>{ if(e.key.startsWith('Arrow')){e.preventDefault(); if(!held[e.key]){held[e.key]=1; window.dream.keyAt[e.key]=performance.now(); send({t:'key',k:e.key,d:1});}}
+addEventListener('keydown',e=>{ if(e.key.startsWith('Arrow')){e.preventDefault(); if(!held[e.key]){held[e.key]=1; window.dream.keyAt[e.key]={t:performance.now(),step:st?st.step:0}; send({t:'key',k:e.key,d:1});}}
   else if(e.key==='p'||e.key===' '){e.preventDefault(); if(!e.repeat) send({t:'pause'});} else if(e.key==='r'){ if(!e.repeat) send({t:'restart'});} });
 addEventListener('keyup',e=>{ if(e.key.startsWith('Arrow')){e.preventDefault(); held[e.key]=0; send({t:'key',k:e.key,d:0});} });
 </script></body></html>"#;
@@ -276,6 +276,13 @@ pub async fn serve(
         .local_addr()
         .map_err(|e| PlayError::Web(e.to_string()))?;
     bound(local);
+    // TCP_NODELAY: a frame follows its status message at once; with Nagle's algorithm the
+    // second write waited for the page's delayed ACK (about 40 ms on loopback).
+    let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+        if let Err(e) = tcp.set_nodelay(true) {
+            tracing::debug!("TCP_NODELAY on a page connection: {e}");
+        }
+    });
     axum::serve(listener, router)
         .with_graceful_shutdown(async move {
             while !stop.load(Ordering::Relaxed) {

@@ -770,6 +770,13 @@ pub async fn serve(
         .local_addr()
         .map_err(|e| BrokerError::Config(e.to_string()))?;
     bound(local);
+    // TCP_NODELAY: a frame follows its status message at once; with Nagle's algorithm the
+    // second write waited for the page's delayed ACK (about 40 ms on loopback).
+    let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+        if let Err(e) = tcp.set_nodelay(true) {
+            tracing::debug!("TCP_NODELAY on a page connection: {e}");
+        }
+    });
     axum::serve(listener, router)
         .with_graceful_shutdown(async move {
             while !stop.load(Ordering::Relaxed) {
