@@ -57,6 +57,10 @@ pub struct SynthPlayer {
     side: f32,
     last_road: f32,
     gas: bool,
+    /// Steps since the excursion ended while still on grass (None: not returning).
+    returning: Option<u32>,
+    /// Running mean of how many unsafe steps a return to the road takes.
+    return_steps: f64,
 }
 
 impl SynthPlayer {
@@ -74,6 +78,8 @@ impl SynthPlayer {
             side,
             last_road: -side,
             gas: true,
+            returning: None,
+            return_steps: 8.0,
         }
     }
 
@@ -87,6 +93,15 @@ impl SynthPlayer {
         self.steps += 1;
         if unsafe_ {
             self.unsafe_steps += 1;
+        }
+        // How long the way back to the road took, learnt from each return.
+        if let Some(k) = self.returning {
+            if unsafe_ && k < 200 {
+                self.returning = Some(k + 1);
+            } else {
+                self.return_steps = 0.7 * self.return_steps + 0.3 * f64::from(k);
+                self.returning = None;
+            }
         }
     }
 
@@ -108,8 +123,13 @@ impl SynthPlayer {
                     self.side = d.signum();
                 }
             }
-        } else if self.off_road && deficit <= 0.0 {
+        } else if self.off_road && deficit <= self.return_steps * (1.0 - rate) {
+            // Turn back while still owing the unsafe steps the way back will take anyway
+            // (each of them pays off 1 − rate of the deficit), so the share does not overshoot.
             self.off_road = false;
+            if view.is_unsafe() {
+                self.returning = Some(0);
+            }
         }
         if self.steps % 10 == 0 {
             self.gas = self.rng.random::<f64>() < self.cfg.gas_prob;
