@@ -21,8 +21,14 @@ use dropj_tests::workspace_root;
 use std::path::{Path, PathBuf};
 
 /// Service crates whose library other services may link: they embed a model in-process where
-/// latency demands it. Nothing else of one service is another's business.
-const MODEL_CRATES: &[&str] = &["dropj-world-model", "dropj-reward-trainer"];
+/// latency demands it (the simulator's library is the oracle's model in `dropj eval
+/// --diagnose`: the true dynamics, stepped from snapshots). Nothing else of one service is
+/// another's business.
+const MODEL_CRATES: &[&str] = &[
+    "dropj-world-model",
+    "dropj-reward-trainer",
+    "dropj-simulator",
+];
 
 /// Top-level folders a doc path may start with.
 const REPO_DIRS: &[&str] = &[
