@@ -321,12 +321,12 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             view_px,
         } => {
             let cfg = sim_config(&env, None)?;
-            let listener =
-                std::net::TcpListener::bind(&bind).with_context(|| format!("binding {bind}"))?;
+            let listener = tokio::net::TcpListener::bind(&bind)
+                .await
+                .with_context(|| format!("binding {bind}"))?;
             println!("play at http://{} (arrow keys)", listener.local_addr()?);
             let (state, _stop) = dropj_simulator::play::start_sim(cfg, seed, view_px);
-            tokio::task::spawn_blocking(move || dropj_simulator::play::serve(listener, state))
-                .await?;
+            dropj_simulator::play::serve(listener, state).await?;
             Ok(())
         }
     }

@@ -1,7 +1,7 @@
-//! Keyboard play in the browser: a tiny HTTP/1.1 server on loopback (std only) that serves one
-//! page, the live large view as PNG frames (`/frame.png`) and key events (`/key?k=ArrowLeft&d=1`),
-//! while a thread steps the env at 50 Hz with the [`Keyboard`] action. Episodes restart when they
-//! end. No Zenoh here.
+//! Keyboard play in the browser: the project's web stack (axum, as dream play and the feedback
+//! broker; the `service` feature) serves on loopback one page, the live large view as PNG frames
+//! (`/frame.png`), key events (`/key?k=ArrowLeft&d=1`) and `/status`, while a thread steps the
+//! env at 50 Hz with the [`Keyboard`] action. Episodes restart when they end. No Zenoh here.
 
 use crate::config::SimConfig;
 use crate::env::CarEnv;
@@ -9,8 +9,6 @@ use crate::keyboard::{Key, Keyboard};
 use crate::record::end_reason_str;
 use dropj_env::Env;
 use dropj_protocol::msg::CarAction;
-use std::io::{BufRead, BufReader, Write};
-use std::net::{TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -115,92 +113,91 @@ pub fn start_sim(
     (state, stop)
 }
 
-fn respond(stream: &mut TcpStream, status: &str, ctype: &str, body: &[u8]) -> std::io::Result<()> {
-    write!(
-        stream,
-        "HTTP/1.1 {status}\r\nContent-Type: {ctype}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n",
-        body.len()
-    )?;
-    stream.write_all(body)
-}
-
-/// Handles one HTTP request (GET only).
-pub fn handle(mut stream: TcpStream, state: &Mutex<PlayState>) -> std::io::Result<()> {
-    stream.set_read_timeout(Some(Duration::from_secs(2)))?;
-    let mut line = String::new();
-    BufReader::new(&stream).read_line(&mut line)?;
-    let path = line.split_whitespace().nth(1).unwrap_or("/").to_string();
-    let (route, query) = path.split_once('?').unwrap_or((path.as_str(), ""));
-    match route {
-        "/" => respond(
-            &mut stream,
-            "200 OK",
-            "text/html; charset=utf-8",
-            PAGE.as_bytes(),
-        ),
-        "/frame.png" => {
-            let png = state.lock().map(|s| s.png.clone()).unwrap_or_default();
-            respond(&mut stream, "200 OK", "image/png", &png)
-        }
-        "/key" => {
-            let mut key = None;
-            let mut down = false;
-            for kv in query.split('&') {
-                match kv.split_once('=') {
-                    Some(("k", v)) => key = Key::from_browser(v),
-                    Some(("d", v)) => down = v == "1",
-                    _ => {}
-                }
-            }
-            let Some(key) = key else {
-                return respond(&mut stream, "400 Bad Request", "text/plain", b"unknown key");
-            };
-            let status = match state.lock() {
-                Ok(mut s) => {
-                    if down {
-                        s.keyboard.press(key);
-                    } else {
-                        s.keyboard.release(key);
-                    }
-                    action_text(&s.keyboard.action)
-                }
-                Err(_) => String::new(),
-            };
-            respond(&mut stream, "200 OK", "text/plain", status.as_bytes())
-        }
-        "/status" => {
-            let s = state.lock().map(|s| s.status.clone()).unwrap_or_default();
-            respond(&mut stream, "200 OK", "text/plain", s.as_bytes())
-        }
-        _ => respond(&mut stream, "404 Not Found", "text/plain", b"not found"),
-    }
-}
-
-/// Serves the page on `listener` until the process ends.
-pub fn serve(listener: TcpListener, state: Arc<Mutex<PlayState>>) {
-    for stream in listener.incoming() {
-        match stream {
-            Ok(s) => {
-                let st = state.clone();
-                std::thread::spawn(move || {
-                    if let Err(e) = handle(s, &st) {
-                        tracing::debug!("http: {e}");
-                    }
-                });
-            }
-            Err(e) => tracing::warn!("accept: {e}"),
+/// The reply to `/key?k=<browser key>&d=<1|0>`: the action after it, or `None` for a key that
+/// is not an arrow.
+pub fn key_event(state: &Mutex<PlayState>, query: &str) -> Option<String> {
+    let mut key = None;
+    let mut down = false;
+    for kv in query.split('&') {
+        match kv.split_once('=') {
+            Some(("k", v)) => key = Key::from_browser(v),
+            Some(("d", v)) => down = v == "1",
+            _ => {}
         }
     }
+    let key = key?;
+    Some(match state.lock() {
+        Ok(mut s) => {
+            if down {
+                s.keyboard.press(key);
+            } else {
+                s.keyboard.release(key);
+            }
+            action_text(&s.keyboard.action)
+        }
+        Err(_) => String::new(),
+    })
 }
 
-#[cfg(test)]
+/// Serves the page on `listener` until the process ends (TCP_NODELAY on every connection, as
+/// the other pages).
+#[cfg(feature = "service")]
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    state: Arc<Mutex<PlayState>>,
+) -> std::io::Result<()> {
+    use axum::extract::{RawQuery, State};
+    use axum::http::{StatusCode, header};
+    use axum::response::{Html, IntoResponse};
+    use axum::routing::get;
+
+    type St = State<Arc<Mutex<PlayState>>>;
+    const NO_STORE: (header::HeaderName, &str) = (header::CACHE_CONTROL, "no-store");
+    async fn frame(State(st): St) -> impl IntoResponse {
+        let png = st.lock().map(|s| s.png.clone()).unwrap_or_default();
+        ([(header::CONTENT_TYPE, "image/png"), NO_STORE], png)
+    }
+    async fn status(State(st): St) -> impl IntoResponse {
+        let s = st.lock().map(|s| s.status.clone()).unwrap_or_default();
+        ([(header::CONTENT_TYPE, "text/plain"), NO_STORE], s)
+    }
+    async fn key(State(st): St, RawQuery(q): RawQuery) -> impl IntoResponse {
+        match key_event(&st, q.as_deref().unwrap_or("")) {
+            Some(t) => (StatusCode::OK, [NO_STORE], t),
+            None => (
+                StatusCode::BAD_REQUEST,
+                [NO_STORE],
+                "unknown key".to_string(),
+            ),
+        }
+    }
+    let app = axum::Router::new()
+        .route("/", get(|| async { Html(PAGE) }))
+        .route("/frame.png", get(frame))
+        .route("/status", get(status))
+        .route("/key", get(key))
+        .with_state(state);
+    let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+        if let Err(e) = tcp.set_nodelay(true) {
+            tracing::debug!("TCP_NODELAY on a page connection: {e}");
+        }
+    });
+    axum::serve(listener, app).await
+}
+
+#[cfg(all(test, feature = "service"))]
 mod tests {
     use super::*;
-    use std::io::Read;
+    use std::io::{Read, Write};
+    use std::net::TcpStream;
 
     fn get(addr: std::net::SocketAddr, path: &str) -> (String, Vec<u8>) {
         let mut s = TcpStream::connect(addr).expect("connect");
-        write!(s, "GET {path} HTTP/1.1\r\nHost: x\r\n\r\n").expect("write");
+        write!(
+            s,
+            "GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"
+        )
+        .expect("write");
         let mut buf = Vec::new();
         s.read_to_end(&mut buf).expect("read");
         let split = buf
@@ -216,10 +213,20 @@ mod tests {
     #[test]
     fn page_frames_and_keys_over_http() {
         let (state, stop) = start_sim(SimConfig::default(), 1, 128);
-        let listener = TcpListener::bind("127.0.0.1:0").expect("bind");
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+        listener.set_nonblocking(true).expect("nonblocking");
         let addr = listener.local_addr().expect("addr");
         let st = state.clone();
-        std::thread::spawn(move || serve(listener, st));
+        std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .expect("runtime");
+            rt.block_on(async move {
+                let l = tokio::net::TcpListener::from_std(listener).expect("tokio listener");
+                serve(l, st).await
+            })
+        });
         let (h, body) = get(addr, "/");
         assert!(h.starts_with("HTTP/1.1 200"));
         assert!(

@@ -37,6 +37,20 @@ const FRAME_HASH_JS: &str = "const v=document.getElementById('v');\
 
 /// `GET /status` of the play server (it answers and closes the connection).
 fn status_text(play: &str) -> anyhow::Result<String> {
+    // A reset while reading (the server closing its end of a `Connection: close` exchange
+    // early) is retried; the status is read again, it is not a failure of the page.
+    let mut last = None;
+    for _ in 0..3 {
+        match status_once(play) {
+            Ok(t) => return Ok(t),
+            Err(e) => last = Some(e),
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Err(last.unwrap_or_else(|| anyhow::anyhow!("GET /status failed")))
+}
+
+fn status_once(play: &str) -> anyhow::Result<String> {
     let mut s = TcpStream::connect(play).with_context(|| format!("connecting to {play}"))?;
     s.set_read_timeout(Some(Duration::from_secs(5)))?;
     write!(
@@ -44,7 +58,8 @@ fn status_text(play: &str) -> anyhow::Result<String> {
         "GET /status HTTP/1.1\r\nHost: {play}\r\nConnection: close\r\n\r\n"
     )?;
     let mut reply = String::new();
-    s.read_to_string(&mut reply)?;
+    s.read_to_string(&mut reply)
+        .with_context(|| format!("reading GET /status from {play}"))?;
     let (head, body) = reply
         .split_once("\r\n\r\n")
         .with_context(|| format!("no HTTP header end in {reply:?}"))?;
