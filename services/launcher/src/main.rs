@@ -107,7 +107,7 @@ enum Cmd {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
-    /// Reward model: `dropj reward train …` (runs `dropj-reward …`).
+    /// Reward model: `dropj reward train|serve|sheet …` (runs `dropj-reward …`).
     #[command(disable_help_flag = true)]
     Reward {
         /// Arguments for `dropj-reward`; try `dropj reward --help`.
