@@ -151,11 +151,13 @@ fn main() {
     println!("| what | dropj-reward-trainer (gemm) | burn flex | PyTorch | PyTorch / ours |");
     println!("|---|---|---|---|---|");
     println!(
-        "| training step, 128 pairs × 2 × 20 | {ours_step:.1} ms | {burn_step:.1} ms | {torch_step} | {} |",
+        "| training step, 128 pairs × 2 × 20 | {ours_step:.1} ms | {} | {torch_step} | {} |",
+        shown(burn_step, 1),
         ratio(t.map(|t| t.0), ours_step)
     );
     println!(
-        "| inference, 225 rows | {ours_infer:.2} ms | {burn_infer:.2} ms | {torch_infer} | {} |",
+        "| inference, 225 rows | {ours_infer:.2} ms | {} | {torch_infer} | {} |",
+        shown(burn_infer, 2),
         ratio(t.map(|t| t.1), ours_infer)
     );
     match &torch {
@@ -256,4 +258,13 @@ fn burn_figures(reps: usize, d: usize) -> (f64, f64) {
         let _ = (acc.expect("members") / 3.0).into_data();
     });
     (burn_step, burn_infer)
+}
+
+/// A timing in ms, or "skipped" when it was not run (NaN).
+fn shown(ms: f64, digits: usize) -> String {
+    if ms.is_nan() {
+        "skipped".into()
+    } else {
+        format!("{ms:.digits$} ms")
+    }
 }
