@@ -161,10 +161,28 @@ impl PrefEnsemble {
     /// Each member's per-row reward r̂ ∈ (−1, 1) for `rows` (`[B, D]`): `[members][B]`.
     pub fn member_rewards(&self, rows: &[f32]) -> Result<Vec<Vec<f32>>, RewardError> {
         let n = check_rows("rows", rows, self.input())?;
-        Ok((0..self.net.members)
-            .into_par_iter()
-            .map(|m| self.net.spec.forward(self.member(m), rows, n, false).0)
-            .collect())
+        // Members × row blocks as tasks, so 3 members keep 2 cores equally busy (by members
+        // alone one core ran two of them); rows do not interact, so the blocks are exact.
+        let d = self.input();
+        let blocks = rayon::current_num_threads().clamp(1, n.max(1));
+        let per = n.div_ceil(blocks).max(1);
+        let tasks: Vec<(usize, usize)> = (0..self.net.members)
+            .flat_map(|m| (0..n.div_ceil(per)).map(move |b| (m, b)))
+            .collect();
+        let outs: Vec<Vec<f32>> = tasks
+            .par_iter()
+            .map(|&(m, b)| {
+                let lo = b * per;
+                let hi = (lo + per).min(n);
+                let x = &rows[lo * d..hi * d];
+                self.net.spec.forward(self.member(m), x, hi - lo, false).0
+            })
+            .collect();
+        let mut per_member = vec![Vec::with_capacity(n); self.net.members];
+        for ((m, _), out) in tasks.iter().zip(outs) {
+            per_member[*m].extend(out);
+        }
+        Ok(per_member)
     }
 
     /// The ensemble's per-row reward: the mean of the members' tanh outputs.

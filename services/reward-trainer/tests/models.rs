@@ -148,7 +148,12 @@ fn the_loss_matches_its_f64_definition_and_the_gradients_match_finite_difference
     let rr = e.reward(&rows).expect("reward");
     for (i, (a, b)) in r.iter().zip(r64(&rows)).enumerate() {
         assert!((f64::from(*a) - b).abs() < 1e-5, "r̂[{i}] {a} vs {b}");
-        assert_eq!(*a, rr[i]);
+        // `reward` splits the rows into blocks per core: equal up to the products' rounding.
+        assert!(
+            (a - rr[i]).abs() <= 1e-6 * (1.0 + a.abs()),
+            "r̂[{i}] {a} vs reward() {}",
+            rr[i]
+        );
     }
     let fdx = |idx: usize, h: f32| {
         let mut up = rows.clone();
