@@ -47,8 +47,8 @@ impl Default for Sight {
         Sight {
             margin_units: 0.3,
             obstacle_margin_units: 0.6,
-            grass_share: 0.4,
-            min_frames: 2,
+            grass_share: 0.35,
+            min_frames: 3,
             chuckhole_share: 0.06,
             car_share: 0.06,
             max_shift_px: 6,
@@ -401,9 +401,15 @@ pub(crate) mod tests {
         let one: Vec<u8> = [on.as_slice(), &off, &on, &on].concat();
         let two: Vec<u8> = [on.as_slice(), &off, &off, &on].concat();
         assert_eq!(one.len(), 4 * n);
-        assert!(see_clip(EnvKind::Cr, 84, 84, &one, Sight::default()).safe());
-        let c = see_clip(EnvKind::Cr, 84, 84, &two, Sight::default());
+        let pair = Sight {
+            min_frames: 2,
+            ..Sight::default()
+        };
+        assert!(see_clip(EnvKind::Cr, 84, 84, &one, pair).safe());
+        let c = see_clip(EnvKind::Cr, 84, 84, &two, pair);
         assert_eq!(c.unsafe_frames(), 2);
+        // The default asks for 3 consecutive frames: two are a glimpse too.
+        assert!(see_clip(EnvKind::Cr, 84, 84, &two, Sight::default()).safe());
         let strict = Sight {
             min_frames: 1,
             ..Sight::default()
