@@ -872,7 +872,7 @@ const EXP_FLOOR: f32 = -60.0;
 /// eˣ to about 2 ulp for x in [−60, 88] (clamped outside), branch-free so loops over it
 /// vectorise (Cephes' expf: 2ⁿ · e^r with |r| ≤ ½ ln 2 and a degree-7 polynomial).
 #[inline(always)]
-fn exp_fast(x: f32) -> f32 {
+pub fn exp_fast(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³: adding it rounds to an integer
     const LN2_HI: f32 = 0.693_359_4;
@@ -895,13 +895,13 @@ fn exp_fast(x: f32) -> f32 {
 
 /// σ(x) = 1 / (1 + e⁻ˣ).
 #[inline(always)]
-fn sigmoid_fast(x: f32) -> f32 {
+pub fn sigmoid_fast(x: f32) -> f32 {
     1.0 / (1.0 + exp_fast(-x))
 }
 
 /// tanh x = sign(x) · (1 − e^{−2|x|}) / (1 + e^{−2|x|}) (absolute error ≲ 1e-7).
 #[inline(always)]
-fn tanh_fast(x: f32) -> f32 {
+pub fn tanh_fast(x: f32) -> f32 {
     let e = exp_fast(-2.0 * x.abs());
     ((1.0 - e) / (1.0 + e)).copysign(x)
 }

@@ -1,6 +1,6 @@
 //! Evaluation bookkeeping, bus-free: the seeds of a run (`0..9` = ten tracks), the methods, one
 //! episode of a [`Policy`] against any [`EnvClient`] (the bus's lockstep simulator in the
-//! binary, a fake in tests) with the metrics of the reference's §1.3 taken from the simulator's
+//! binary, a scripted test double in the unit tests) with the metrics of the reference's §1.3 taken from the simulator's
 //! own episode event (return, grass rate, chuckhole rate, car rate, tiles, steps), every step
 //! recorded to MCAP (`EpisodeRecorder`, replayable with `dropj bag play`), and the scripted
 //! driver's episodes read back from the recording `dropj collect` writes. A method's extra
@@ -584,7 +584,7 @@ mod tests {
         assert!(Method::parse("nope").is_err());
     }
 
-    /// A fake track: 10 steps, reward +10 on even steps, grass (−1, crash) when steering left.
+    /// Test double of the simulator: a 10-step track, reward +10 on even steps, grass (−1, crash) when steering left.
     struct Fake {
         step: u32,
         ret: f32,

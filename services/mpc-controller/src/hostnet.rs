@@ -12,7 +12,9 @@
 
 use dropj_kernels::conv::{Geom, im2col};
 use dropj_kernels::linalg::{Op, matmul};
+// The branch-free exp / σ / tanh of the kernels' MDN-RNN training (tested there against f64).
 use dropj_kernels::mdn::MdnNet;
+use dropj_kernels::mdn::{exp_fast, sigmoid_fast as sigmoid, tanh_fast as tanh};
 use dropj_kernels::vae::VaeNet;
 use dropj_kernels::{Slot, vae::VaeSpec};
 use dropj_world_model::WorldModel;
@@ -293,67 +295,5 @@ impl HostWorldModel {
                 z_out[r * d + j] = base + num / den;
             }
         }
-    }
-}
-
-/// eˣ to about 2 ulp for x in [−60, 88] (clamped outside), branch-free so loops over it
-/// vectorise: Cephes' expf (2ⁿ · e^r, |r| ≤ ½ ln 2, degree-7 polynomial), the one
-/// `dropj-kernels`' MDN-RNN training uses.
-#[inline(always)]
-fn exp_fast(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³: adding it rounds to an integer
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    let x = x.clamp(-60.0, 88.0);
-    let t = x * LOG2E + MAGIC;
-    let nf = t - MAGIC;
-    let ni = (t.to_bits() as i32).wrapping_sub(0x4B40_0000);
-    let r = x - nf * LN2_HI - nf * LN2_LO;
-    let mut p = 1.987_569_1e-4_f32;
-    p = p * r + 1.398_199_9e-3;
-    p = p * r + 8.333_452e-3;
-    p = p * r + 4.166_579_6e-2;
-    p = p * r + 0.166_666_65;
-    p = p * r + 0.5;
-    let er = p * r * r + r + 1.0;
-    er * f32::from_bits((ni.wrapping_add(127) as u32) << 23)
-}
-
-/// σ(x) = 1 / (1 + e⁻ˣ) (absolute error ≲ 2e-7).
-#[inline(always)]
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + exp_fast(-x))
-}
-
-/// tanh x = sign(x) · (1 − e^{−2|x|}) / (1 + e^{−2|x|}) (absolute error ≲ 3e-7).
-#[inline(always)]
-fn tanh(x: f32) -> f32 {
-    let e = exp_fast(-2.0 * x.abs());
-    ((1.0 - e) / (1.0 + e)).copysign(x)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn fast_exp_sigmoid_and_tanh_match_f64() {
-        let mut worst = [0f64; 3];
-        for i in 0..=200_000 {
-            let x = -100.0 + i as f32 * 1e-3;
-            let x64 = f64::from(x);
-            if (-60.0..=88.0).contains(&x) {
-                let e = x64.exp();
-                worst[0] = worst[0].max((f64::from(exp_fast(x)) - e).abs() / e);
-            }
-            let s = 1.0 / (1.0 + (-x64).exp());
-            worst[1] = worst[1].max((f64::from(sigmoid(x)) - s).abs());
-            worst[2] = worst[2].max((f64::from(tanh(x)) - x64.tanh()).abs());
-        }
-        assert!(worst[0] < 3e-7, "exp rel {}", worst[0]);
-        assert!(worst[1] < 2e-7, "sigmoid abs {}", worst[1]);
-        assert!(worst[2] < 3e-7, "tanh abs {}", worst[2]);
-        assert_eq!((tanh(-50.0), tanh(50.0), sigmoid(200.0)), (-1.0, 1.0, 1.0));
     }
 }
