@@ -5,8 +5,6 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -14,28 +12,14 @@ use dropj_bus::{Bus, BusArgs};
 use dropj_protocol::msg::{FeedbackLabel, LabelBatch, LabelsRequest};
 use serde_json::json;
 
-struct Kill(std::process::Child);
-
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn serve(f: &Fixture, store: &std::path::Path, endpoint: &str) -> (Kill, String) {
-    let mut child = Kill(
-        Command::new(env!("CARGO_BIN_EXE_dropj-feedback"))
-            .arg("serve")
-            .arg("--dream")
-            .arg(&f.dream)
-            .arg("--checkpoint")
-            .arg(&f.ckpt)
-            .arg("--store")
-            .arg(store)
-            .args(["--protocol", "drope", "--labeller", "ann", "--port", "0"])
-            .args(["--pairs", "8", "--k", "5", "--episode-steps", "60"])
-            .args([
+fn serve(f: &Fixture, store: &std::path::Path, endpoint: &str) -> (dropj_tests::Kill, String) {
+    spawn_serve(
+        f,
+        store,
+        &["--protocol", "drope", "--labeller", "ann", "--port", "0"]
+            .into_iter()
+            .chain(["--pairs", "8", "--k", "5", "--episode-steps", "60"])
+            .chain([
                 "--group",
                 "fbtest",
                 "--instance",
@@ -43,19 +27,8 @@ fn serve(f: &Fixture, store: &std::path::Path, endpoint: &str) -> (Kill, String)
                 "--connect",
                 endpoint,
             ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start dropj-feedback serve"),
-    );
-    let mut lines = BufReader::new(child.0.stdout.take().expect("stdout")).lines();
-    let url = loop {
-        let line = lines.next().expect("address printed").expect("line");
-        if let Some(u) = line.split_whitespace().find(|w| w.starts_with("http://")) {
-            break u.split("/?").next().unwrap_or(u).to_string();
-        }
-    };
-    (child, url)
+            .collect::<Vec<_>>(),
+    )
 }
 
 async fn answer(url: &str, a: serde_json::Value) -> u16 {

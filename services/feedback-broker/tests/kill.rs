@@ -6,9 +6,8 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -17,51 +16,26 @@ use common::*;
 use dropj_feedback_broker::store::Store;
 use serde_json::{Value, json};
 
-struct Kill(Child);
-
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn serve(f: &Fixture, store: &Path) -> (Kill, String) {
-    let mut child = Kill(
-        Command::new(env!("CARGO_BIN_EXE_dropj-feedback"))
-            .arg("serve")
-            .arg("--dream")
-            .arg(&f.dream)
-            .arg("--checkpoint")
-            .arg(&f.ckpt)
-            .arg("--store")
-            .arg(store)
-            .args([
-                "--protocol",
-                "drope",
-                "--labeller",
-                "synth",
-                "--port",
-                "0",
-                "--no-bus",
-            ])
-            .args(["--pairs", "400", "--k", "5", "--episode-steps", "60"])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start dropj-feedback serve"),
-    );
-    let mut lines = BufReader::new(child.0.stdout.take().expect("stdout")).lines();
-    let url = loop {
-        let line = lines
-            .next()
-            .expect("the broker printed its address")
-            .expect("stdout line");
-        if let Some(u) = line.split_whitespace().find(|w| w.starts_with("http://")) {
-            break u.split("/?").next().unwrap_or(u).to_string();
-        }
-    };
-    (child, url)
+fn serve(f: &Fixture, store: &Path) -> (dropj_tests::Kill, String) {
+    spawn_serve(
+        f,
+        store,
+        &[
+            "--protocol",
+            "drope",
+            "--labeller",
+            "synth",
+            "--port",
+            "0",
+            "--no-bus",
+            "--pairs",
+            "400",
+            "--k",
+            "5",
+            "--episode-steps",
+            "60",
+        ],
+    )
 }
 
 /// Answers as fast as acknowledged until `stop` or an error (the kill); returns the

@@ -310,3 +310,36 @@ pub fn post_raw(url: &str, body: &str) -> (u16, Value) {
 pub fn post(url: &str, body: &Value) -> (u16, Value) {
     post_raw(url, &body.to_string())
 }
+
+/// `dropj-feedback serve` as a process over `f`'s D and model with the store `store` and
+/// `args`; returns it (killed and reaped when dropped) and the page's base URL it printed.
+pub fn spawn_serve(f: &Fixture, store: &Path, args: &[&str]) -> (dropj_tests::Kill, String) {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let mut child = dropj_tests::Kill(
+        Command::new(env!("CARGO_BIN_EXE_dropj-feedback"))
+            .arg("serve")
+            .arg("--dream")
+            .arg(&f.dream)
+            .arg("--checkpoint")
+            .arg(&f.ckpt)
+            .arg("--store")
+            .arg(store)
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start dropj-feedback serve"),
+    );
+    let mut lines = BufReader::new(child.0.stdout.take().expect("stdout")).lines();
+    let url = loop {
+        let line = lines
+            .next()
+            .expect("the broker printed its address")
+            .expect("stdout line");
+        if let Some(u) = line.split_whitespace().find(|w| w.starts_with("http://")) {
+            break u.split("/?").next().unwrap_or(u).to_string();
+        }
+    };
+    (child, url)
+}
