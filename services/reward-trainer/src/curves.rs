@@ -3,13 +3,13 @@
 //! accuracy in blue and its DROPe with-equal accuracy in orange; the sparse classifier's
 //! validation accuracy, every 5 epochs) and `curves.json` with the same numbers.
 //!
-//! Drawn with tiny-skia and a built-in 3×5 pixel font for the axis numbers (as the world
-//! model's sheets are), so no system fonts are needed.
+//! Drawn with tiny-skia and `dropj-stats`' 8×8 font (font8x8) for the axis numbers, so no
+//! system fonts are needed.
 
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use tiny_skia::{Color, Paint, PathBuilder, Pixmap, Rect, Stroke, Transform};
+use tiny_skia::{Color, Paint, PathBuilder, Pixmap, Stroke, Transform};
 
 /// Per-epoch figures of one training run.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -66,43 +66,11 @@ pub fn write_curves(dir: &Path, c: &Curves) -> Result<(), CurveError> {
     })
 }
 
-const FONT: &[(char, [u8; 5])] = &[
-    ('0', [7, 5, 5, 5, 7]),
-    ('1', [2, 6, 2, 2, 7]),
-    ('2', [7, 1, 7, 4, 7]),
-    ('3', [7, 1, 7, 1, 7]),
-    ('4', [5, 5, 7, 1, 1]),
-    ('5', [7, 4, 7, 1, 7]),
-    ('6', [7, 4, 7, 5, 7]),
-    ('7', [7, 1, 1, 1, 1]),
-    ('8', [7, 5, 7, 5, 7]),
-    ('9', [7, 5, 7, 1, 7]),
-    ('.', [0, 0, 0, 0, 2]),
-    ('-', [0, 0, 7, 0, 0]),
-];
-
+/// Dark labels in `dropj-stats`' 8×8 font; `px` is the size of one font pixel.
 fn draw_text(pm: &mut Pixmap, text: &str, x: f32, y: f32, px: f32) {
     let mut paint = Paint::default();
     paint.set_color(Color::from_rgba8(20, 20, 20, 255));
-    for (i, ch) in text.chars().enumerate() {
-        let Some((_, rows)) = FONT.iter().find(|(c, _)| *c == ch) else {
-            continue;
-        };
-        for (ry, bits) in rows.iter().enumerate() {
-            for rx in 0..3 {
-                if bits & (4 >> rx) != 0
-                    && let Some(r) = Rect::from_xywh(
-                        x + (i as f32 * 4.0 + rx as f32) * px,
-                        y + ry as f32 * px,
-                        px,
-                        px,
-                    )
-                {
-                    pm.fill_rect(r, &paint, Transform::identity(), None);
-                }
-            }
-        }
-    }
+    dropj_stats::plot::text(pm, text, x, y, (px / 2.0).round().max(1.0) as u32, &paint);
 }
 
 /// Line plots of several series on linear axes, y in `range` or the data's extent.
