@@ -106,16 +106,7 @@ pub struct ControllerStats {
 /// The world-model hash a reward manifest records: an input of role `world-model` (its
 /// `sha256` is the world model's content hash), or `train.world_model_hash`.
 pub fn recorded_world_model_hash(m: &Manifest) -> Option<String> {
-    m.inputs
-        .iter()
-        .find(|i| i.role == "world-model" || i.role == "world_model")
-        .map(|i| i.sha256.clone())
-        .or_else(|| {
-            m.train
-                .get("world_model_hash")
-                .and_then(|v| v.as_str())
-                .map(str::to_string)
-        })
+    m.world_model_hash()
 }
 
 /// The MPC controller: call [`Controller::step`] once per env step.

@@ -160,6 +160,21 @@ pub struct Progress {
 }
 
 impl Manifest {
+    /// The world-model hash this model was trained on: an input of role `world-model` (its
+    /// `sha256` is the world model's content hash), or `train.world_model_hash`.
+    pub fn world_model_hash(&self) -> Option<String> {
+        self.inputs
+            .iter()
+            .find(|i| i.role == "world-model" || i.role == "world_model")
+            .map(|i| i.sha256.clone())
+            .or_else(|| {
+                self.train
+                    .get("world_model_hash")
+                    .and_then(|v| v.as_str())
+                    .map(str::to_string)
+            })
+    }
+
     /// A manifest for `model` trained on `label_count` labels; no hash, metrics or inputs yet.
     pub fn new(model: &RewardModel, label_count: usize, train: serde_json::Value) -> Manifest {
         Manifest {

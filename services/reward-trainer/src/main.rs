@@ -303,18 +303,7 @@ fn sheet(a: SheetArgs) -> anyhow::Result<()> {
     let device = dropj_world_model::device(false);
     let (wm, wm_manifest) = dropj_world_model::checkpoint::load(&a.wm, None, &device)?;
     let (reward, manifest) = checkpoint::load(&a.reward, None)?;
-    let trained_on = manifest
-        .inputs
-        .iter()
-        .find(|i| i.role == "world-model" || i.role == "world_model")
-        .map(|i| i.sha256.clone())
-        .or_else(|| {
-            manifest
-                .train
-                .get("world_model_hash")
-                .and_then(|v| v.as_str())
-                .map(str::to_string)
-        });
+    let trained_on = manifest.world_model_hash();
     if let Some(h) = &trained_on
         && *h != wm_manifest.content_hash
     {
