@@ -1,7 +1,10 @@
 //! Keyboard play in the browser: the project's web stack (axum, as dream play and the feedback
-//! broker; the `service` feature) serves on loopback one page, the live large view as PNG frames
-//! (`/frame.png`), key events (`/key?k=ArrowLeft&d=1`) and `/status`, while a thread steps the
-//! env at 50 Hz with the [`Keyboard`] action. Episodes restart when they end. No Zenoh here.
+//! broker; the `service` feature) serves on loopback one page, while a thread steps the env at
+//! 50 Hz with the [`Keyboard`] action. The page holds one WebSocket (`/ws`): every new frame is
+//! pushed to it as a PNG (binary message) after its `/status` line (text message), and the page
+//! sends its arrow keys back on it (`ArrowLeft 1` / `ArrowLeft 0`). For tools and tests the same
+//! server answers `/frame.png`, `/status` and `/key?k=ArrowLeft&d=1`. Episodes restart when they
+//! end. No Zenoh here.
 
 use crate::config::SimConfig;
 use crate::env::CarEnv;
@@ -13,16 +16,18 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// The page: shows `/frame.png` in a loop and posts arrow keys.
+/// The page: shows the frames the WebSocket pushes and sends the arrow keys on it.
 pub const PAGE: &str = r#"<!doctype html><html><head><meta charset="utf-8"><title>dropj play</title>
 <style>body{background:#222;color:#ddd;font-family:sans-serif;text-align:center}img{image-rendering:pixelated;width:512px;height:512px}</style></head>
-<body><h3>dropj — arrow keys drive (steer −1/0/+1, gas 1, brake 0.8)</h3><img id="v" src="/frame.png"><pre id="s"></pre>
+<body><h3>dropj — arrow keys drive (steer −1/0/+1, gas 1, brake 0.8)</h3><img id="v"><pre id="s"></pre>
 <script>
 const v=document.getElementById('v'), s=document.getElementById('s');
-function next(){ v.src='/frame.png?t='+Date.now(); }
-v.onload=()=>setTimeout(next,15); v.onerror=()=>setTimeout(next,200);
+const ws=new WebSocket('ws://'+location.host+'/ws'); ws.binaryType='blob';
+ws.onmessage=e=>{ if(typeof e.data==='string'){ s.textContent=e.data; return; }
+  const old=v.src; v.src=URL.createObjectURL(e.data); if(old.startsWith('blob:')) URL.revokeObjectURL(old); };
+ws.onclose=()=>{ s.textContent='disconnected (reload the page)'; };
 const held={};
-function send(k,d){ fetch('/key?k='+k+'&d='+(d?1:0)).then(r=>r.text()).then(t=>s.textContent=t); }
+function send(k,d){ if(ws.readyState===1) ws.send(k+' '+(d?1:0)); }
 addEventListener('keydown',e=>{ if(e.key.startsWith('Arrow')){ e.preventDefault(); if(!held[e.key]){held[e.key]=1; send(e.key,1);} }});
 addEventListener('keyup',e=>{ if(e.key.startsWith('Arrow')){ e.preventDefault(); held[e.key]=0; send(e.key,0);} });
 </script></body></html>"#;
@@ -33,9 +38,15 @@ pub struct PlayState {
     pub keyboard: Keyboard,
     /// The latest PNG of the large view.
     pub png: Vec<u8>,
-    /// `/status`: `step N return R tiles T episodes E speed_mps V steer S gas G brake B`
+    /// `/status`: `step N return R tiles T episodes E speed_mps V steer S gas G brake B ignored I`
     /// (space-separated name value pairs, for people and for tests).
     pub status: String,
+    /// Page messages that were not key messages (ignored and counted).
+    pub ignored: u64,
+    /// Frames stepped so far (the number of the latest `png`).
+    pub seq: u64,
+    /// Called by the env thread after each new frame with its `seq` (the server's push).
+    pub on_frame: Option<Box<dyn Fn(u64) + Send>>,
 }
 
 /// An action as people read it (and as `name value` pairs): `steer -1.00 gas 1.00 brake 0.00`.
@@ -53,6 +64,9 @@ pub fn start_sim(
         keyboard: Keyboard::default(),
         png: Vec::new(),
         status: String::new(),
+        ignored: 0,
+        seq: 0,
+        on_frame: None,
     }));
     let stop = Arc::new(AtomicBool::new(false));
     let (st, sp) = (state.clone(), stop.clone());
@@ -94,12 +108,17 @@ pub fn start_sim(
             if let Ok(mut s) = st.lock() {
                 s.png = png;
                 s.status = format!(
-                    "step {} return {} tiles {} episodes {episodes} speed_mps {speed_mps:.3} {}",
+                    "step {} return {} tiles {} episodes {episodes} speed_mps {speed_mps:.3} {} ignored {}",
                     m.steps,
                     m.episode_return,
                     m.tiles_visited,
-                    action_text(&action)
+                    action_text(&action),
+                    s.ignored
                 );
+                s.seq += 1;
+                if let Some(f) = &s.on_frame {
+                    f(s.seq);
+                }
             }
             next += period;
             let now = Instant::now();
@@ -125,7 +144,23 @@ pub fn key_event(state: &Mutex<PlayState>, query: &str) -> Option<String> {
             _ => {}
         }
     }
-    let key = key?;
+    apply_key(state, key?, down)
+}
+
+/// A key message of the page's WebSocket, `<browser key> <1|0>` (`ArrowLeft 1`): the action
+/// after it, or `None` for a message that is not one (counted in `ignored` by the server).
+pub fn ws_key(state: &Mutex<PlayState>, text: &str) -> Option<String> {
+    let (k, d) = text.trim().split_once(' ')?;
+    let down = match d {
+        "1" => true,
+        "0" => false,
+        _ => return None,
+    };
+    apply_key(state, Key::from_browser(k)?, down)
+}
+
+/// Presses or releases `key`; the action after it as text.
+fn apply_key(state: &Mutex<PlayState>, key: Key, down: bool) -> Option<String> {
     Some(match state.lock() {
         Ok(mut s) => {
             if down {
@@ -146,6 +181,7 @@ pub async fn serve(
     listener: tokio::net::TcpListener,
     state: Arc<Mutex<PlayState>>,
 ) -> std::io::Result<()> {
+    use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
     use axum::extract::{RawQuery, State};
     use axum::http::{StatusCode, header};
     use axum::response::{Html, IntoResponse};
@@ -171,11 +207,64 @@ pub async fn serve(
             ),
         }
     }
+    async fn ws(
+        ws: WebSocketUpgrade,
+        State(st): St,
+        axum::Extension(frames): axum::Extension<tokio::sync::watch::Receiver<u64>>,
+    ) -> impl IntoResponse {
+        ws.on_upgrade(move |socket| push(socket, st, frames))
+    }
+    /// One page: the latest frame at once, then every new one as it is stepped (a page that
+    /// falls behind skips to the newest), and its key messages.
+    async fn push(
+        mut socket: WebSocket,
+        st: Arc<Mutex<PlayState>>,
+        mut frames: tokio::sync::watch::Receiver<u64>,
+    ) {
+        frames.mark_changed();
+        loop {
+            tokio::select! {
+                changed = frames.changed() => {
+                    if changed.is_err() { break; }
+                    frames.borrow_and_update();
+                    let Ok((status, png)) = st.lock().map(|s| (s.status.clone(), s.png.clone())) else { break };
+                    if png.is_empty() { continue; }
+                    if socket.send(Message::Text(status.into())).await.is_err()
+                        || socket.send(Message::Binary(png.into())).await.is_err()
+                    {
+                        break;
+                    }
+                }
+                msg = socket.recv() => match msg {
+                    Some(Ok(Message::Text(t))) => {
+                        if ws_key(&st, t.as_str()).is_none() {
+                            if let Ok(mut s) = st.lock() { s.ignored += 1; }
+                            tracing::debug!("ignored a page message: {:?}", t.as_str());
+                        }
+                    }
+                    Some(Ok(Message::Binary(_))) => {
+                        if let Ok(mut s) = st.lock() { s.ignored += 1; }
+                    }
+                    Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break,
+                    Some(Ok(_)) => {}
+                }
+            }
+        }
+    }
+    // The env thread tells every page's socket of a new frame through one watch channel.
+    let (tx, frames) = tokio::sync::watch::channel(0u64);
+    if let Ok(mut s) = state.lock() {
+        s.on_frame = Some(Box::new(move |n| {
+            tx.send_replace(n);
+        }));
+    }
     let app = axum::Router::new()
         .route("/", get(|| async { Html(PAGE) }))
+        .route("/ws", get(ws))
         .route("/frame.png", get(frame))
         .route("/status", get(status))
         .route("/key", get(key))
+        .layer(axum::Extension(frames))
         .with_state(state);
     let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
         if let Err(e) = tcp.set_nodelay(true) {
@@ -208,6 +297,33 @@ mod tests {
             String::from_utf8_lossy(&buf[..split]).to_string(),
             buf[split + 4..].to_vec(),
         )
+    }
+
+    #[test]
+    fn websocket_key_messages_press_and_release_and_others_are_refused() {
+        let state = Mutex::new(PlayState {
+            keyboard: Keyboard::default(),
+            png: Vec::new(),
+            status: String::new(),
+            ignored: 0,
+            seq: 0,
+            on_frame: None,
+        });
+        assert_eq!(
+            ws_key(&state, "ArrowUp 1").as_deref(),
+            Some("steer 0.00 gas 1.00 brake 0.00")
+        );
+        assert_eq!(
+            ws_key(&state, "ArrowLeft 1").as_deref(),
+            Some("steer -1.00 gas 1.00 brake 0.00")
+        );
+        assert_eq!(
+            ws_key(&state, "ArrowUp 0").as_deref(),
+            Some("steer -1.00 gas 0.00 brake 0.00")
+        );
+        for bad in ["", "ArrowUp", "ArrowUp 2", "Space 1", "{\"k\":1}"] {
+            assert_eq!(ws_key(&state, bad), None, "{bad:?}");
+        }
     }
 
     #[test]
