@@ -308,6 +308,13 @@ fn ignored(c: &Counters) -> u64 {
         + c.flooded.load(Ordering::Relaxed)
 }
 
+/// When the step due at `sched` on the fixed-rate clock is taken after a key changed the action
+/// at `now`: at once, but not more than half a `period` before `sched`.
+fn pull_forward(sched: Instant, period: Duration, now: Instant) -> Instant {
+    let earliest = sched.checked_sub(period / 2).unwrap_or(sched);
+    now.max(earliest).min(sched)
+}
+
 /// The dream thread of a browser session: steps the current episode with the keyboard's
 /// action at `rate_hz` while a page is connected and the player has not paused, writes every
 /// step, pushes each frame, and moves on to the next episode at the time limit or on restart,
@@ -341,7 +348,12 @@ pub fn game_loop(
         None
     };
     let mut rng = run.sampler(n);
-    let mut next_tick = Instant::now();
+    // `sched` is when the next step is due on the fixed-rate clock, `next_tick` when it is
+    // taken: a key that changes the action pulls the due step forward to at once, but never
+    // more than half a period ahead of the clock (so steps stay at least half a period apart
+    // and the count never runs ahead of rate x time by more than one step).
+    let mut sched = Instant::now();
+    let mut next_tick = sched;
     let push = |live: &Option<Live>, n: u64, paused: bool, seq: &mut u64, kb: &Keyboard| {
         *seq += 1;
         let step = live.as_ref().map_or(0, |l| l.writer.steps());
@@ -377,6 +389,7 @@ pub fn game_loop(
             Duration::from_millis(100)
         };
         let mut changed = false;
+        let before = kb.action;
         match events.recv_timeout(wait) {
             Ok(ev) => {
                 changed = true;
@@ -409,7 +422,10 @@ pub fn game_loop(
                     }
                 }
                 if running != (live.is_some() && pages > 0 && !paused) {
-                    next_tick = Instant::now();
+                    sched = Instant::now();
+                    next_tick = sched;
+                } else if running && kb.action != before {
+                    next_tick = pull_forward(sched, period, Instant::now());
                 }
             }
             Err(RecvTimeoutError::Timeout) => {}
@@ -420,11 +436,12 @@ pub fn game_loop(
         }
         let running = live.is_some() && pages > 0 && !paused;
         if running && Instant::now() >= next_tick {
-            next_tick += period;
+            sched += period;
             // Far behind (a stall): do not burst to catch up.
-            if Instant::now() > next_tick + 5 * period {
-                next_tick = Instant::now() + period;
+            if Instant::now() > sched + 5 * period {
+                sched = Instant::now() + period;
             }
+            next_tick = sched;
             if let Some(l) = live.as_mut() {
                 let a = kb.action;
                 run.step_all(std::slice::from_mut(l), &[a], &mut rng)?;
@@ -465,3 +482,25 @@ pub fn game_loop(
 
 /// A shared slot for the address the page was bound to (for tests and the log line).
 pub type Bound = Arc<Mutex<Option<SocketAddr>>>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_key_pulls_the_due_step_forward_by_at_most_half_a_period() {
+        let p = Duration::from_millis(20);
+        let t0 = Instant::now();
+        let sched = t0 + p;
+        // Early in the period: the step waits until half a period before the clock's tick.
+        assert_eq!(
+            pull_forward(sched, p, t0 + Duration::from_millis(2)),
+            t0 + p / 2
+        );
+        // In the second half: at once.
+        let now = t0 + Duration::from_millis(13);
+        assert_eq!(pull_forward(sched, p, now), now);
+        // Past the tick (the loop was busy): at once, never later than the tick itself.
+        assert_eq!(pull_forward(sched, p, t0 + 2 * p), sched);
+    }
+}
