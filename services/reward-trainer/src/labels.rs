@@ -58,6 +58,23 @@ impl PrefLabels {
         self.dim
     }
 
+    /// Every row of both sides, `[2 n k, dim]` as two slices (side a, then side b).
+    pub fn rows(&self) -> [&[f32]; 2] {
+        [&self.a, &self.b]
+    }
+
+    /// Applies `f` to every row of both sides in place (`f(row)`).
+    pub fn map_rows(&mut self, mut f: impl FnMut(&mut [f32])) {
+        let dim = self.dim.max(1);
+        for r in self
+            .a
+            .chunks_exact_mut(dim)
+            .chain(self.b.chunks_exact_mut(dim))
+        {
+            f(r);
+        }
+    }
+
     /// Segment length.
     pub fn k(&self) -> usize {
         self.k

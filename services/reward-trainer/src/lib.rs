@@ -20,7 +20,9 @@ pub mod sheet;
 pub mod sparse;
 
 pub use labels::{PrefLabels, SparseLabels};
-pub use pref::{AnswerCheck, PrefAccuracy, PrefEnsemble, PrefTrainConfig, PrefTrainState};
+pub use pref::{
+    AnswerCheck, PrefAccuracy, PrefEnsemble, PrefTrainConfig, PrefTrainState, Standardizer,
+};
 pub use sparse::{SparseClassifier, SparseTrainConfig, SparseTrainState};
 
 /// Per-step input width for Car Racing: `[z (32) | c (256) | h (256) | a (3)]`.

@@ -20,7 +20,7 @@ use dropj_reward_trainer::online::{OnlineConfig, Thresholds};
 use dropj_reward_trainer::sparse::SparseBest;
 use dropj_reward_trainer::{
     CR_INPUT, PrefEnsemble, PrefTrainConfig, PrefTrainState, SparseClassifier, SparseTrainConfig,
-    SparseTrainState,
+    SparseTrainState, Standardizer,
 };
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -90,6 +90,12 @@ enum Cmd {
         /// Seed of initialisation, split and shuffles.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Preference ensembles: train on rows standardised by their mean and standard
+        /// deviation over the training labels (beyond the paper, whose rows are raw: c reaches
+        /// |9| while z stays near 1); the transform is folded into the first layer, so the
+        /// checkpoint takes raw rows like any other.
+        #[arg(long)]
+        standardize: bool,
         /// Continue the run checkpointed in --out (same labels and configuration; --epochs may
         /// be raised). Preference runs checkpoint every epoch, sparse runs at every validation
         /// (every 5 epochs).
@@ -425,6 +431,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         heldout,
         train_fraction,
         seed,
+        standardize,
         resume,
         wm,
     } = cmd
@@ -463,12 +470,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             idx.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
             let n_held = (all.len() as f64 * heldout).round() as usize;
             let n_held = n_held.min(all.len() - 1);
-            let held = all.subset(&idx[..n_held]);
-            let train = all.subset(&idx[n_held..]);
+            let mut held = all.subset(&idx[..n_held]);
+            let mut train = all.subset(&idx[n_held..]);
+            drop(all);
             let cfg = PrefTrainConfig {
                 epochs: epochs.unwrap_or(60),
                 seed,
+                standardize,
                 ..PrefTrainConfig::default()
+            };
+            // The ensemble trains in standardised coordinates; what is saved is folded back
+            // into raw ones (`saved`), and the standardised weights ride in the progress file
+            // for --resume.
+            let st = standardize.then(|| Standardizer::of(&train));
+            if let Some(st) = &st {
+                st.apply(&mut train);
+                st.apply(&mut held);
+            }
+            let saved = |model: &PrefEnsemble| -> anyhow::Result<PrefEnsemble> {
+                Ok(match &st {
+                    Some(st) => model.folded(st)?,
+                    None => model.clone(),
+                })
             };
             let (mut ens, mut state) = if resume {
                 resume_pref(&out, input, &cfg, &labels_file)?
@@ -505,18 +528,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                         .heldout_equal_accuracy
                         .push((st.epochs_done, a.with_equal));
                 }
-                let model = RewardModel::Preference(model.clone());
-                let saved = base(&model).and_then(|mut m| {
-                    save_with_progress(&out, &model, &mut m, st)?;
+                let result = saved(model).and_then(|folded| {
+                    let folded = RewardModel::Preference(folded);
+                    let mut m = base(&folded)?;
+                    save_with_progress(
+                        &out,
+                        &folded,
+                        &mut m,
+                        st,
+                        cfg.standardize.then_some(model),
+                    )?;
                     write_curves(&out, &curves)?;
                     Ok(())
                 });
-                failed = saved.err();
+                failed = result.err();
             })?;
             if let Some(e) = failed {
                 return Err(e);
             }
-            let model = RewardModel::Preference(ens.clone());
+            let model = RewardModel::Preference(saved(&ens)?);
             let mut m = base(&model)?;
             if let Some(last) = state.epoch_loss.last() {
                 m.metrics.insert("train_loss_last_epoch".into(), *last);
@@ -536,7 +566,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 m.metrics
                     .insert("heldout_equal_accuracy".into(), acc.with_equal);
             }
-            save_with_progress(&out, &model, &mut m, &state)?;
+            save_with_progress(
+                &out,
+                &model,
+                &mut m,
+                &state,
+                cfg.standardize.then_some(&ens),
+            )?;
             write_curves(&out, &curves)?;
             (model, m)
         }
@@ -639,10 +675,16 @@ fn save_with_progress(
     model: &RewardModel,
     m: &mut Manifest,
     st: &PrefTrainState,
+    standardized: Option<&PrefEnsemble>,
 ) -> anyhow::Result<()> {
-    let progress = checkpoint::save_adam(
+    // A standardised run's own weights (the checkpoint holds them folded into raw rows' terms).
+    let extra: Vec<(&str, &[f32])> = standardized
+        .map(|e| vec![(STANDARDIZED, e.params())])
+        .unwrap_or_default();
+    let progress = checkpoint::save_adam_with(
         out,
         &st.adam,
+        &extra,
         st.epochs_done,
         st.steps,
         st.epoch_loss.clone(),
@@ -654,6 +696,9 @@ fn save_with_progress(
     checkpoint::remove_stale_adam(out, &progress);
     Ok(())
 }
+
+/// Name of the standardised weights in a standardised run's progress file.
+const STANDARDIZED: &str = "standardized";
 
 /// The model and training state of the run in `out`, refused when it is another run.
 fn resume_pref(
@@ -673,6 +718,12 @@ fn resume_pref(
     check_same_run(out, &m, serde_json::to_value(cfg)?, labels)?;
     let Some(p) = m.progress else {
         bail!("--resume: {} holds no training progress", out.display());
+    };
+    let ens = if cfg.standardize {
+        let own = checkpoint::load_progress_tensor(out, &p, STANDARDIZED, ens.params().len())?;
+        PrefEnsemble::from_params(ens.input(), ens.members(), own)?
+    } else {
+        ens
     };
     let adam = checkpoint::load_adam(out, &p, ens.params().len())?;
     tracing::info!("resuming {} after epoch {}", out.display(), p.epochs_done);

@@ -37,6 +37,10 @@ pub struct PrefTrainConfig {
     pub lr: f32,
     /// Seed of the per-member permutations.
     pub seed: u64,
+    /// Train on standardised rows ([`Standardizer`], beyond the paper); the trainer folds the
+    /// transform into the saved weights. Absent from a manifest when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub standardize: bool,
 }
 
 impl Default for PrefTrainConfig {
@@ -46,6 +50,7 @@ impl Default for PrefTrainConfig {
             batch: 128,
             lr: 3e-4,
             seed: 0,
+            standardize: false,
         }
     }
 }
@@ -104,6 +109,63 @@ pub struct PrefEnsemble {
     net: Members,
 }
 
+/// Input standardisation, beyond the paper (the reference's list of improvements: "normalise
+/// inputs (c can reach |9|)"): each value of a row is shifted by its mean and divided by its
+/// standard deviation over the training rows (at least [`Standardizer::MIN_STD`], so a value
+/// that is constant in the labels is not blown up where it varies). The ensemble trains on
+/// standardised rows; [`PrefEnsemble::folded`] then moves the transform into the first layer's
+/// weights and biases, so the saved model takes raw rows like any other and every consumer
+/// (MPC, the sheet, serve) is unchanged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Standardizer {
+    /// Per value of a row.
+    pub mean: Vec<f32>,
+    /// Per value of a row, ≥ `MIN_STD`.
+    pub std: Vec<f32>,
+}
+
+impl Standardizer {
+    /// The smallest standard deviation divided by.
+    pub const MIN_STD: f32 = 0.05;
+
+    /// Mean and standard deviation of every value over both sides' rows of `labels` (f64 sums).
+    pub fn of(labels: &PrefLabels) -> Standardizer {
+        let d = labels.dim();
+        let mut sum = vec![0f64; d];
+        let mut sq = vec![0f64; d];
+        let mut n = 0usize;
+        for side in labels.rows() {
+            for r in side.chunks_exact(d.max(1)) {
+                for (i, &x) in r.iter().enumerate() {
+                    sum[i] += f64::from(x);
+                    sq[i] += f64::from(x) * f64::from(x);
+                }
+                n += 1;
+            }
+        }
+        let n = n.max(1) as f64;
+        let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
+        let std = sq
+            .iter()
+            .zip(&mean)
+            .map(|(q, m)| ((q / n - m * m).max(0.0).sqrt() as f32).max(Self::MIN_STD))
+            .collect();
+        Standardizer {
+            mean: mean.iter().map(|&m| m as f32).collect(),
+            std,
+        }
+    }
+
+    /// Standardises every row of `labels` in place.
+    pub fn apply(&self, labels: &mut PrefLabels) {
+        labels.map_rows(|r| {
+            for ((x, m), s) in r.iter_mut().zip(&self.mean).zip(&self.std) {
+                *x = (*x - m) / s;
+            }
+        });
+    }
+}
+
 /// The member network for `input`-wide rows.
 pub fn member_spec(input: usize) -> MlpSpec {
     MlpSpec {
@@ -131,6 +193,37 @@ impl PrefEnsemble {
         Ok(PrefEnsemble {
             net: Members::from_params(member_spec(input), members, params)?,
         })
+    }
+
+    /// This ensemble, trained on rows standardised by `st`, as one that takes raw rows: the
+    /// first layer's weight W and bias b become W / s (per input column) and
+    /// b − (W / s)·m, in f64. Refuses a standardiser of another width.
+    pub fn folded(&self, st: &Standardizer) -> Result<PrefEnsemble, RewardError> {
+        let d = self.input();
+        if st.mean.len() != d || st.std.len() != d {
+            return Err(RewardError::Config(format!(
+                "a standardiser of {} values for rows of {d}",
+                st.mean.len()
+            )));
+        }
+        let out = self.net.spec.widths[1];
+        let per = self.net.params.len() / self.net.members.max(1);
+        let mut params = self.net.params.clone();
+        for m in 0..self.net.members {
+            let p = &mut params[m * per..(m + 1) * per];
+            let (w, rest) = p.split_at_mut(out * d);
+            let b = &mut rest[..out];
+            for (j, row) in w.chunks_exact_mut(d).enumerate() {
+                let mut shift = 0f64;
+                for ((wi, mi), si) in row.iter_mut().zip(&st.mean).zip(&st.std) {
+                    let v = f64::from(*wi) / f64::from(*si);
+                    shift += v * f64::from(*mi);
+                    *wi = v as f32;
+                }
+                b[j] = (f64::from(b[j]) - shift) as f32;
+            }
+        }
+        PrefEnsemble::from_params(d, self.net.members, params)
     }
 
     /// The member network.

@@ -142,6 +142,24 @@ fn write_grass_labels(path: &std::path::Path, n: usize, seed: u64) {
 
 #[test]
 fn a_run_killed_with_sigkill_resumes_to_the_same_weights_as_an_uninterrupted_one() {
+    killed_and_resumed(&[]);
+}
+
+#[test]
+fn a_standardised_run_killed_with_sigkill_resumes_to_the_same_weights() {
+    let dir = killed_and_resumed(&["--standardize"]);
+    let m = checkpoint::read_manifest(&dir.path().join("killed")).expect("manifest");
+    assert_eq!(
+        m.train["standardize"],
+        serde_json::json!(true),
+        "{}",
+        m.train
+    );
+}
+
+/// Trains to the end once, and once killed with SIGKILL after epoch 3 and resumed; both end
+/// with the same content hash. Returns the directory (`whole`, `killed`).
+fn killed_and_resumed(flags: &'static [&'static str]) -> tempfile::TempDir {
     let dir = tempfile::tempdir().expect("tempdir");
     let labels = dir.path().join("labels.jsonl");
     write_grass_labels(&labels, 200, 8);
@@ -152,6 +170,7 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_weights_as_an_uninterrupted_one
             .arg(&labels)
             .arg("--out")
             .arg(out)
+            .args(flags)
             .args(extra)
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::piped());
@@ -214,6 +233,7 @@ fn a_run_killed_with_sigkill_resumes_to_the_same_weights_as_an_uninterrupted_one
         stderr.contains("was trained on another label file"),
         "{stderr}"
     );
+    dir
 }
 
 fn write_sparse_labels(path: &std::path::Path, n: usize, seed: u64) {

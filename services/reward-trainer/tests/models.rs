@@ -7,7 +7,7 @@ use dropj_reward_trainer::mlp::MlpSpec;
 use dropj_reward_trainer::pref::accuracy_of;
 use dropj_reward_trainer::{
     PrefEnsemble, PrefLabels, PrefTrainConfig, RewardError, SparseClassifier, SparseLabels,
-    SparseTrainConfig,
+    SparseTrainConfig, Standardizer,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -511,4 +511,67 @@ fn the_sparse_soft_reward_and_its_input_gradient_match_f64_and_finite_difference
         kinks * 5 <= checked,
         "{kinks} kinks against {checked} checks"
     );
+}
+
+#[test]
+fn a_standardised_ensemble_folded_into_raw_rows_gives_the_same_rewards() {
+    // Rows with very different scales per value, as [z | c | h | a] has.
+    let (dim, k) = (12, 5);
+    let mut labels = random_labels(dim, k, 40, 11);
+    labels.map_rows(|r| {
+        for (i, x) in r.iter_mut().enumerate() {
+            *x = *x * (1.0 + i as f32 * 2.0) + i as f32 - 4.0;
+        }
+    });
+    let st = Standardizer::of(&labels);
+    assert!(st.std.iter().all(|&s| s >= Standardizer::MIN_STD));
+    let mut standardized = labels.clone();
+    st.apply(&mut standardized);
+    // Standardised rows have mean ~0 and sd ~1 per value.
+    let [a, b] = standardized.rows();
+    let rows: Vec<f32> = a.iter().chain(b).copied().collect();
+    let n = (rows.len() / dim) as f64;
+    for i in 0..dim {
+        let m: f64 = rows
+            .iter()
+            .skip(i)
+            .step_by(dim)
+            .map(|&x| f64::from(x))
+            .sum::<f64>()
+            / n;
+        let v: f64 = rows
+            .iter()
+            .skip(i)
+            .step_by(dim)
+            .map(|&x| (f64::from(x) - m).powi(2))
+            .sum::<f64>()
+            / n;
+        assert!(
+            m.abs() < 1e-4 && (v - 1.0).abs() < 1e-3,
+            "value {i}: mean {m}, var {v}"
+        );
+    }
+    let mut e = PrefEnsemble::new(dim, 5);
+    let cfg = PrefTrainConfig {
+        epochs: 3,
+        batch: 8,
+        ..PrefTrainConfig::default()
+    };
+    e.train(&standardized, &cfg, |_, _| {}).expect("train");
+    let folded = e.folded(&st).expect("fold");
+    let raw: Vec<f32> = labels.rows()[0].to_vec();
+    let want = e.reward(standardized.rows()[0]).expect("reward");
+    let got = folded.reward(&raw).expect("reward");
+    for (w, g) in want.iter().zip(&got) {
+        assert!((w - g).abs() < 1e-4, "{w} vs {g}");
+    }
+    // And it is a different function of raw rows than the unfolded one (the fold did work).
+    let unfolded = e.reward(&raw).expect("reward");
+    assert!(unfolded.iter().zip(&got).any(|(u, g)| (u - g).abs() > 1e-3));
+    // A standardiser of another width is refused.
+    let other = Standardizer {
+        mean: vec![0.0; dim + 1],
+        std: vec![1.0; dim + 1],
+    };
+    assert!(e.folded(&other).is_err());
 }
