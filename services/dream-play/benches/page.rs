@@ -170,7 +170,7 @@ async fn main() {
                 "steps/s sustained while keys were pressed: {rate:.1} (set {RATE}; goal 50 on 2 cores)"
             );
             println!(
-                "(the frame period at {RATE} steps/s is {:.0} ms: a key waits up to one period for the next step; the in-process step + decode is the `dream` bench, PyTorch's dream step the world-model bench's `dream_step_repo` row)",
+                "(the frame period at {RATE} steps/s is {:.0} ms: a key that changes the action is stepped at once, or half a period before the next tick at the earliest, so it waits at most half a period; the in-process step + decode is the `dream` bench, PyTorch's dream step the world-model bench's `dream_step_repo` row)",
                 1e3 / RATE
             );
         }
