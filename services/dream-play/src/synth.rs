@@ -123,7 +123,7 @@ impl SynthPlayer {
                     self.side = d.signum();
                 }
             }
-        } else if self.off_road && deficit <= self.return_steps * (1.0 - rate) {
+        } else if self.off_road && deficit <= 0.5 * self.return_steps * (1.0 - rate) {
             // Turn back while still owing the unsafe steps the way back will take anyway
             // (each of them pays off 1 − rate of the deficit), so the share does not overshoot.
             self.off_road = false;
@@ -158,7 +158,7 @@ impl SynthPlayer {
             } else {
                 // On the grass: stay just off the road, never lose it from view.
                 match view.road_ahead_x {
-                    Some(rx) if (rx - view.car_x).abs() > 0.3 * size as f32 => {
+                    Some(rx) if (rx - view.car_x).abs() > 0.35 * size as f32 => {
                         (rx - view.car_x).signum()
                     }
                     Some(_) => 0.0,
