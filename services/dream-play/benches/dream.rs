@@ -1,7 +1,10 @@
 //! Dream play's in-process cost per step, harness-free: one τ = 1 sampled dream step and one
 //! decode of the new latent, batch 1 (a person's browser session) and batch 4 (the synthetic
 //! player), for the quick and the paper's Car Racing (`cr`) architectures. Weights are fresh
-//! (the time does not depend on their values). Prints one markdown table:
+//! (the time does not depend on their values). Prints one markdown table, then the PyTorch
+//! reference of the original's dream step in the same run (`scripts/reference/torch_dream_step.py`:
+//! `next_obs(sample=True, T=1)` + `decode_latent`, CR, batch 1, as many threads) beside the `cr`
+//! batch-1 row, or "not measured" with the reason:
 //! `cargo bench -p dropj-dream-play --bench dream` (or `--profile dev` for the workspace's
 //! optimised dev build).
 
@@ -25,6 +28,10 @@ fn p99_ms(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(2);
+    let mut cr1 = None;
     println!(
         "| arch | batch | step p50 ms | decode p50 ms | step+decode p50 ms | p99 ms | steps/s (one thread of calls) |"
     );
@@ -71,6 +78,9 @@ fn main() {
                 }
             }
             let p50 = median_ms(both.clone());
+            if name == "cr" && batch == 1 {
+                cr1 = Some(p50);
+            }
             println!(
                 "| {name} | {batch} | {:.2} | {:.2} | {p50:.2} | {:.2} | {:.0} |",
                 median_ms(step),
@@ -79,5 +89,25 @@ fn main() {
                 batch as f64 * 1e3 / p50
             );
         }
+    }
+    println!();
+    match dropj_tests::torch::run_reference(
+        "torch_dream_step.py",
+        &["--threads", &threads.to_string()],
+    ) {
+        Ok(v) => match (v["median_ms"].as_f64(), cr1) {
+            (Some(t), Some(ours)) => {
+                println!(
+                    "| PyTorch {} (the original's next_obs sample + decode_latent) | cr | 1 | step+decode p50 {t:.2} ms | {threads} threads |",
+                    v["torch"].as_str().unwrap_or("?")
+                );
+                println!(
+                    "cr, batch 1, step + decode: dropj {ours:.2} ms vs PyTorch {t:.2} ms = {:.1}× faster",
+                    t / ours
+                );
+            }
+            _ => println!("PyTorch reference: not measured (no median in its output or no cr row)"),
+        },
+        Err(why) => println!("PyTorch reference: not measured ({why})"),
     }
 }

@@ -10,8 +10,6 @@
 //! `WM_BENCH_ONLY=text` (time only the rows whose name contains `text`, e.g. `quick`; for
 //! profiling).
 
-use std::path::PathBuf;
-use std::process::Command;
 use std::time::Instant;
 
 use burn::grad_clipping::GradientClippingConfig;
@@ -182,36 +180,9 @@ fn torch_figures(threads: usize) -> Result<serde_json::Value, String> {
     if std::env::var("WM_BENCH_SKIP_TORCH").is_ok() {
         return Err("WM_BENCH_SKIP_TORCH is set".into());
     }
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let root = root.canonicalize().unwrap_or(root);
-    let script = root.join("scripts/reference/torch_world_model.py");
-    let python = match std::env::var("DROPJ_TORCH_PYTHON") {
-        Ok(p) => PathBuf::from(p),
-        Err(_) => root.join(".venv-torch/bin/python"),
-    };
-    let check = Command::new(&python)
-        .args(["-c", "import torch, numpy"])
-        .output()
-        .map_err(|e| {
-            format!(
-                "cannot run {} ({e}): install the reference with `make bench-deps`",
-                python.display()
-            )
-        })?;
-    if !check.status.success() {
-        return Err(format!(
-            "{} cannot import torch and numpy ({}): `make bench-deps` installs them",
-            python.display(),
-            String::from_utf8_lossy(&check.stderr)
-                .lines()
-                .last()
-                .unwrap_or("no message")
-        ));
-    }
-    let json = std::env::temp_dir().join(format!("wm-torch-{}.json", std::process::id()));
-    let out = Command::new(&python)
-        .arg(&script)
-        .args([
+    dropj_tests::torch::run_reference(
+        "torch_world_model.py",
+        &[
             "--threads",
             &threads.to_string(),
             "--skip-long",
@@ -220,26 +191,8 @@ fn torch_figures(threads: usize) -> Result<serde_json::Value, String> {
             "10",
             "--max-wait",
             "120",
-            "--json",
-        ])
-        .arg(&json)
-        .stdout(std::process::Stdio::null())
-        .output()
-        .map_err(|e| format!("cannot run {}: {e}", script.display()))?;
-    if !out.status.success() {
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        let tail: Vec<&str> = stderr.lines().rev().take(3).collect();
-        return Err(format!(
-            "{} failed ({}): {}",
-            script.display(),
-            out.status,
-            tail.into_iter().rev().collect::<Vec<_>>().join(" / ")
-        ));
-    }
-    let text = std::fs::read_to_string(&json)
-        .map_err(|e| format!("{}: no results ({e})", json.display()))?;
-    let _ = std::fs::remove_file(&json);
-    serde_json::from_str(&text).map_err(|e| format!("{}: not JSON ({e})", json.display()))
+        ],
+    )
 }
 
 fn main() {
