@@ -577,6 +577,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             (model, m)
         }
         Kind::Sparse => {
+            if standardize {
+                bail!("--standardize applies to preference ensembles, not the sparse classifier");
+            }
             let read = read_sparse(&labels, input)?;
             report_refused(&read.refused);
             let all = read.labels;

@@ -155,6 +155,32 @@ fn a_standardised_run_killed_with_sigkill_resumes_to_the_same_weights() {
         "{}",
         m.train
     );
+    // The sparse classifier has no standardised form: refused in one line, nothing written.
+    let sparse = dir.path().join("sparse.jsonl");
+    write_sparse_labels(&sparse, 20, 1);
+    let out = dir.path().join("sparse-std");
+    let run = Command::new(env!("CARGO_BIN_EXE_dropj-reward"))
+        .args([
+            "train",
+            "--model",
+            "sparse",
+            "--input",
+            "8",
+            "--standardize",
+        ])
+        .arg("--labels")
+        .arg(&sparse)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("--standardize applies to preference"),
+        "{stderr}"
+    );
+    assert!(!out.exists(), "a refused run wrote {}", out.display());
 }
 
 /// Trains to the end once, and once killed with SIGKILL after epoch 3 and resumed; both end
