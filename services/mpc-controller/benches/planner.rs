@@ -10,8 +10,6 @@
 //! `MPC_BENCH_SKIP_TORCH=1`, `MPC_BENCH_ONLY=rollout|encode|replan` (time that part alone, for
 //! profiling).
 
-use std::path::PathBuf;
-use std::process::Command;
 use std::time::Instant;
 
 use burn::prelude::*;
@@ -126,50 +124,7 @@ fn torch_figures(threads: usize) -> Result<serde_json::Value, String> {
     if std::env::var("MPC_BENCH_SKIP_TORCH").is_ok() {
         return Err("MPC_BENCH_SKIP_TORCH is set".into());
     }
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let root = root.canonicalize().unwrap_or(root);
-    let script = root.join("scripts/reference/torch_mpc.py");
-    let python = match std::env::var("DROPJ_TORCH_PYTHON") {
-        Ok(p) => PathBuf::from(p),
-        Err(_) => root.join(".venv-torch/bin/python"),
-    };
-    let check = Command::new(&python)
-        .args(["-c", "import torch, numpy"])
-        .output()
-        .map_err(|e| {
-            format!(
-                "cannot run {} ({e}): install the reference with `make bench-deps`",
-                python.display()
-            )
-        })?;
-    if !check.status.success() {
-        return Err(format!(
-            "{} cannot import torch and numpy: `make bench-deps` installs them",
-            python.display()
-        ));
-    }
-    let json = std::env::temp_dir().join(format!("mpc-torch-{}.json", std::process::id()));
-    let out = Command::new(&python)
-        .arg(&script)
-        .args(["--threads", &threads.to_string(), "--json"])
-        .arg(&json)
-        .stdout(std::process::Stdio::null())
-        .output()
-        .map_err(|e| format!("cannot run {}: {e}", script.display()))?;
-    if !out.status.success() {
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        let tail: Vec<&str> = stderr.lines().rev().take(3).collect();
-        return Err(format!(
-            "{} failed ({}): {}",
-            script.display(),
-            out.status,
-            tail.into_iter().rev().collect::<Vec<_>>().join(" / ")
-        ));
-    }
-    let text = std::fs::read_to_string(&json)
-        .map_err(|e| format!("{}: no results ({e})", json.display()))?;
-    let _ = std::fs::remove_file(&json);
-    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", json.display()))
+    dropj_tests::torch::run_reference("torch_mpc.py", &["--threads", &threads.to_string()])
 }
 
 fn fmt_ms(v: Option<f64>) -> String {

@@ -10,8 +10,6 @@
 //! run, the column says "not measured" and a line below says why (`RW_BENCH_SKIP_TORCH=1`
 //! leaves it out).
 
-use std::path::PathBuf;
-use std::process::Command;
 use std::time::Instant;
 
 use burn::module::Module;
@@ -174,46 +172,15 @@ fn torch_figures(threads: usize, reps: usize) -> Result<(f64, f64), String> {
     if std::env::var("RW_BENCH_SKIP_TORCH").is_ok() {
         return Err("RW_BENCH_SKIP_TORCH is set".into());
     }
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let root = root.canonicalize().unwrap_or(root);
-    let script = root.join("scripts/reference/torch_reward.py");
-    let python = match std::env::var("DROPJ_TORCH_PYTHON") {
-        Ok(p) => PathBuf::from(p),
-        Err(_) => root.join(".venv-torch/bin/python"),
-    };
-    let json = std::env::temp_dir().join(format!("rw-torch-{}.json", std::process::id()));
-    let out = Command::new(&python)
-        .arg(&script)
-        .args([
+    let v = dropj_tests::torch::run_reference(
+        "torch_reward.py",
+        &[
             "--threads",
             &threads.to_string(),
             "--reps",
             &reps.to_string(),
-        ])
-        .arg("--json")
-        .arg(&json)
-        .stdout(std::process::Stdio::null())
-        .output()
-        .map_err(|e| {
-            format!(
-                "cannot run {} ({e}): `make bench-deps` installs the reference",
-                python.display()
-            )
-        })?;
-    if !out.status.success() {
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        return Err(format!(
-            "{} failed ({}): {}",
-            script.display(),
-            out.status,
-            stderr.lines().last().unwrap_or("no message")
-        ));
-    }
-    let text = std::fs::read_to_string(&json)
-        .map_err(|e| format!("{}: no results ({e})", json.display()))?;
-    let _ = std::fs::remove_file(&json);
-    let v: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", json.display()))?;
+        ],
+    )?;
     if v["measured"] != serde_json::Value::Bool(true) {
         return Err(v["why"]
             .as_str()
@@ -222,7 +189,7 @@ fn torch_figures(threads: usize, reps: usize) -> Result<(f64, f64), String> {
     }
     match (v["train_step_ms"].as_f64(), v["inference_225_ms"].as_f64()) {
         (Some(s), Some(i)) => Ok((s, i)),
-        _ => Err(format!("{}: figures missing", json.display())),
+        _ => Err("torch_reward.py: figures missing".into()),
     }
 }
 
