@@ -33,6 +33,7 @@ addEventListener('keyup',e=>{ if(e.key.startsWith('Arrow')){ e.preventDefault();
 </script></body></html>"#;
 
 /// Shared state of the play server.
+#[derive(Default)]
 pub struct PlayState {
     /// The keyboard action.
     pub keyboard: Keyboard,
@@ -60,14 +61,7 @@ pub fn start_sim(
     seed: u64,
     view_px: u32,
 ) -> (Arc<Mutex<PlayState>>, Arc<AtomicBool>) {
-    let state = Arc::new(Mutex::new(PlayState {
-        keyboard: Keyboard::default(),
-        png: Vec::new(),
-        status: String::new(),
-        ignored: 0,
-        seq: 0,
-        on_frame: None,
-    }));
+    let state = Arc::new(Mutex::new(PlayState::default()));
     let stop = Arc::new(AtomicBool::new(false));
     let (st, sp) = (state.clone(), stop.clone());
     std::thread::spawn(move || {
@@ -301,14 +295,7 @@ mod tests {
 
     #[test]
     fn websocket_key_messages_press_and_release_and_others_are_refused() {
-        let state = Mutex::new(PlayState {
-            keyboard: Keyboard::default(),
-            png: Vec::new(),
-            status: String::new(),
-            ignored: 0,
-            seq: 0,
-            on_frame: None,
-        });
+        let state = Mutex::new(PlayState::default());
         assert_eq!(
             ws_key(&state, "ArrowUp 1").as_deref(),
             Some("steer 0.00 gas 1.00 brake 0.00")
