@@ -42,6 +42,9 @@ pub struct VaeSpec {
     pub decoder: Vec<ConvLayer>,
     /// Free-bits floor of the per-sample KL, in nats.
     pub kl_floor_nats: f32,
+    /// Weight of each pixel's squared error (row-major, `input_size_px`², the same for the
+    /// three channels); empty: every pixel 1, the original loss.
+    pub pixel_weight: Vec<f32>,
 }
 
 pub use crate::Slot;
@@ -159,6 +162,14 @@ impl VaeNet {
             return Err(shape(format!(
                 "input size {} px is outside 1..=4096",
                 spec.input_size_px
+            )));
+        }
+        let hw = spec.input_size_px * spec.input_size_px;
+        if !spec.pixel_weight.is_empty() && spec.pixel_weight.len() != hw {
+            return Err(shape(format!(
+                "pixel weights: {} values for {} pixels",
+                spec.pixel_weight.len(),
+                hw
             )));
         }
         let mut slots = Vec::new();
@@ -511,18 +522,20 @@ impl VaeNet {
                 let base = (c * ns + s) * hw;
                 let xs = &x[(s * 3 + c) * hw..(s * 3 + c + 1) * hw];
                 let mut acc = 0f64;
+                let pw = &self.spec.pixel_weight;
                 for (i, &xv) in xs.iter().enumerate() {
                     let yv = y[base + i];
                     let r = yv.clamp(1e-8, 1.0 - 1e-8);
                     let diff = r - xv;
-                    acc += (diff * diff) as f64;
+                    let wt = if pw.is_empty() { 1.0 } else { pw[i] };
+                    acc += (wt * diff * diff) as f64;
                     if want_grad {
                         let pass = if (1e-8..=1.0 - 1e-8).contains(&yv) {
                             1.0
                         } else {
                             0.0
                         };
-                        b.da[base + i] = 2.0 * diff * inv_n * pass * yv * (1.0 - yv);
+                        b.da[base + i] = 2.0 * wt * diff * inv_n * pass * yv * (1.0 - yv);
                     }
                 }
                 *sse += acc;
@@ -804,6 +817,7 @@ mod tests {
             decoder_input_chw: [2, 3, 3],
             decoder: vec![l(4, 3, 1, 1), l(3, 4, 2, 0)],
             kl_floor_nats: floor,
+            pixel_weight: Vec::new(),
         })
         .expect("tiny spec is valid")
     }
@@ -939,10 +953,13 @@ mod tests {
                 side = so;
             }
             let xs = &x[s * 3 * side0 * side0..(s + 1) * 3 * side0 * side0];
+            let hw = side0 * side0;
+            let wt = |i: usize| spec.pixel_weight.get(i % hw).map_or(1.0, |&w| f64::from(w));
             let sse: f64 = a
                 .iter()
                 .zip(xs)
-                .map(|(y, x)| (y.clamp(1e-8, 1.0 - 1e-8) - x).powi(2))
+                .enumerate()
+                .map(|(i, (y, x))| wt(i) * (y.clamp(1e-8, 1.0 - 1e-8) - x).powi(2))
                 .sum();
             total += sse + kl.max(spec.kl_floor_nats as f64);
         }
@@ -950,7 +967,10 @@ mod tests {
     }
 
     fn check_gradient(floor: f32) {
-        let net = tiny(floor);
+        check_gradient_of(tiny(floor), floor);
+    }
+
+    fn check_gradient_of(net: VaeNet, floor: f32) {
         let n = 3;
         let params = rand_vec(net.param_count(), 0.4, 11);
         let x: Vec<f32> = rand_vec(n * 3 * 64, 0.5, 12)
@@ -1007,6 +1027,30 @@ mod tests {
     #[test]
     fn gradient_matches_finite_differences_below_the_kl_floor() {
         check_gradient(1e3);
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences_with_pixel_weights() {
+        let spec = tiny(0.0).spec().clone();
+        let hw = spec.input_size_px * spec.input_size_px;
+        let pixel_weight = (0..hw).map(|i| 0.5 + (i % 7) as f32).collect();
+        let net = VaeNet::new(VaeSpec {
+            pixel_weight,
+            ..spec
+        })
+        .expect("weights fit");
+        check_gradient_of(net, 0.0);
+    }
+
+    #[test]
+    fn pixel_weights_of_the_wrong_length_are_refused() {
+        let spec = tiny(0.0).spec().clone();
+        let e = VaeNet::new(VaeSpec {
+            pixel_weight: vec![1.0; 3],
+            ..spec
+        })
+        .expect_err("3 weights for 64 pixels");
+        assert!(e.to_string().contains("3 values for 64 pixels"), "{e}");
     }
 
     #[test]
