@@ -46,6 +46,70 @@ pub struct VaeConfig {
     pub decoder: Vec<ConvSpec>,
     /// Free-bits floor per latent dimension: the KL term is `max(KL_i, kl_tolerance · d)`.
     pub kl_tolerance: f32,
+    /// Beyond the paper: a region of the frame whose squared error weighs more (none: the
+    /// original loss, every pixel alike).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub focus: Option<Focus>,
+}
+
+/// A rectangle of the frame, as fractions of its width and height, whose pixels' squared
+/// errors are multiplied by `weight` in the VAE's reconstruction loss. Where a labeller reads
+/// safety (the few pixels beside the car's wheels), the original loss spends as much on a
+/// pixel as anywhere else in the frame, and the quick VAE draws the road's edge there about
+/// a wheel's width off; weighing that region makes the model's frames readable where it matters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Focus {
+    /// Left edge, fraction of the width.
+    pub x0: f32,
+    /// Right edge (exclusive), fraction of the width.
+    pub x1: f32,
+    /// Top edge, fraction of the height.
+    pub y0: f32,
+    /// Bottom edge (exclusive), fraction of the height.
+    pub y1: f32,
+    /// Weight of a pixel inside (outside: 1).
+    pub weight: f32,
+}
+
+impl Focus {
+    /// The per-pixel weights of a `side`² frame, row-major.
+    pub fn pixel_weights(&self, side: usize) -> Vec<f32> {
+        let s = side as f32;
+        let inside = |v: usize, lo: f32, hi: f32| {
+            let c = v as f32 + 0.5;
+            c >= lo * s && c < hi * s
+        };
+        (0..side * side)
+            .map(|i| {
+                if inside(i % side, self.x0, self.x1) && inside(i / side, self.y0, self.y1) {
+                    self.weight
+                } else {
+                    1.0
+                }
+            })
+            .collect()
+    }
+
+    /// Checks the rectangle and the weight.
+    pub fn validate(&self) -> Result<(), String> {
+        let frac = |v: f32| (0.0..=1.0).contains(&v);
+        if !(frac(self.x0) && frac(self.x1) && frac(self.y0) && frac(self.y1))
+            || self.x0 >= self.x1
+            || self.y0 >= self.y1
+        {
+            return Err(format!(
+                "vae.focus: the rectangle x {}..{}, y {}..{} is not inside 0..1 with x0 < x1, y0 < y1",
+                self.x0, self.x1, self.y0, self.y1
+            ));
+        }
+        if !(self.weight.is_finite() && self.weight > 0.0) {
+            return Err(format!(
+                "vae.focus.weight {} is not a positive number",
+                self.weight
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The MDN-RNN: one LSTM over `[z, a]` and a factorised Gaussian-mixture head over the next z.
@@ -116,6 +180,9 @@ impl VaeConfig {
     /// Checks that the decoder maps `decoder_input_chw` to 3 × input² and the encoder is valid.
     pub fn validate(&self) -> Result<(), String> {
         self.encoder_output_chw()?;
+        if let Some(f) = &self.focus {
+            f.validate()?;
+        }
         if self.decoder_input_chw[1] != self.decoder_input_chw[2] {
             return Err("decoder input must be square".into());
         }
@@ -144,10 +211,11 @@ impl VaeConfig {
 }
 
 impl ArchConfig {
-    /// A preset by name: `quick`, `cr`, `ocr`, `vae64`.
+    /// A preset by name: `quick`, `sharp`, `cr`, `ocr`, `vae64`.
     pub fn preset(name: &str) -> Option<ArchConfig> {
         match name {
             "quick" => Some(Self::quick()),
+            "sharp" => Some(Self::sharp()),
             "cr" => Some(Self::cr()),
             "ocr" => Some(Self::ocr()),
             "vae64" => Some(Self::vae64()),
@@ -156,7 +224,7 @@ impl ArchConfig {
     }
 
     /// Names accepted by [`ArchConfig::preset`].
-    pub const PRESETS: [&'static str; 4] = ["quick", "cr", "ocr", "vae64"];
+    pub const PRESETS: [&'static str; 5] = ["quick", "sharp", "cr", "ocr", "vae64"];
 
     fn cr_like(name: &str, ch1: usize, hidden: usize) -> ArchConfig {
         ArchConfig {
@@ -180,6 +248,7 @@ impl ArchConfig {
                     conv(3, 4, 2, 0),
                 ],
                 kl_tolerance: 0.5,
+                focus: None,
             },
             mdn: MdnConfig {
                 z_dim: 32,
@@ -200,6 +269,26 @@ impl ArchConfig {
     /// the reference's direct mixture means (not residual: see [`MdnConfig::residual`]).
     pub fn quick() -> ArchConfig {
         Self::cr_like("quick", 8, 128)
+    }
+
+    /// Beyond the paper: frames a labeller can read. The CR topology at two thirds of the
+    /// channels (16-32-64-128-256), d = 64, LSTM 128, and a focus ×8 on the car's neighbourhood
+    /// (columns 30-53, rows 58-83 of the 84×84 frame: where the wheels meet the road's edge).
+    /// The quick VAE draws a car that is half on the kerb as on the road; this one draws the
+    /// edge where it is (the labeller's README has the measurement). About twice the quick VAE's
+    /// cost per step.
+    pub fn sharp() -> ArchConfig {
+        let mut a = Self::cr_like("sharp", 16, 128);
+        a.vae.z_dim = 64;
+        a.mdn.z_dim = 64;
+        a.vae.focus = Some(Focus {
+            x0: 30.0 / 84.0,
+            x1: 54.0 / 84.0,
+            y0: 58.0 / 84.0,
+            y1: 1.0,
+            weight: 8.0,
+        });
+        a
     }
 
     /// The paper's Obstacle Car Racing world model (128×128, d = 64, LSTM 1024, 7 mixtures).
@@ -225,6 +314,7 @@ impl ArchConfig {
                     conv(3, 4, 2, 1),
                 ],
                 kl_tolerance: 2.0,
+                focus: None,
             },
             mdn: MdnConfig {
                 z_dim: 64,
@@ -257,6 +347,7 @@ impl ArchConfig {
                     conv(3, 6, 2, 0),
                 ],
                 kl_tolerance: 0.5,
+                focus: None,
             },
             mdn: MdnConfig {
                 z_dim: 32,
@@ -453,6 +544,34 @@ mod tests {
             Ok([256, 2, 2])
         );
         assert_eq!(ArchConfig::cr().vae.flat_len(), Ok(1536));
+    }
+
+    #[test]
+    fn a_focus_weighs_its_rectangle_and_bad_ones_are_refused() {
+        let f = Focus {
+            x0: 0.25,
+            x1: 0.75,
+            y0: 0.5,
+            y1: 1.0,
+            weight: 4.0,
+        };
+        let w = f.pixel_weights(4);
+        // Columns 1-2 of rows 2-3 are inside.
+        let want = [
+            1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 4.0, 4.0, 1.0, 1.0, 4.0, 4.0, 1.0,
+        ];
+        assert_eq!(w, want);
+        assert_eq!(f.validate(), Ok(()));
+        let bad = Focus { x1: 0.2, ..f };
+        assert!(bad.validate().expect_err("x1 < x0").contains("x0 < x1"));
+        let bad = Focus { weight: 0.0, ..f };
+        assert!(bad.validate().expect_err("weight 0").contains("positive"));
+        let mut a = ArchConfig::cr();
+        a.vae.focus = Some(Focus { y1: 1.5, ..f });
+        assert!(a.validate().is_err());
+        // No focus: nothing is written, so the existing presets' manifests are unchanged.
+        let json = serde_json::to_string(&ArchConfig::cr()).expect("json");
+        assert!(!json.contains("focus"), "{json}");
     }
 
     #[test]

@@ -66,7 +66,7 @@ struct DataArgs {
 struct TrainArgs {
     #[command(flatten)]
     data: DataArgs,
-    /// Architecture: a preset (quick = CPU default, cr = paper CR, ocr = paper OCR, vae64), or
+    /// Architecture: a preset (quick = CPU default, sharp = frames a labeller reads (2× the VAE cost), cr = paper CR, ocr = paper OCR, vae64), or
     /// a file: TOML or JSON with the fields of a manifest's `arch`, or a checkpoint's
     /// world-model.json itself (its architecture is taken).
     #[arg(long, default_value = "quick")]

@@ -114,6 +114,7 @@ pub fn vae_spec(vae: &Vae) -> Result<VaeSpec, MirrorError> {
         decoder_input_chw: vae.dec_chw,
         decoder: each(&vae.decoder, deconv_layer)?,
         kl_floor_nats: vae.kl_floor_nats,
+        pixel_weight: vae.pixel_weight.clone(),
     })
 }
 

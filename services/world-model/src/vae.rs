@@ -35,6 +35,9 @@ pub struct Vae {
     /// Frame side in pixels (input and output).
     #[module(skip)]
     pub size_px: usize,
+    /// Weight of each pixel's squared error, row-major (empty: all 1, the original loss).
+    #[module(skip)]
+    pub pixel_weight: Vec<f32>,
 }
 
 /// Outputs of a training forward pass.
@@ -101,6 +104,10 @@ impl Vae {
             dec_chw: cfg.decoder_input_chw,
             kl_floor_nats: cfg.kl_tolerance * cfg.z_dim as f32,
             size_px: cfg.input_size_px,
+            pixel_weight: cfg
+                .focus
+                .map(|f| f.pixel_weights(cfg.input_size_px))
+                .unwrap_or_default(),
         })
     }
 
@@ -154,17 +161,34 @@ impl Vae {
         }
     }
 
-    /// The original training loss: per-image summed squared error (batch mean) plus the batch
-    /// mean of `max(KL_i, kl_floor)` (per-sample free bits).
+    /// The training loss: per-image summed squared error (batch mean; each pixel's weighed by
+    /// the focus when the config has one, else the original's) plus the batch mean of
+    /// `max(KL_i, kl_floor)` (per-sample free bits).
     pub fn loss(&self, out: &VaeOutput, x: Tensor<4>) -> VaeLoss {
-        vae_loss(out, x, self.kl_floor_nats)
+        let diff = out.recon.clone() - x;
+        let sq = diff.square();
+        let sq = if self.pixel_weight.is_empty() {
+            sq
+        } else {
+            let s = self.size_px;
+            let w: Tensor<4> = Tensor::from_data(
+                TensorData::new(self.pixel_weight.clone(), [1, 1, s, s]),
+                &sq.device(),
+            );
+            sq * w
+        };
+        loss_of_squares(sq, out, self.kl_floor_nats)
     }
 }
 
-/// [`Vae::loss`] as a free function of the floor in nats.
+/// [`Vae::loss`] of the original (every pixel alike) as a free function of the floor in nats.
 pub fn vae_loss(out: &VaeOutput, x: Tensor<4>, kl_floor_nats: f32) -> VaeLoss {
     let diff = out.recon.clone() - x;
-    let sse: Tensor<1> = diff.square().flatten::<2>(1, 3).sum_dim(1).mean();
+    loss_of_squares(diff.square(), out, kl_floor_nats)
+}
+
+fn loss_of_squares(sq: Tensor<4>, out: &VaeOutput, kl_floor_nats: f32) -> VaeLoss {
+    let sse: Tensor<1> = sq.flatten::<2>(1, 3).sum_dim(1).mean();
     let mu = out.mu.clone();
     let lv = out.log_var.clone();
     // KL(q || N(0, I)) per sample = −½ Σ (1 + log σ² − μ² − σ²)

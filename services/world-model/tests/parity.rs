@@ -149,6 +149,19 @@ fn kernels_match_burn_on_every_preset_s_vae_topology() {
 }
 
 #[test]
+fn kernels_match_burn_with_a_focus_region_weighing_the_squared_error() {
+    let mut arch = tiny(&ArchConfig::preset("cr").expect("preset"));
+    arch.vae.focus = Some(dropj_world_model::config::Focus {
+        x0: 0.3,
+        x1: 0.7,
+        y0: 0.6,
+        y1: 1.0,
+        weight: 6.0,
+    });
+    vae_parity("cr (tiny) with focus", &arch, 3, 17);
+}
+
+#[test]
 fn kernels_match_burn_on_the_quick_vae_at_full_size() {
     vae_parity("quick", &ArchConfig::quick(), 3, 5);
 }
