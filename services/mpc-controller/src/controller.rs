@@ -55,6 +55,10 @@ pub struct ControllerConfig {
     pub allow_wm_mismatch: bool,
     /// The planner.
     pub mode: PlanMode,
+    /// Beyond the paper: a step's reward is the ensemble mean less this many standard
+    /// deviations of its members (0, the paper: the mean; preference models only).
+    #[serde(default)]
+    pub pessimism: f32,
 }
 
 impl Default for ControllerConfig {
@@ -68,6 +72,7 @@ impl Default for ControllerConfig {
             seed: 0,
             allow_wm_mismatch: false,
             mode: PlanMode::Paper,
+            pessimism: 0.0,
         }
     }
 }
@@ -191,12 +196,11 @@ impl Controller {
             RewardModel::Preference(_) => H_PREFERENCE,
             RewardModel::Sparse(_) => H_SPARSE,
         });
-        Controller::with_scorer(net, Box::new(RewardScorer::new(reward)), horizon, cfg).map(
-            |mut c| {
-                c.wm_check = wm_check;
-                c
-            },
-        )
+        let scorer = RewardScorer::new(reward).with_pessimism(cfg.pessimism);
+        Controller::with_scorer(net, Box::new(scorer), horizon, cfg).map(|mut c| {
+            c.wm_check = wm_check;
+            c
+        })
     }
 
     /// A controller planning with any scorer (diagnostics: a pixel rule on decoded frames)

@@ -587,7 +587,9 @@ impl DiagnosedMpc {
             .map_err(PolicyError::Failed)?;
         let cfg = lock(&shadow).config().clone();
         Ok(DiagnosedMpc {
-            reward: RewardScorer::new(model),
+            // Scored as the controller scores (its pessimism too), so that ρ model compares
+            // like with like.
+            reward: RewardScorer::new(model).with_pessimism(ctl.config().pessimism),
             roller: Roller::new(&cfg, true),
             sampler,
             shadow,

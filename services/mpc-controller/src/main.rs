@@ -68,6 +68,11 @@ struct Models {
     /// method over the same horizon, an option beyond the paper).
     #[arg(long, default_value = "paper")]
     planner: String,
+    /// Ensemble pessimism κ (beyond the paper): each step scores the reward ensemble's mean
+    /// less κ times its members' standard deviation, so that states the labels never covered
+    /// score lower; 0 is the paper's mean.
+    #[arg(long, default_value_t = 0.0)]
+    pessimism: f32,
 }
 
 impl Models {
@@ -84,12 +89,19 @@ impl Models {
         if self.horizon == Some(0) {
             return Err("--horizon 0: at least 1".into());
         }
+        if !(self.pessimism.is_finite() && self.pessimism >= 0.0) {
+            return Err(format!(
+                "--pessimism {}: a number of standard deviations, 0 or more",
+                self.pessimism
+            ));
+        }
         Ok(dropj_mpc_controller::policy::PlannerOptions {
             seed: self.policy_seed,
             allow_wm_mismatch: self.allow_wm_mismatch,
             replan_every: self.replan_every,
             horizon: self.horizon,
             cem,
+            pessimism: self.pessimism,
         })
     }
 }
@@ -394,6 +406,9 @@ fn metadata(a: &EvalArgs, method: Method, seeds: &[u64]) -> BTreeMap<String, Str
     meta.insert("policy_seed".into(), a.models.policy_seed.to_string());
     meta.insert("planner".into(), a.models.planner.clone());
     meta.insert("replan_every".into(), a.models.replan_every.to_string());
+    if a.models.pessimism != 0.0 {
+        meta.insert("pessimism".into(), a.models.pessimism.to_string());
+    }
     if let Some(h) = a.models.horizon {
         meta.insert("horizon".into(), h.to_string());
     }

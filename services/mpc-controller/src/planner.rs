@@ -52,12 +52,24 @@ pub trait Scorer: Sync {
 #[derive(Debug, Clone)]
 pub struct RewardScorer {
     model: RewardModel,
+    pessimism: f32,
 }
 
 impl RewardScorer {
     /// Wraps a loaded reward model.
     pub fn new(model: RewardModel) -> RewardScorer {
-        RewardScorer { model }
+        RewardScorer {
+            model,
+            pessimism: 0.0,
+        }
+    }
+
+    /// Beyond the paper: each step's reward is the ensemble's mean less `kappa` times the
+    /// members' standard deviation (a lower confidence bound; 0, the paper: the mean). States
+    /// the labels never covered, where the members disagree, then score lower.
+    pub fn with_pessimism(mut self, kappa: f32) -> RewardScorer {
+        self.pessimism = kappa;
+        self
     }
 
     /// The model.
@@ -96,11 +108,18 @@ impl Scorer for RewardScorer {
             RewardModel::Preference(m) => {
                 let k = m.members() as f32;
                 let mut out = vec![0f32; n];
+                let mut sq = vec![0f32; if self.pessimism != 0.0 { n } else { 0 }];
                 for i in 0..m.members() {
                     let (r, _) = m.spec().forward(m.member(i), &rows, n, false);
                     for (o, v) in out.iter_mut().zip(&r) {
                         *o += v / k;
                     }
+                    for (q, v) in sq.iter_mut().zip(&r) {
+                        *q += v * v / k;
+                    }
+                }
+                for (o, q) in out.iter_mut().zip(&sq) {
+                    *o -= self.pessimism * (q - *o * *o).max(0.0).sqrt();
                 }
                 Ok(out)
             }

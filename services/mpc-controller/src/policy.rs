@@ -160,6 +160,8 @@ pub struct PlannerOptions {
     pub horizon: Option<usize>,
     /// The cross-entropy method instead of the 15 candidates.
     pub cem: bool,
+    /// Ensemble pessimism κ: reward mean − κ·std (0: the paper's mean).
+    pub pessimism: f32,
 }
 
 impl Default for PlannerOptions {
@@ -170,6 +172,7 @@ impl Default for PlannerOptions {
             replan_every: crate::candidates::REPLAN_EVERY,
             horizon: None,
             cem: false,
+            pessimism: 0.0,
         }
     }
 }
@@ -200,6 +203,7 @@ impl Mpc {
             allow_wm_mismatch: opts.allow_wm_mismatch,
             replan_every: opts.replan_every,
             horizon: opts.horizon,
+            pessimism: opts.pessimism,
             mode: if opts.cem {
                 crate::controller::PlanMode::Cem(Default::default())
             } else {

@@ -220,6 +220,55 @@ fn batched_scores_equal_the_one_candidate_at_a_time_loop() {
 }
 
 #[test]
+fn pessimism_scores_the_ensemble_mean_less_kappa_standard_deviations() {
+    let (dim, n) = (6, 5);
+    let ens = PrefEnsemble::new(dim + 3, 3);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let states: Vec<f32> = (0..n * dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let actions: Vec<CarAction> = (0..n)
+        .map(|i| CarAction {
+            steer: i as f32 / 4.0 - 0.5,
+            gas: 0.2,
+            brake: 0.0,
+        })
+        .collect();
+    let mut rows = Vec::new();
+    for (s, a) in states.chunks_exact(dim).zip(&actions) {
+        rows.extend_from_slice(s);
+        let a = scale_action(a);
+        rows.extend_from_slice(&[a.steer, a.gas, a.brake]);
+    }
+    let members: Vec<Vec<f32>> = (0..3)
+        .map(|i| ens.spec().forward(ens.member(i), &rows, n, false).0)
+        .collect();
+    let model = RewardModel::Preference(ens);
+    let mean = RewardScorer::new(model.clone())
+        .rewards(&states, dim, &actions)
+        .expect("mean");
+    let lcb = RewardScorer::new(model)
+        .with_pessimism(2.0)
+        .rewards(&states, dim, &actions)
+        .expect("lcb");
+    let mut spread = 0f32;
+    for j in 0..n {
+        let m = members.iter().map(|r| r[j]).sum::<f32>() / 3.0;
+        let var = members.iter().map(|r| (r[j] - m).powi(2)).sum::<f32>() / 3.0;
+        assert!((mean[j] - m).abs() < 1e-5, "{} vs {m}", mean[j]);
+        assert!(
+            (lcb[j] - (m - 2.0 * var.sqrt())).abs() < 1e-4,
+            "{} vs {}",
+            lcb[j],
+            m - 2.0 * var.sqrt()
+        );
+        spread += var.sqrt();
+    }
+    assert!(
+        spread > 1e-3,
+        "fresh members disagree, so the bound is below the mean"
+    );
+}
+
+#[test]
 fn sparse_models_score_class_rewards_of_raw_actions_over_h_25() {
     let wm = tiny_wm();
     // A fresh classifier gives one class everywhere; sharper weights make the class depend on
