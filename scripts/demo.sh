@@ -52,7 +52,7 @@ rm -f "$OUT/feedback.sqlite"* "$OUT/broker.log"
 # The broker binary itself (not the `dropj feedback` front door, which would not pass the TERM
 # on), on a free port: it prints its URL when it listens.
 "$BIN/dropj-feedback" serve --dream "$OUT/dream" --checkpoint "$OUT/wm" --store "$OUT/feedback.sqlite" \
-    --protocol dropj --labeller synth-0 --pairs "${DEMO_PAIRS:-600}" --port 0 --no-bus \
+    --protocol dropj --labeller synth-0 --pairs "${DEMO_PAIRS:-1800}" --port 0 --no-bus \
     > "$OUT/broker.log" & BROKER=$!
 trap 'kill -TERM $BROKER 2>/dev/null || true' EXIT
 URL=
