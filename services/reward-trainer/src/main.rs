@@ -96,6 +96,11 @@ enum Cmd {
         /// checkpoint takes raw rows like any other.
         #[arg(long)]
         standardize: bool,
+        /// Preference ensembles: the number of members (beyond the paper, which trains 3: with
+        /// few members the planner's outcome depends much on the initialisation's draw; more
+        /// average it out, at proportionally more training and scoring time).
+        #[arg(long, default_value_t = dropj_reward_trainer::pref::MEMBERS, value_parser = parse_members)]
+        members: usize,
         /// Continue the run checkpointed in --out (same labels and configuration; --epochs may
         /// be raised). Preference runs checkpoint every epoch, sparse runs at every validation
         /// (every 5 epochs).
@@ -432,6 +437,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         train_fraction,
         seed,
         standardize,
+        members,
         resume,
         wm,
     } = cmd
@@ -477,6 +483,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 epochs: epochs.unwrap_or(60),
                 seed,
                 standardize,
+                members,
                 ..PrefTrainConfig::default()
             };
             // The ensemble trains in standardised coordinates; what is saved is folded back
@@ -496,7 +503,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let (mut ens, mut state) = if resume {
                 resume_pref(&out, input, &cfg, &labels_file)?
             } else {
-                let ens = PrefEnsemble::new(input, seed);
+                let ens = PrefEnsemble::with_members(input, members, seed);
                 let state = PrefTrainState::new(&ens);
                 (ens, state)
             };
@@ -579,6 +586,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Kind::Sparse => {
             if standardize {
                 bail!("--standardize applies to preference ensembles, not the sparse classifier");
+            }
+            if members != dropj_reward_trainer::pref::MEMBERS {
+                bail!("--members applies to preference ensembles, not the sparse classifier");
             }
             let read = read_sparse(&labels, input)?;
             report_refused(&read.refused);
@@ -806,6 +816,14 @@ fn save_sparse(
 }
 
 /// Refuses to resume `out` when it was trained on another label file or configuration.
+/// `--members`: 1 to 64.
+fn parse_members(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n @ 1..=64) => Ok(n),
+        _ => Err(format!("`{s}`: an ensemble of 1 to 64 members")),
+    }
+}
+
 fn check_same_run(
     out: &std::path::Path,
     m: &Manifest,

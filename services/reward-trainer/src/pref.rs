@@ -41,6 +41,18 @@ pub struct PrefTrainConfig {
     /// transform into the saved weights. Absent from a manifest when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub standardize: bool,
+    /// Ensemble size (the paper: [`MEMBERS`]; beyond the paper, more members average out more
+    /// of the initialisation's draw). Absent from a manifest when it is the paper's.
+    #[serde(default = "paper_members", skip_serializing_if = "is_paper_members")]
+    pub members: usize,
+}
+
+fn paper_members() -> usize {
+    MEMBERS
+}
+
+fn is_paper_members(m: &usize) -> bool {
+    *m == MEMBERS
 }
 
 impl Default for PrefTrainConfig {
@@ -51,6 +63,7 @@ impl Default for PrefTrainConfig {
             lr: 3e-4,
             seed: 0,
             standardize: false,
+            members: MEMBERS,
         }
     }
 }
@@ -178,8 +191,14 @@ pub fn member_spec(input: usize) -> MlpSpec {
 impl PrefEnsemble {
     /// A freshly initialised ensemble (PyTorch's `nn.Linear` initialisation, seeded).
     pub fn new(input: usize, seed: u64) -> PrefEnsemble {
+        PrefEnsemble::with_members(input, MEMBERS, seed)
+    }
+
+    /// A freshly initialised ensemble of `members` members (beyond the paper's 3), seeded;
+    /// the first 3 are those of [`PrefEnsemble::new`] with the same seed.
+    pub fn with_members(input: usize, members: usize, seed: u64) -> PrefEnsemble {
         PrefEnsemble {
-            net: Members::new(member_spec(input), MEMBERS, seed),
+            net: Members::new(member_spec(input), members.max(1), seed),
         }
     }
 

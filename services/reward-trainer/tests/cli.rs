@@ -142,7 +142,77 @@ fn write_grass_labels(path: &std::path::Path, n: usize, seed: u64) {
 
 #[test]
 fn a_run_killed_with_sigkill_resumes_to_the_same_weights_as_an_uninterrupted_one() {
-    killed_and_resumed(&[]);
+    let dir = killed_and_resumed(&[]);
+    let m = checkpoint::read_manifest(&dir.path().join("killed")).expect("manifest");
+    assert_eq!(m.members, 3, "the paper's ensemble");
+    assert!(m.train.get("members").is_none(), "{}", m.train);
+}
+
+#[test]
+fn a_larger_ensemble_trains_resumes_and_starts_from_the_papers_three() {
+    let dir = killed_and_resumed(&["--members", "5"]);
+    let out = dir.path().join("killed");
+    let m = checkpoint::read_manifest(&out).expect("manifest");
+    assert_eq!(m.members, 5);
+    assert_eq!(m.train["members"], serde_json::json!(5), "{}", m.train);
+    let (model, _) = checkpoint::load(&out, Some(8)).expect("load");
+    assert_eq!(model.members(), 5);
+    // The first three members start where the paper's three of the same seed start.
+    let three = dropj_reward_trainer::PrefEnsemble::new(8, 0);
+    let five = dropj_reward_trainer::PrefEnsemble::with_members(8, 5, 0);
+    assert_eq!(five.members(), 5);
+    assert_eq!(&five.params()[..three.params().len()], three.params());
+    assert_ne!(
+        five.member(3),
+        five.member(0),
+        "each member draws its own weights"
+    );
+    // Resuming with another ensemble size is another run: refused (on the run's own labels,
+    // which `killed_and_resumed` replaced at its end).
+    write_grass_labels(&dir.path().join("labels.jsonl"), 200, 8);
+    let run = Command::new(env!("CARGO_BIN_EXE_dropj-reward"))
+        .args(["train", "--input", "8", "--segment", "5", "--epochs", "60"])
+        .arg("--labels")
+        .arg(dir.path().join("labels.jsonl"))
+        .arg("--out")
+        .arg(&out)
+        .args(["--resume", "--members", "4"])
+        .output()
+        .expect("run");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("another configuration"), "{stderr}");
+    // The sparse classifier keeps its own size: refused in one line, nothing written.
+    let sparse = dir.path().join("sparse.jsonl");
+    write_sparse_labels(&sparse, 20, 1);
+    let refused = dir.path().join("sparse-members");
+    let run = Command::new(env!("CARGO_BIN_EXE_dropj-reward"))
+        .args([
+            "train",
+            "--model",
+            "sparse",
+            "--input",
+            "8",
+            "--members",
+            "5",
+        ])
+        .arg("--labels")
+        .arg(&sparse)
+        .arg("--out")
+        .arg(&refused)
+        .output()
+        .expect("run");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("--members applies to preference"),
+        "{stderr}"
+    );
+    assert!(
+        !refused.exists(),
+        "a refused run wrote {}",
+        refused.display()
+    );
 }
 
 #[test]
