@@ -96,9 +96,9 @@ enum Cmd {
         /// checkpoint takes raw rows like any other.
         #[arg(long)]
         standardize: bool,
-        /// Preference ensembles: the number of members (beyond the paper, which trains 3: with
-        /// few members the planner's outcome depends much on the initialisation's draw; more
-        /// average it out, at proportionally more training and scoring time).
+        /// Preference ensembles: the number of members, 1 to 64 (beyond the paper, which trains
+        /// 3). Training and MPC scoring time grow in proportion. Measured on one demo's labels,
+        /// 9 members did not remove the MPC's spread over seeds (the crate README).
         #[arg(long, default_value_t = dropj_reward_trainer::pref::MEMBERS, value_parser = parse_members)]
         members: usize,
         /// Continue the run checkpointed in --out (same labels and configuration; --epochs may

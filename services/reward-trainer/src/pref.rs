@@ -41,8 +41,8 @@ pub struct PrefTrainConfig {
     /// transform into the saved weights. Absent from a manifest when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub standardize: bool,
-    /// Ensemble size (the paper: [`MEMBERS`]; beyond the paper, more members average out more
-    /// of the initialisation's draw). Absent from a manifest when it is the paper's.
+    /// Ensemble size (the paper: [`MEMBERS`]; another size is beyond the paper). Absent from a
+    /// manifest when it is the paper's.
     #[serde(default = "paper_members", skip_serializing_if = "is_paper_members")]
     pub members: usize,
 }
