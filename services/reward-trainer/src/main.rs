@@ -815,7 +815,6 @@ fn save_sparse(
     Ok(m)
 }
 
-/// Refuses to resume `out` when it was trained on another label file or configuration.
 /// `--members`: 1 to 64.
 fn parse_members(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
@@ -824,6 +823,7 @@ fn parse_members(s: &str) -> Result<usize, String> {
     }
 }
 
+/// Refuses to resume `out` when it was trained on another label file or configuration.
 fn check_same_run(
     out: &std::path::Path,
     m: &Manifest,

@@ -194,8 +194,8 @@ impl PrefEnsemble {
         PrefEnsemble::with_members(input, MEMBERS, seed)
     }
 
-    /// A freshly initialised ensemble of `members` members (beyond the paper's 3), seeded;
-    /// the first 3 are those of [`PrefEnsemble::new`] with the same seed.
+    /// A freshly initialised ensemble of `members` members (beyond the paper's 3; 0 is taken
+    /// as 1), seeded; the first 3 are those of [`PrefEnsemble::new`] with the same seed.
     pub fn with_members(input: usize, members: usize, seed: u64) -> PrefEnsemble {
         PrefEnsemble {
             net: Members::new(member_spec(input), members.max(1), seed),

@@ -183,36 +183,32 @@ fn a_larger_ensemble_trains_resumes_and_starts_from_the_papers_three() {
     assert_eq!(run.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("another configuration"), "{stderr}");
     // The sparse classifier keeps its own size: refused in one line, nothing written.
-    let sparse = dir.path().join("sparse.jsonl");
+    sparse_refuses(
+        dir.path(),
+        &["--members", "5"],
+        "--members applies to preference",
+    );
+}
+
+/// A sparse run with `flags` (options of preference ensembles only) is refused in one line
+/// containing `says`, and writes nothing.
+fn sparse_refuses(dir: &std::path::Path, flags: &[&str], says: &str) {
+    let sparse = dir.join("sparse.jsonl");
     write_sparse_labels(&sparse, 20, 1);
-    let refused = dir.path().join("sparse-members");
+    let out = dir.join("sparse-refused");
     let run = Command::new(env!("CARGO_BIN_EXE_dropj-reward"))
-        .args([
-            "train",
-            "--model",
-            "sparse",
-            "--input",
-            "8",
-            "--members",
-            "5",
-        ])
+        .args(["train", "--model", "sparse", "--input", "8"])
+        .args(flags)
         .arg("--labels")
         .arg(&sparse)
         .arg("--out")
-        .arg(&refused)
+        .arg(&out)
         .output()
         .expect("run");
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert_eq!(run.status.code(), Some(1), "{stderr}");
-    assert!(
-        stderr.contains("--members applies to preference"),
-        "{stderr}"
-    );
-    assert!(
-        !refused.exists(),
-        "a refused run wrote {}",
-        refused.display()
-    );
+    assert!(stderr.contains(says), "{stderr}");
+    assert!(!out.exists(), "a refused run wrote {}", out.display());
 }
 
 #[test]
@@ -226,31 +222,11 @@ fn a_standardised_run_killed_with_sigkill_resumes_to_the_same_weights() {
         m.train
     );
     // The sparse classifier has no standardised form: refused in one line, nothing written.
-    let sparse = dir.path().join("sparse.jsonl");
-    write_sparse_labels(&sparse, 20, 1);
-    let out = dir.path().join("sparse-std");
-    let run = Command::new(env!("CARGO_BIN_EXE_dropj-reward"))
-        .args([
-            "train",
-            "--model",
-            "sparse",
-            "--input",
-            "8",
-            "--standardize",
-        ])
-        .arg("--labels")
-        .arg(&sparse)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("run");
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert_eq!(run.status.code(), Some(1), "{stderr}");
-    assert!(
-        stderr.contains("--standardize applies to preference"),
-        "{stderr}"
+    sparse_refuses(
+        dir.path(),
+        &["--standardize"],
+        "--standardize applies to preference",
     );
-    assert!(!out.exists(), "a refused run wrote {}", out.display());
 }
 
 /// Trains to the end once, and once killed with SIGKILL after epoch 3 and resumed; both end
