@@ -11,6 +11,7 @@
 
 pub mod keys;
 pub mod model;
+pub mod real;
 pub mod record;
 pub mod session;
 pub mod start;

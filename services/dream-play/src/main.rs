@@ -18,7 +18,7 @@ use dropj_dream_play::record::{RunMeta, next_episode};
 use dropj_dream_play::session::Run;
 use dropj_dream_play::start::{EnvKind, start_states};
 use dropj_dream_play::synth::{self, SynthConfig};
-use dropj_dream_play::web;
+use dropj_dream_play::{real, web};
 
 /// Dream play: drive inside the world model; the episodes become dataset D.
 #[derive(Parser, Debug)]
@@ -34,6 +34,11 @@ enum Cmd {
     Synth(SynthArgs),
     /// Serve the browser page on loopback: a person drives the dream with the arrow keys.
     Play(PlayArgs),
+    /// Write D from real recordings instead of dreams (a diagnostic beyond the paper): each
+    /// real episode, from step 50, as the world model tracks it (z = μ of the real frame, (c, h)
+    /// along the real actions), in D's layout, so that the broker, the labeller and the reward
+    /// trainer run on it unchanged.
+    Real(RealArgs),
     /// Repair the episode files of a killed session in place (recover the complete chunks,
     /// close the episode as aborted; the original is kept as <file>.killed).
     Repair {
@@ -116,6 +121,96 @@ struct SynthArgs {
     /// Nominal steps per second of D's stamps (the player itself is unthrottled).
     #[arg(long, default_value_t = 33.0)]
     rate: f64,
+}
+
+#[derive(Args, Debug)]
+struct RealArgs {
+    /// World-model checkpoint directory.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Real recordings (MCAP files or directories) whose episodes become D.
+    #[arg(long, num_args = 1.., required = true)]
+    recordings: Vec<PathBuf>,
+    /// Directory of the D written (`dream-<episode>.mcap`; a restarted run continues there).
+    #[arg(long)]
+    out: PathBuf,
+    /// Environment of the real episodes taken.
+    #[arg(long, value_enum, default_value_t = EnvKind::Cr)]
+    env: EnvKind,
+    /// Episodes D should hold, one real episode each.
+    #[arg(long, default_value_t = 10)]
+    episodes: u64,
+    /// Steps per episode at most (after the 50 of (c, h) warm-up).
+    #[arg(long, default_value_t = 1000)]
+    steps: u32,
+    /// Seed of the order the real episodes are taken in.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The group (names D's topics, as for dream play).
+    #[command(flatten)]
+    bus: BusArgs,
+}
+
+fn real_cmd(a: RealArgs) -> anyhow::Result<()> {
+    let mut model = DreamModel::load(&a.checkpoint)?;
+    // The real μ replaces every predicted z: no grounding step to pay for.
+    model.set_grounding(Grounding::Off);
+    let meta = RunMeta {
+        group: a.bus.group.clone(),
+        instance: a.bus.instance.clone().unwrap_or_else(|| "dream0".into()),
+        model_hash: model.hash().to_string(),
+        checkpoint: a.checkpoint.display().to_string(),
+        env: a.env,
+        player: "real".into(),
+        player_config: serde_json::to_string(&serde_json::json!({
+            "recordings": a.recordings,
+            "warmup_steps": dropj_dream_play::start::WARMUP_STEPS,
+            "tracking": "mean(0.1), the real mu replacing z",
+        }))?,
+        rate_hz: 50.0,
+        temperature: 0.1,
+        steps_per_episode: a.steps,
+        seed: a.seed,
+        start_sources: Vec::new(),
+        frames: true,
+        flush_every: Duration::from_millis(500),
+    };
+    let first = next_episode(&a.out);
+    if first >= a.episodes {
+        println!(
+            "{} already holds episodes 0..{first}; nothing to write (raise --episodes)",
+            a.out.display()
+        );
+        return Ok(());
+    }
+    let bar = indicatif::ProgressBar::new(a.episodes - first).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{msg} [{bar:30}] {pos}/{len} episodes, {eta} left",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message("encoding real episodes");
+    let t0 = std::time::Instant::now();
+    let reports = real::write_real(
+        &model,
+        &a.recordings,
+        a.env,
+        &meta,
+        &a.out,
+        a.episodes,
+        |done, _| bar.set_position(done),
+    )?;
+    bar.finish_and_clear();
+    let steps: u64 = reports.iter().map(|r| u64::from(r.steps)).sum();
+    let unsafe_steps: u64 = reports.iter().map(|r| u64::from(r.unsafe_steps)).sum();
+    println!(
+        "wrote real episodes {first}..{} into {}: {steps} steps in {:.1} s, unsafe {:.1} %",
+        a.episodes,
+        a.out.display(),
+        t0.elapsed().as_secs_f64(),
+        100.0 * unsafe_steps as f64 / steps.max(1) as f64
+    );
+    Ok(())
 }
 
 fn prepare<'m>(
@@ -281,6 +376,7 @@ fn play_cmd(a: PlayArgs, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
 async fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Synth(a) => tokio::task::spawn_blocking(move || synth_cmd(a)).await?,
+        Cmd::Real(a) => tokio::task::spawn_blocking(move || real_cmd(a)).await?,
         Cmd::Repair { files } => {
             for f in files {
                 let r = dropj_dream_play::record::repair(&f)
@@ -310,22 +406,29 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
 
 const NAME: &str = "dropj-dream-play";
 
+/// `--checkpoint` not readable, `--recordings` missing.
+fn input_problems(checkpoint: &std::path::Path, recordings: &[PathBuf]) -> Vec<String> {
+    let mut p = Vec::new();
+    if let Err(e) = dropj_world_model::checkpoint::read_manifest(checkpoint) {
+        p.push(format!(
+            "--checkpoint {}: not a readable checkpoint: {e:#}",
+            checkpoint.display()
+        ));
+    }
+    for r in recordings.iter().filter(|r| !r.exists()) {
+        p.push(format!(
+            "--recordings {}: no such file or directory",
+            r.display()
+        ));
+    }
+    p
+}
+
 impl Common {
     /// The checks of `--check-args` that every playing command shares.
     fn problems(&self) -> Vec<String> {
         let mut p = self.bus.problems();
-        if let Err(e) = dropj_world_model::checkpoint::read_manifest(&self.checkpoint) {
-            p.push(format!(
-                "--checkpoint {}: not a readable checkpoint: {e:#}",
-                self.checkpoint.display()
-            ));
-        }
-        for r in self.recordings.iter().filter(|r| !r.exists()) {
-            p.push(format!(
-                "--recordings {}: no such file or directory",
-                r.display()
-            ));
-        }
+        p.extend(input_problems(&self.checkpoint, &self.recordings));
         if !(self.temperature.is_finite() && self.temperature > 0.0) {
             p.push(format!("--temperature {}: must be > 0", self.temperature));
         }
@@ -358,6 +461,14 @@ impl Cli {
                         a.rate,
                         web::MAX_RATE_HZ
                     ));
+                }
+                p
+            }
+            Cmd::Real(a) => {
+                let mut p = a.bus.problems();
+                p.extend(input_problems(&a.checkpoint, &a.recordings));
+                if a.steps == 0 || a.episodes == 0 {
+                    p.push("--steps and --episodes must be at least 1".into());
                 }
                 p
             }
