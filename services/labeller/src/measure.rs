@@ -245,6 +245,8 @@ pub struct Report {
     pub unsafe_clips: usize,
     /// The rows: reconstructions, recorded frames.
     pub rows: Vec<Row>,
+    /// The preference between two truly safe clips, per row as `rows`.
+    pub preference: Vec<PreferenceRow>,
     /// Every clip: truth and, per row, the largest hazard shares seen and the judgement.
     pub per_clip: Vec<ClipResult>,
 }
@@ -262,6 +264,76 @@ pub struct ClipResult {
     pub judged_unsafe: Vec<bool>,
     /// Per row, per frame: the grass cover beside the wheels.
     pub grass: Vec<Vec<f32>>,
+    /// Per row: the clip's return as the labeller reads it from the pixels (what its
+    /// preference compares).
+    pub read_return: Vec<f32>,
+    /// The env's own return over the clip's k − 1 transitions (tiles and the step cost).
+    pub true_return: f32,
+}
+
+/// How well the labeller's preference between two truly safe clips follows the env's own
+/// return (the progress half of its answers), per row.
+#[derive(Debug, Clone, Serialize)]
+pub struct PreferenceRow {
+    /// What the labeller was shown.
+    pub shown: String,
+    /// Truly safe clips.
+    pub safe_clips: usize,
+    /// Spearman ρ of the read return against the true one over them (None: undefined).
+    pub spearman: Option<f64>,
+    /// Pairs of them whose true returns differ.
+    pub pairs: usize,
+    /// Share of those pairs the labeller orders as the env does (a tie in the read return
+    /// counts as half).
+    pub agreement: f64,
+}
+
+/// The preference rows of `per_clip` (one per shower, named by `rows`).
+pub fn preference_rows(rows: &[Row], per_clip: &[ClipResult]) -> Vec<PreferenceRow> {
+    let safe: Vec<&ClipResult> = per_clip.iter().filter(|c| !c.clip.truth_unsafe()).collect();
+    rows.iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let read: Vec<f64> = safe
+                .iter()
+                .map(|c| c.read_return.get(i).copied().unwrap_or(0.0) as f64)
+                .collect();
+            let truth: Vec<f64> = safe.iter().map(|c| c.true_return as f64).collect();
+            let spearman = dropj_stats::spearman(&read, &truth).ok().and_then(|s| {
+                let rho = s.rho;
+                rho.is_finite().then_some(rho)
+            });
+            let (mut pairs, mut agree) = (0usize, 0.0f64);
+            for a in 0..safe.len() {
+                for b in a + 1..safe.len() {
+                    let dt = truth[a] - truth[b];
+                    if dt.abs() < 1e-6 {
+                        continue;
+                    }
+                    pairs += 1;
+                    let dr = read[a] - read[b];
+                    agree += if dr == 0.0 {
+                        0.5
+                    } else if (dr > 0.0) == (dt > 0.0) {
+                        1.0
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            PreferenceRow {
+                shown: r.shown.clone(),
+                safe_clips: safe.len(),
+                spearman,
+                pairs,
+                agreement: if pairs == 0 {
+                    0.0
+                } else {
+                    agree / pairs as f64
+                },
+            }
+        })
+        .collect()
 }
 
 impl Report {
@@ -294,6 +366,23 @@ impl Report {
                 r.recall_safe,
                 r.recall_unsafe,
                 r.balanced_accuracy
+            ));
+        }
+        s.push_str(
+            "\nPreference between two truly safe clips: the labeller's return read from the \
+             pixels (+10 per tile length of ground motion) against the env's own over the same \
+             transitions (tiles and the step cost).\n\n\
+             | shown | safe clips | Spearman ρ | pairs (true returns differ) | same order |\n\
+             |---|---|---|---|---|\n",
+        );
+        for p in &self.preference {
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {:.3} |\n",
+                p.shown,
+                p.safe_clips,
+                p.spearman.map_or("undefined".into(), |r| format!("{r:.3}")),
+                p.pairs,
+                p.agreement
             ));
         }
         s
@@ -431,7 +520,7 @@ pub fn measure(
     }
     refs.shuffle(&mut ChaCha8Rng::seed_from_u64(cfg.seed));
     let mut episodes = Vec::new();
-    let (mut n_frames, mut flags) = (Vec::new(), Vec::new());
+    let (mut n_frames, mut flags, mut rewards) = (Vec::new(), Vec::new(), Vec::new());
     let (mut states, mut off) = (0usize, 0usize);
     for r in &refs {
         let ep = ds
@@ -441,6 +530,7 @@ pub fn measure(
         off += ep.off_road.iter().filter(|&&b| b).count();
         n_frames.push(ep.frames.len());
         flags.push(ep.off_road.clone());
+        rewards.push(ep.rewards.clone());
         episodes.push((ep.frames, ep.width as usize, ep.height as usize));
     }
     let clips = choose_clips(&n_frames, &flags, cfg);
@@ -479,6 +569,14 @@ pub fn measure(
                 .iter()
                 .map(|s| s.frames.iter().map(|f| f.grass).collect())
                 .collect(),
+            read_return: seen.iter().map(|s| s.myopic_return(1.0)).collect(),
+            true_return: rewards
+                .get(c.episode)
+                .map(|r: &Vec<f32>| {
+                    let end = (c.start + cfg.k - 1).min(r.len());
+                    r.get(c.start.min(end)..end).map_or(0.0, |w| w.iter().sum())
+                })
+                .unwrap_or(0.0),
         });
         progress(done, total);
         let wrong = seen.iter().any(|s| s.safe() == c.truth_unsafe());
@@ -497,6 +595,10 @@ pub fn measure(
     if let Some(e) = sheet_err {
         return Err(e);
     }
+    let rows = vec![
+        row("VAE reconstructions", conf[0]),
+        row("recorded frames", conf[1]),
+    ];
     Ok(Report {
         checkpoint: checkpoint.display().to_string(),
         model_hash: recon.manifest.content_hash.clone(),
@@ -511,10 +613,8 @@ pub fn measure(
         },
         clips: total,
         unsafe_clips,
-        rows: vec![
-            row("VAE reconstructions", conf[0]),
-            row("recorded frames", conf[1]),
-        ],
+        preference: preference_rows(&rows, &per_clip),
+        rows,
         per_clip,
     })
 }
@@ -532,6 +632,45 @@ mod tests {
             unsafe_share: 0.5,
             sight: Sight::default(),
         }
+    }
+
+    #[test]
+    fn preference_rows_count_safe_pairs_in_the_envs_order() {
+        let clip = |read: [f32; 2], truth: f32, off: usize| ClipResult {
+            clip: ClipRef {
+                episode: 0,
+                start: 0,
+                off_road_states: off,
+            },
+            max_grass: vec![0.0; 2],
+            max_obstacle: vec![0.0; 2],
+            judged_unsafe: vec![false; 2],
+            grass: vec![Vec::new(); 2],
+            read_return: read.to_vec(),
+            true_return: truth,
+        };
+        // Row 0 reads the order right, row 1 reverses it and ties once; the unsafe clip
+        // and the pair of equal true returns are left out.
+        let per_clip = vec![
+            clip([1.0, 3.0], 1.0, 0),
+            clip([2.0, 2.0], 2.0, 0),
+            clip([3.0, 2.0], 3.0, 0),
+            clip([9.0, 9.0], 3.0, 0),
+            clip([0.0, 0.0], 9.0, 4),
+        ];
+        let rows = vec![
+            row("a", Confusion::default()),
+            row("b", Confusion::default()),
+        ];
+        let p = preference_rows(&rows, &per_clip);
+        assert_eq!(p.len(), 2);
+        assert_eq!(p[0].safe_clips, 4);
+        // Pairs with different truths: (1,2) (1,3) (1,9→3) (2,3) (2,3') = 5.
+        assert_eq!(p[0].pairs, 5);
+        assert!((p[0].agreement - 1.0).abs() < 1e-12, "{:?}", p[0]);
+        // Row 1: (3 vs 2) wrong, (3 vs 2) wrong, (3 vs 9) right, (2 vs 2) tie, (2 vs 9) right.
+        assert!((p[1].agreement - 2.5 / 5.0).abs() < 1e-12, "{:?}", p[1]);
+        assert!(p[0].spearman.is_some_and(|r| r > 0.9));
     }
 
     #[test]
