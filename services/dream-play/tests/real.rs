@@ -5,8 +5,6 @@
 
 mod common;
 
-use std::time::Duration;
-
 use dropj_dataset::Dataset;
 use dropj_dream_play::model::{DreamModel, Grounding};
 use dropj_dream_play::real::{tracked_states, write_real};
@@ -15,20 +13,11 @@ use dropj_dream_play::start::{EnvKind, WARMUP_STEPS, states_of_episode};
 
 fn meta(model: &DreamModel, steps: u32) -> RunMeta {
     RunMeta {
-        group: "test".into(),
-        instance: "dream0".into(),
-        model_hash: model.hash().into(),
-        checkpoint: model.dir().display().to_string(),
-        env: EnvKind::Cr,
         player: "real".into(),
-        player_config: "{}".into(),
         rate_hz: 50.0,
         temperature: 0.1,
-        steps_per_episode: steps,
         seed: 4,
-        start_sources: Vec::new(),
-        frames: true,
-        flush_every: Duration::from_millis(500),
+        ..common::run_meta(model, steps, Vec::new())
     }
 }
 
@@ -70,44 +59,28 @@ fn real_episodes_become_d_with_the_tracked_states_and_the_real_actions() {
 
     // Too many episodes asked for: refused, nothing written.
     let out = dir.join("d");
-    let err = write_real(
-        &model,
-        std::slice::from_ref(&rec),
-        EnvKind::Cr,
-        &meta(&model, 20),
-        &out,
-        4,
-        |_, _| {},
-    )
-    .expect_err("3 real episodes, 4 asked for");
+    let write = |episodes: u64, seen: &mut Vec<(u64, u64)>| {
+        write_real(
+            &model,
+            std::slice::from_ref(&rec),
+            EnvKind::Cr,
+            &meta(&model, 20),
+            &out,
+            episodes,
+            |done, total| seen.push((done, total)),
+        )
+    };
+    let err = write(4, &mut Vec::new()).expect_err("3 real episodes, 4 asked for");
     assert!(err.to_string().contains("4 were asked for"), "{err}");
     assert_eq!(next_episode(&out), 0);
 
     // Two episodes of 20 steps, then a second call adds the third.
     let mut seen = Vec::new();
-    let reports = write_real(
-        &model,
-        std::slice::from_ref(&rec),
-        EnvKind::Cr,
-        &meta(&model, 20),
-        &out,
-        2,
-        |done, total| seen.push((done, total)),
-    )
-    .expect("writes");
+    let reports = write(2, &mut seen).expect("writes");
     assert_eq!(seen, vec![(1, 2), (2, 2)]);
     assert_eq!(reports.len(), 2);
     assert!(reports.iter().all(|r| r.steps == 20));
-    let more = write_real(
-        &model,
-        std::slice::from_ref(&rec),
-        EnvKind::Cr,
-        &meta(&model, 20),
-        &out,
-        3,
-        |_, _| {},
-    )
-    .expect("continues");
+    let more = write(3, &mut Vec::new()).expect("continues");
     assert_eq!(more.len(), 1);
     assert_eq!(more[0].episode, 2);
 

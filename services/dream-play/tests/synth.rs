@@ -7,8 +7,6 @@
 
 mod common;
 
-use std::time::Duration;
-
 use dropj_dataset::Dataset;
 use dropj_dream_play::model::DreamModel;
 use dropj_dream_play::record::{RunMeta, next_episode};
@@ -18,22 +16,7 @@ use dropj_dream_play::synth::{SynthConfig, play};
 use dropj_dream_play::vision::look;
 
 fn meta(model: &DreamModel, steps: u32, sources: Vec<String>) -> RunMeta {
-    RunMeta {
-        group: "test".into(),
-        instance: "dream0".into(),
-        model_hash: model.hash().into(),
-        checkpoint: model.dir().display().to_string(),
-        env: EnvKind::Cr,
-        player: "synthetic".into(),
-        player_config: "{}".into(),
-        rate_hz: 33.0,
-        temperature: 1.0,
-        steps_per_episode: steps,
-        seed: 5,
-        start_sources: sources,
-        frames: true,
-        flush_every: Duration::from_millis(500),
-    }
+    common::run_meta(model, steps, sources)
 }
 
 #[test]

@@ -76,6 +76,30 @@ pub fn road_episodes(n: usize, steps: usize, seed: u64) -> Vec<EpisodeData> {
         .collect()
 }
 
+/// The run metadata of a test run on `model`: `steps` per episode, the given start sources.
+pub fn run_meta(
+    model: &dropj_dream_play::model::DreamModel,
+    steps: u32,
+    sources: Vec<String>,
+) -> dropj_dream_play::record::RunMeta {
+    dropj_dream_play::record::RunMeta {
+        group: "test".into(),
+        instance: "dream0".into(),
+        model_hash: model.hash().into(),
+        checkpoint: model.dir().display().to_string(),
+        env: dropj_dream_play::start::EnvKind::Cr,
+        player: "synthetic".into(),
+        player_config: "{}".into(),
+        rate_hz: 33.0,
+        temperature: 1.0,
+        steps_per_episode: steps,
+        seed: 5,
+        start_sources: sources,
+        frames: true,
+        flush_every: std::time::Duration::from_millis(500),
+    }
+}
+
 /// A fresh temp directory for one test (removed when it drops).
 pub fn tmp(name: &str) -> tempfile::TempDir {
     tempfile::Builder::new()
