@@ -134,7 +134,8 @@ struct RealArgs {
     /// Directory of the D written (`dream-<episode>.mcap`; a restarted run continues there).
     #[arg(long)]
     out: PathBuf,
-    /// Environment of the real episodes taken.
+    /// Environment of the real episodes taken (the start-state rules below are dream play's:
+    /// here every episode starts at step 50).
     #[arg(long, value_enum, default_value_t = EnvKind::Cr)]
     env: EnvKind,
     /// Episodes D should hold, one real episode each.
