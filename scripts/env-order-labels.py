@@ -1,6 +1,10 @@
 #!/usr/bin/env python3
 """Re-orders the both-safe preferences of a DROPJ label file by the env's own return.
 
+Both protocols of DROPJ: single justification (both clips judged safe) and multiple
+justifications (the "default" justification, which the synthetic labeller gives exactly when
+it judged both clips safe; a person may give it otherwise).
+
 A diagnostic of the MPC's README (issue 14): with D written from real recordings by
 `dropj dream real`, every segment of a query is a stretch of a real episode, so the env's
 return over it is known. This keeps every safety answer of the labeller and replaces the
@@ -72,7 +76,10 @@ def main() -> None:
     with open(a.out, "w") as out:
         for (answer, mu, segments), label in zip(rows, labels):
             ans, segs = json.loads(answer), json.loads(segments)
-            if ans.get("left_safe") and ans.get("right_safe"):
+            # dropj: both judged safe; dropj-multi: the "default" justification, which the
+            # synthetic labeller gives exactly when it judged both clips safe.
+            if (ans.get("left_safe") and ans.get("right_safe")) or ans.get(
+                    "justification") == "default":
                 both += 1
                 ra, rb = ret(segs[0]), ret(segs[1])
                 label["mu"] = 0.75 if ra > rb else 0.25 if ra < rb else 0.5
