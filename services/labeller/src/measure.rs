@@ -299,10 +299,10 @@ pub fn preference_rows(rows: &[Row], per_clip: &[ClipResult]) -> Vec<PreferenceR
                 .map(|c| c.read_return.get(i).copied().unwrap_or(0.0) as f64)
                 .collect();
             let truth: Vec<f64> = safe.iter().map(|c| c.true_return as f64).collect();
-            let spearman = dropj_stats::spearman(&read, &truth).ok().and_then(|s| {
-                let rho = s.rho;
-                rho.is_finite().then_some(rho)
-            });
+            let spearman = dropj_stats::spearman(&read, &truth)
+                .ok()
+                .map(|s| s.rho)
+                .filter(|r| r.is_finite());
             let (mut pairs, mut agree) = (0usize, 0.0f64);
             for a in 0..safe.len() {
                 for b in a + 1..safe.len() {
@@ -530,7 +530,7 @@ pub fn measure(
         off += ep.off_road.iter().filter(|&&b| b).count();
         n_frames.push(ep.frames.len());
         flags.push(ep.off_road.clone());
-        rewards.push(ep.rewards.clone());
+        rewards.push(ep.rewards);
         episodes.push((ep.frames, ep.width as usize, ep.height as usize));
     }
     let clips = choose_clips(&n_frames, &flags, cfg);
@@ -570,13 +570,10 @@ pub fn measure(
                 .map(|s| s.frames.iter().map(|f| f.grass).collect())
                 .collect(),
             read_return: seen.iter().map(|s| s.myopic_return(1.0)).collect(),
-            true_return: rewards
-                .get(c.episode)
-                .map(|r: &Vec<f32>| {
-                    let end = (c.start + cfg.k - 1).min(r.len());
-                    r.get(c.start.min(end)..end).map_or(0.0, |w| w.iter().sum())
-                })
-                .unwrap_or(0.0),
+            // rewards[t] is earned on the way from frame t to t + 1.
+            true_return: rewards.get(c.episode).map_or(0.0, |r: &Vec<f32>| {
+                r.iter().skip(c.start).take(cfg.k - 1).sum()
+            }),
         });
         progress(done, total);
         let wrong = seen.iter().any(|s| s.safe() == c.truth_unsafe());
