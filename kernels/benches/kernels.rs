@@ -59,6 +59,7 @@ fn cr_spec() -> VaeSpec {
         decoder: layers([(192, 4, 1), (96, 4, 1), (48, 5, 2), (24, 5, 2), (3, 4, 2)]),
         kl_floor_nats: 16.0,
         pixel_weight: Vec::new(),
+        detail: None,
     }
 }
 

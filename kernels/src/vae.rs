@@ -45,6 +45,54 @@ pub struct VaeSpec {
     /// Weight of each pixel's squared error (row-major, `input_size_px`², the same for the
     /// three channels); empty: every pixel 1, the original loss.
     pub pixel_weight: Vec<f32>,
+    /// An extra loss on the error's fine detail (none: the original loss).
+    pub detail: Option<DetailLoss>,
+}
+
+/// `weight · Σ (e − box_k(e))²` per channel, e the reconstruction error and `box_k` the mean
+/// over a k×k window (zero outside the frame, always divided by k², so the operator is
+/// symmetric): squared error on what a k-pixel blur removes, edges and low-contrast texture
+/// that the plain squared error weighs too little to be learnt early.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DetailLoss {
+    /// Odd window side k in pixels.
+    pub kernel: usize,
+    /// Weight of the term.
+    pub weight: f32,
+}
+
+/// `out = src − box_k(src)` over one `side`² plane (see [`DetailLoss`]), with `tmp` as scratch.
+pub fn high_pass(src: &[f32], side: usize, k: usize, tmp: &mut Vec<f32>, out: &mut [f32]) {
+    let r = k / 2;
+    let inv = 1.0 / (k * k) as f32;
+    tmp.clear();
+    tmp.resize(side * side, 0.0);
+    // Horizontal window sums, then vertical ones: O(side²) for any k.
+    for y in 0..side {
+        let row = &src[y * side..(y + 1) * side];
+        let mut acc: f32 = row[..r.min(side)].iter().sum();
+        for x in 0..side {
+            if x + r < side {
+                acc += row[x + r];
+            }
+            tmp[y * side + x] = acc;
+            if x >= r {
+                acc -= row[x - r];
+            }
+        }
+    }
+    for x in 0..side {
+        let mut acc: f32 = (0..r.min(side)).map(|y| tmp[y * side + x]).sum();
+        for y in 0..side {
+            if y + r < side {
+                acc += tmp[(y + r) * side + x];
+            }
+            out[y * side + x] = src[y * side + x] - acc * inv;
+            if y >= r {
+                acc -= tmp[(y - r) * side + x];
+            }
+        }
+    }
 }
 
 pub use crate::Slot;
@@ -170,6 +218,18 @@ impl VaeNet {
                 "pixel weights: {} values for {} pixels",
                 spec.pixel_weight.len(),
                 hw
+            )));
+        }
+        if let Some(d) = spec.detail
+            && (d.kernel % 2 == 0
+                || d.kernel >= spec.input_size_px
+                || !d.weight.is_finite()
+                || d.weight < 0.0)
+        {
+            return Err(shape(format!(
+                "detail loss: window {} px (must be odd and below the frame's {} px), weight {} \
+                 (must be at least 0)",
+                d.kernel, spec.input_size_px, d.weight
             )));
         }
         let mut slots = Vec::new();
@@ -517,12 +577,17 @@ impl VaeNet {
         if want_grad {
             reuse(&mut b.da, y.len());
         }
+        let detail = self.spec.detail.filter(|d| d.weight > 0.0);
+        let pw = &self.spec.pixel_weight;
+        let mut plane = vec![0f32; if detail.is_some() { hw } else { 0 }];
+        let mut hp = plane.clone();
+        let mut hp2 = plane.clone();
+        let mut tmp = Vec::new();
         for c in 0..3 {
             for (s, sse) in sse_i.iter_mut().enumerate() {
                 let base = (c * ns + s) * hw;
                 let xs = &x[(s * 3 + c) * hw..(s * 3 + c + 1) * hw];
                 let mut acc = 0f64;
-                let pw = &self.spec.pixel_weight;
                 for (i, &xv) in xs.iter().enumerate() {
                     let yv = y[base + i];
                     let r = yv.clamp(1e-8, 1.0 - 1e-8);
@@ -536,6 +601,23 @@ impl VaeNet {
                             0.0
                         };
                         b.da[base + i] = 2.0 * wt * diff * inv_n * pass * yv * (1.0 - yv);
+                    }
+                    if detail.is_some() {
+                        plane[i] = diff;
+                    }
+                }
+                if let Some(d) = detail {
+                    // λ‖H e‖² with H = I − box symmetric: its gradient is 2λ·H(H e).
+                    high_pass(&plane, side, d.kernel, &mut tmp, &mut hp);
+                    acc += d.weight as f64 * hp.iter().map(|&v| (v * v) as f64).sum::<f64>();
+                    if want_grad {
+                        high_pass(&hp, side, d.kernel, &mut tmp, &mut hp2);
+                        for (i, &g) in hp2.iter().enumerate() {
+                            let yv = y[base + i];
+                            if (1e-8..=1.0 - 1e-8).contains(&yv) {
+                                b.da[base + i] += 2.0 * d.weight * g * inv_n * yv * (1.0 - yv);
+                            }
+                        }
                     }
                 }
                 *sse += acc;
@@ -818,6 +900,7 @@ mod tests {
             decoder: vec![l(4, 3, 1, 1), l(3, 4, 2, 0)],
             kl_floor_nats: floor,
             pixel_weight: Vec::new(),
+            detail: None,
         })
         .expect("tiny spec is valid")
     }
@@ -961,7 +1044,35 @@ mod tests {
                 .enumerate()
                 .map(|(i, (y, x))| wt(i) * (y.clamp(1e-8, 1.0 - 1e-8) - x).powi(2))
                 .sum();
-            total += sse + kl.max(spec.kl_floor_nats as f64);
+            // The detail term straight from its definition: e − mean of e over the k×k window
+            // (zero outside, divided by k²), squared, per channel.
+            let detail: f64 = spec.detail.map_or(0.0, |d| {
+                let r = (d.kernel / 2) as i64;
+                let e = |c: usize, py: i64, px: i64| {
+                    if py < 0 || px < 0 || py >= side0 as i64 || px >= side0 as i64 {
+                        return 0.0;
+                    }
+                    let i = (c * side0 + py as usize) * side0 + px as usize;
+                    a[i].clamp(1e-8, 1.0 - 1e-8) - xs[i]
+                };
+                let mut sum = 0.0;
+                for c in 0..3 {
+                    for py in 0..side0 as i64 {
+                        for px in 0..side0 as i64 {
+                            let mut blur = 0.0;
+                            for dy in -r..=r {
+                                for dx in -r..=r {
+                                    blur += e(c, py + dy, px + dx);
+                                }
+                            }
+                            let h = e(c, py, px) - blur / (d.kernel * d.kernel) as f64;
+                            sum += h * h;
+                        }
+                    }
+                }
+                f64::from(d.weight) * sum
+            });
+            total += sse + detail + kl.max(spec.kl_floor_nats as f64);
         }
         total / n as f64
     }
@@ -1040,6 +1151,56 @@ mod tests {
         })
         .expect("weights fit");
         check_gradient_of(net, 0.0);
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences_with_the_detail_loss() {
+        let spec = tiny(0.0).spec().clone();
+        let net = VaeNet::new(VaeSpec {
+            detail: Some(DetailLoss {
+                kernel: 3,
+                weight: 4.0,
+            }),
+            ..spec
+        })
+        .expect("a 3 px window fits 8 px frames");
+        check_gradient_of(net, 0.0);
+    }
+
+    #[test]
+    fn high_pass_removes_the_window_mean() {
+        // A constant plane keeps only its border (the window reaches past the frame), a single
+        // spike loses 1/k² of itself and spreads −1/k² over its window.
+        let side = 5;
+        let mut tmp = Vec::new();
+        let mut out = vec![0f32; side * side];
+        high_pass(&[1.0; 25], side, 3, &mut tmp, &mut out);
+        assert!(out[2 * side + 2].abs() < 1e-6, "{out:?}");
+        assert!((out[0] - (1.0 - 4.0 / 9.0)).abs() < 1e-6, "{out:?}");
+        let mut spike = vec![0f32; 25];
+        spike[12] = 9.0;
+        high_pass(&spike, side, 3, &mut tmp, &mut out);
+        assert!(
+            (out[12] - 8.0).abs() < 1e-5 && (out[6] + 1.0).abs() < 1e-5,
+            "{out:?}"
+        );
+        assert!(out[0].abs() < 1e-6, "{out:?}");
+    }
+
+    #[test]
+    fn a_detail_window_that_is_even_or_too_large_is_refused() {
+        for kernel in [4, 9] {
+            let spec = tiny(0.0).spec().clone();
+            let e = VaeNet::new(VaeSpec {
+                detail: Some(DetailLoss {
+                    kernel,
+                    weight: 1.0,
+                }),
+                ..spec
+            })
+            .expect_err("refused");
+            assert!(e.to_string().contains("detail loss"), "{e}");
+        }
     }
 
     #[test]

@@ -50,6 +50,43 @@ pub struct VaeConfig {
     /// original loss, every pixel alike).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub focus: Option<Focus>,
+    /// Beyond the paper: an extra loss on the fine detail of the reconstruction error (none:
+    /// the original loss).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detail: Option<Detail>,
+}
+
+/// `weight · Σ (e − box_k(e))²` added to the VAE's loss, e the reconstruction error and
+/// `box_k` its mean over a k×k window: squared error on what a k-pixel blur removes. The grass's
+/// checker squares differ from the grass by 0.1 in one channel; under the plain squared error
+/// the quick VAE paints them over, and with them the ground's motion, the only sign of the car's
+/// speed on a straight (a labeller reads progress from it). This term weighs their edges (and
+/// the road's and kerbs') on their own.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Detail {
+    /// Odd window side k in pixels, below the frame's side.
+    pub kernel: usize,
+    /// Weight of the term (0: off).
+    pub weight: f32,
+}
+
+impl Detail {
+    /// Checks the window and the weight.
+    pub fn validate(&self, side: usize) -> Result<(), String> {
+        if self.kernel % 2 == 0 || self.kernel >= side {
+            return Err(format!(
+                "vae.detail.kernel {} must be odd and below the frame's {side} px",
+                self.kernel
+            ));
+        }
+        if !(self.weight.is_finite() && self.weight >= 0.0) {
+            return Err(format!(
+                "vae.detail.weight {} is not a number ≥ 0",
+                self.weight
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// A rectangle of the frame, as fractions of its width and height, whose pixels' squared
@@ -183,6 +220,9 @@ impl VaeConfig {
         if let Some(f) = &self.focus {
             f.validate()?;
         }
+        if let Some(d) = &self.detail {
+            d.validate(self.input_size_px)?;
+        }
         if self.decoder_input_chw[1] != self.decoder_input_chw[2] {
             return Err("decoder input must be square".into());
         }
@@ -249,6 +289,7 @@ impl ArchConfig {
                 ],
                 kl_tolerance: 0.5,
                 focus: None,
+                detail: None,
             },
             mdn: MdnConfig {
                 z_dim: 32,
@@ -315,6 +356,7 @@ impl ArchConfig {
                 ],
                 kl_tolerance: 2.0,
                 focus: None,
+                detail: None,
             },
             mdn: MdnConfig {
                 z_dim: 64,
@@ -348,6 +390,7 @@ impl ArchConfig {
                 ],
                 kl_tolerance: 0.5,
                 focus: None,
+                detail: None,
             },
             mdn: MdnConfig {
                 z_dim: 32,
@@ -427,6 +470,15 @@ fn differences(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &m
                     Some(vb) => differences(&p, va, vb, out),
                     None => out.push(format!("{p}: checkpoint {va}, requested (missing)")),
                 }
+            }
+            // A field only the requested architecture has (a focus or a detail term added).
+            for (k, vb) in mb.iter().filter(|(k, _)| !ma.contains_key(*k)) {
+                let p = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                out.push(format!("{p}: checkpoint (missing), requested {vb}"));
             }
         }
         (Value::Array(xa), Value::Array(xb)) if xa.len() == xb.len() => {
@@ -530,6 +582,31 @@ impl Default for TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_detail_term_is_checked_and_leaves_manifests_without_it_unchanged() {
+        let quick = ArchConfig::quick();
+        assert!(
+            !serde_json::to_string(&quick)
+                .expect("json")
+                .contains("detail")
+        );
+        let mut a = quick.clone();
+        a.vae.detail = Some(Detail {
+            kernel: 7,
+            weight: 10.0,
+        });
+        a.validate().expect("valid");
+        let back: ArchConfig =
+            serde_json::from_str(&serde_json::to_string(&a).expect("json")).expect("parse");
+        assert_eq!(back, a);
+        assert!(quick.mismatch(&a).expect("differs").contains("detail"));
+        for (kernel, weight) in [(6, 1.0), (85, 1.0), (7, -1.0), (7, f32::NAN)] {
+            a.vae.detail = Some(Detail { kernel, weight });
+            let e = a.validate().expect_err("refused");
+            assert!(e.contains("vae.detail"), "{e}");
+        }
+    }
 
     #[test]
     fn presets_are_consistent_and_match_the_paper_shapes() {

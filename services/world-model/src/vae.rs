@@ -10,6 +10,8 @@ use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use burn::tensor::activation::{relu, sigmoid};
+use burn::tensor::module::avg_pool2d;
+use burn::tensor::ops::AvgPoolOptions;
 
 use crate::config::VaeConfig;
 
@@ -38,6 +40,9 @@ pub struct Vae {
     /// Weight of each pixel's squared error, row-major (empty: all 1, the original loss).
     #[module(skip)]
     pub pixel_weight: Vec<f32>,
+    /// The detail term of the loss: window side and weight (none: the original loss).
+    #[module(skip)]
+    pub detail: Option<(usize, f32)>,
 }
 
 /// Outputs of a training forward pass.
@@ -108,6 +113,10 @@ impl Vae {
                 .focus
                 .map(|f| f.pixel_weights(cfg.input_size_px))
                 .unwrap_or_default(),
+            detail: cfg
+                .detail
+                .filter(|d| d.weight > 0.0)
+                .map(|d| (d.kernel, d.weight)),
         })
     }
 
@@ -166,7 +175,7 @@ impl Vae {
     /// `max(KL_i, kl_floor)` (per-sample free bits).
     pub fn loss(&self, out: &VaeOutput, x: Tensor<4>) -> VaeLoss {
         let diff = out.recon.clone() - x;
-        let sq = diff.square();
+        let sq = diff.clone().square();
         let sq = if self.pixel_weight.is_empty() {
             sq
         } else {
@@ -177,7 +186,21 @@ impl Vae {
             );
             sq * w
         };
-        loss_of_squares(sq, out, self.kl_floor_nats)
+        let mut loss = loss_of_squares(sq, out, self.kl_floor_nats);
+        if let Some((k, weight)) = self.detail {
+            // e − box_k(e): zero padding, always divided by k² (the kernels' operator).
+            let blur = avg_pool2d(
+                diff.clone(),
+                AvgPoolOptions::new([k, k])
+                    .with_stride([1, 1])
+                    .with_padding([k / 2, k / 2]),
+            );
+            let hp = (diff - blur).square();
+            let term: Tensor<1> = hp.flatten::<2>(1, 3).sum_dim(1).mean() * weight;
+            loss.total = loss.total + term.clone();
+            loss.recon_sse = loss.recon_sse + term;
+        }
+        loss
     }
 }
 

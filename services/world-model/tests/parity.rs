@@ -162,6 +162,24 @@ fn kernels_match_burn_with_a_focus_region_weighing_the_squared_error() {
 }
 
 #[test]
+fn kernels_match_burn_with_the_detail_term_and_a_focus() {
+    let mut arch = tiny(&ArchConfig::preset("cr").expect("preset"));
+    arch.vae.detail = Some(dropj_world_model::config::Detail {
+        kernel: 7,
+        weight: 10.0,
+    });
+    vae_parity("cr (tiny) with detail", &arch, 3, 19);
+    arch.vae.focus = Some(dropj_world_model::config::Focus {
+        x0: 0.3,
+        x1: 0.7,
+        y0: 0.6,
+        y1: 1.0,
+        weight: 6.0,
+    });
+    vae_parity("cr (tiny) with detail and focus", &arch, 3, 23);
+}
+
+#[test]
 fn kernels_match_burn_on_the_quick_vae_at_full_size() {
     vae_parity("quick", &ArchConfig::quick(), 3, 5);
 }
