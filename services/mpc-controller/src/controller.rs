@@ -59,6 +59,10 @@ pub struct ControllerConfig {
     /// deviations of its members (0, the paper: the mean; preference models only).
     #[serde(default)]
     pub pessimism: f32,
+    /// Beyond the paper: candidates within this much of the best score count as tied, ties to
+    /// the first (0, the paper: exact ties only).
+    #[serde(default)]
+    pub tie_tolerance: f32,
 }
 
 impl Default for ControllerConfig {
@@ -73,6 +77,7 @@ impl Default for ControllerConfig {
             allow_wm_mismatch: false,
             mode: PlanMode::Paper,
             pessimism: 0.0,
+            tie_tolerance: 0.0,
         }
     }
 }
@@ -222,7 +227,13 @@ impl Controller {
         }
         let sampler = CandidateSampler::new(cfg.env, horizon, cfg.seed).map_err(MpcError::Shape)?;
         let m = net.hidden();
-        let planner = Planner::new(net, PlannerConfig { tau: cfg.tau });
+        let planner = Planner::new(
+            net,
+            PlannerConfig {
+                tau: cfg.tau,
+                tie_tolerance: cfg.tie_tolerance,
+            },
+        );
         Ok(Controller {
             planner,
             scorer,

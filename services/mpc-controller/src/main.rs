@@ -73,6 +73,13 @@ struct Models {
     /// score lower; 0 is the paper's mean.
     #[arg(long, default_value_t = 0.0)]
     pessimism: f32,
+    /// Tie tolerance ε (beyond the paper): a candidate whose score is within ε of the best counts
+    /// as tied, and ties go to the first candidate, the constant [0, 0.2, 0] (the paper: exact
+    /// ties only, 0). With labels that rank safety and not speed, the learned reward's small
+    /// differences between safe futures are noise; ε lets the planner keep the full-gas straight
+    /// unless the reward sees it as clearly worse. In units of the summed reward.
+    #[arg(long, default_value_t = 0.0)]
+    tie_tolerance: f32,
 }
 
 impl Models {
@@ -95,6 +102,12 @@ impl Models {
                 self.pessimism
             ));
         }
+        if !(self.tie_tolerance.is_finite() && self.tie_tolerance >= 0.0) {
+            return Err(format!(
+                "--tie-tolerance {}: a score difference, 0 or more",
+                self.tie_tolerance
+            ));
+        }
         Ok(dropj_mpc_controller::policy::PlannerOptions {
             seed: self.policy_seed,
             allow_wm_mismatch: self.allow_wm_mismatch,
@@ -102,6 +115,7 @@ impl Models {
             horizon: self.horizon,
             cem,
             pessimism: self.pessimism,
+            tie_tolerance: self.tie_tolerance,
         })
     }
 }
@@ -408,6 +422,9 @@ fn metadata(a: &EvalArgs, method: Method, seeds: &[u64]) -> BTreeMap<String, Str
     meta.insert("replan_every".into(), a.models.replan_every.to_string());
     if a.models.pessimism != 0.0 {
         meta.insert("pessimism".into(), a.models.pessimism.to_string());
+    }
+    if a.models.tie_tolerance != 0.0 {
+        meta.insert("tie_tolerance".into(), a.models.tie_tolerance.to_string());
     }
     if let Some(h) = a.models.horizon {
         meta.insert("horizon".into(), h.to_string());

@@ -142,11 +142,17 @@ impl Scorer for RewardScorer {
 pub struct PlannerConfig {
     /// Temperature of the mixture mean (0.1 in the paper).
     pub tau: f32,
+    /// Beyond the paper: a candidate within this much of the best score counts as tied, and
+    /// ties go to the first candidate (0: exact ties only, the paper's rule).
+    pub tie_tolerance: f32,
 }
 
 impl Default for PlannerConfig {
     fn default() -> PlannerConfig {
-        PlannerConfig { tau: 0.1 }
+        PlannerConfig {
+            tau: 0.1,
+            tie_tolerance: 0.0,
+        }
     }
 }
 
@@ -175,6 +181,16 @@ impl Default for CemConfig {
             init_std: [0.6, 0.15, 0.1],
         }
     }
+}
+
+/// The winner of `scores`: the first candidate within `tolerance` of the highest score (0: the
+/// first of the highest, the paper's tie rule).
+pub fn pick(scores: &[f32], tolerance: f32) -> usize {
+    let top = scores.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    scores
+        .iter()
+        .position(|&s| s >= top - tolerance)
+        .unwrap_or(0)
 }
 
 /// The outcome of one replan.
@@ -294,12 +310,7 @@ impl Planner {
                 last[i] = std::mem::take(&mut part.last[j]);
             }
         }
-        let mut best = 0;
-        for (i, &s) in scores.iter().enumerate() {
-            if s > scores[best] {
-                best = i;
-            }
-        }
+        let best = pick(&scores, self.cfg.tie_tolerance);
         // The winner's z_H: one more step from its last scored row (never scored itself).
         let (d, m) = (self.net.z_dim(), self.net.hidden());
         let row = &last[best];
@@ -565,4 +576,18 @@ fn rollout_and_score(
         last,
         rows: rows_action.len(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pick;
+
+    #[test]
+    fn the_first_candidate_within_the_tolerance_wins() {
+        let scores = [1.0, 3.0, 2.9, 3.0];
+        assert_eq!(pick(&scores, 0.0), 1, "exact ties: the first of the best");
+        assert_eq!(pick(&scores, 0.2), 1);
+        assert_eq!(pick(&scores, 2.0), 0, "the first candidate is near enough");
+        assert_eq!(pick(&[f32::NAN, 1.0], 0.0), 1, "a NaN score never wins");
+    }
 }

@@ -162,6 +162,8 @@ pub struct PlannerOptions {
     pub cem: bool,
     /// Ensemble pessimism κ: reward mean − κ·std (0: the paper's mean).
     pub pessimism: f32,
+    /// Scores within this much of the best count as tied, ties to the first (0: the paper).
+    pub tie_tolerance: f32,
 }
 
 impl Default for PlannerOptions {
@@ -173,6 +175,7 @@ impl Default for PlannerOptions {
             horizon: None,
             cem: false,
             pessimism: 0.0,
+            tie_tolerance: 0.0,
         }
     }
 }
@@ -204,6 +207,7 @@ impl Mpc {
             replan_every: opts.replan_every,
             horizon: opts.horizon,
             pessimism: opts.pessimism,
+            tie_tolerance: opts.tie_tolerance,
             mode: if opts.cem {
                 crate::controller::PlanMode::Cem(Default::default())
             } else {
