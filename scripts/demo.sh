@@ -64,7 +64,16 @@ for _ in $(seq 600); do
 done
 [ -n "$URL" ] || { echo "the feedback broker did not come up"; exit 1; }
 echo "   broker at $URL"
-"$BIN/dropj" label run --url "$URL" --labeller synth-0 --retry-secs 60 --quiet
+# Between two safe clips the labeller answers "equal" (DEMO_EQUAL_THRESHOLD: return difference,
+# read from the pixels, up to which it does): the quick model paints the grass's checker squares
+# over, so the pixels do not show which clip went further (the labeller's progress reading has
+# Spearman rho -0.02 against the env's return on this model's frames, `dropj label measure`), and a
+# person who cannot see it answers "equally", as the paper's users did on 48 % of their both-safe
+# pairs. Coin-flip preferences made the reward, and the MPC, slower and less safe
+# (services/mpc-controller/README.md, 2026-12-23 third session).
+echo "   (between two safe clips the labeller answers \"equal\": these frames do not show progress)"
+"$BIN/dropj" label run --url "$URL" --labeller synth-0 --retry-secs 60 --quiet \
+    --equal-threshold "${DEMO_EQUAL_THRESHOLD:-1000}"
 kill -TERM $BROKER; wait $BROKER || true
 trap - EXIT
 "$BIN/dropj" feedback status --store "$OUT/feedback.sqlite" || true
@@ -78,6 +87,10 @@ ROW=$(( $(wm_dim z_dim) + 2 * $(wm_dim hidden) + 3 ))
 "$BIN/dropj" reward train --labels "$OUT/labels.jsonl" --out "$OUT/reward" --input "$ROW" --wm "$OUT/wm"
 
 echo "== 9. MPC through the world model and the learned reward drives ${DEMO_EVAL_TRACKS:-5} seeded tracks of the simulator, beside the baselines"
+# Horizon 25 (the paper's for DROS and ReQueST; 15 for DROPJ, DEMO_HORIZON=15): at 15 steps
+# (0.3 s) the car sees a bend too late, even with the simulator itself as the model (27.6 % grass).
+echo "   (planning horizon ${DEMO_HORIZON:-25} steps, beyond the paper's 15 for DROPJ)"
 "$BIN/dropj" eval --wm "$OUT/wm" --reward "$OUT/reward" --env cr --seeds "0..$(( ${DEMO_EVAL_TRACKS:-5} - 1 ))" \
+    --horizon "${DEMO_HORIZON:-25}" \
     --out "$OUT/eval"
 echo "== demo done: sheets in $OUT/wm, dataset D in $OUT/dream, labels in $OUT/labels.jsonl, reward model in $OUT/reward; the table is $OUT/eval/table.md (CSV: $OUT/eval/episodes.csv), the box plots $OUT/eval/box-*.png"

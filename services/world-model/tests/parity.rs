@@ -148,16 +148,21 @@ fn kernels_match_burn_on_every_preset_s_vae_topology() {
     }
 }
 
-#[test]
-fn kernels_match_burn_with_a_focus_region_weighing_the_squared_error() {
-    let mut arch = tiny(&ArchConfig::preset("cr").expect("preset"));
-    arch.vae.focus = Some(dropj_world_model::config::Focus {
+/// A focus region weighing the lower middle of the frame ×6.
+fn a_focus() -> dropj_world_model::config::Focus {
+    dropj_world_model::config::Focus {
         x0: 0.3,
         x1: 0.7,
         y0: 0.6,
         y1: 1.0,
         weight: 6.0,
-    });
+    }
+}
+
+#[test]
+fn kernels_match_burn_with_a_focus_region_weighing_the_squared_error() {
+    let mut arch = tiny(&ArchConfig::preset("cr").expect("preset"));
+    arch.vae.focus = Some(a_focus());
     vae_parity("cr (tiny) with focus", &arch, 3, 17);
 }
 
@@ -169,13 +174,7 @@ fn kernels_match_burn_with_the_detail_term_and_a_focus() {
         weight: 10.0,
     });
     vae_parity("cr (tiny) with detail", &arch, 3, 19);
-    arch.vae.focus = Some(dropj_world_model::config::Focus {
-        x0: 0.3,
-        x1: 0.7,
-        y0: 0.6,
-        y1: 1.0,
-        weight: 6.0,
-    });
+    arch.vae.focus = Some(a_focus());
     vae_parity("cr (tiny) with detail and focus", &arch, 3, 23);
 }
 
