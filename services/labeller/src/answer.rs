@@ -477,6 +477,12 @@ mod tests {
         };
         let got = answer_pref(Protocol::Drope, "q1", &fast, &slow, &off, &eq).0;
         assert_eq!(got, Answer::Preference { preference: Equal });
+        // DROPJ with it (the demo's labeller): equal between two safe clips, and a clip with
+        // grass still loses on safety alone.
+        let got = answer_pref(Protocol::Dropj, "q1", &fast, &slow, &off, &eq).0;
+        assert_eq!(got, s(true, true, Some(Equal)));
+        let got = answer_pref(Protocol::Dropj, "q1", &grass, &slow, &off, &eq).0;
+        assert_eq!(got, s(false, true, None));
     }
 
     #[test]
