@@ -17,7 +17,7 @@ use burn::prelude::*;
 use burn::tensor::Gradients;
 use dropj_kernels::Slot;
 use dropj_kernels::mdn::MdnSpec;
-use dropj_kernels::vae::{ConvLayer, DetailLoss, VaeSpec};
+use dropj_kernels::vae::{ConvLayer, VaeSpec};
 
 use crate::mdn::MdnRnn;
 use crate::model::read_vec_n;
@@ -115,9 +115,7 @@ pub fn vae_spec(vae: &Vae) -> Result<VaeSpec, MirrorError> {
         decoder: each(&vae.decoder, deconv_layer)?,
         kl_floor_nats: vae.kl_floor_nats,
         pixel_weight: vae.pixel_weight.clone(),
-        detail: vae
-            .detail
-            .map(|(kernel, weight)| DetailLoss { kernel, weight }),
+        detail: vae.detail,
     })
 }
 

@@ -13,6 +13,8 @@ use burn::tensor::activation::{relu, sigmoid};
 use burn::tensor::module::avg_pool2d;
 use burn::tensor::ops::AvgPoolOptions;
 
+use dropj_kernels::vae::DetailLoss;
+
 use crate::config::VaeConfig;
 
 /// The VAE module.
@@ -40,9 +42,9 @@ pub struct Vae {
     /// Weight of each pixel's squared error, row-major (empty: all 1, the original loss).
     #[module(skip)]
     pub pixel_weight: Vec<f32>,
-    /// The detail term of the loss: window side and weight (none: the original loss).
+    /// The detail term of the loss, as the kernels take it (none: the original loss).
     #[module(skip)]
-    pub detail: Option<(usize, f32)>,
+    pub detail: Option<DetailLoss>,
 }
 
 /// Outputs of a training forward pass.
@@ -113,10 +115,10 @@ impl Vae {
                 .focus
                 .map(|f| f.pixel_weights(cfg.input_size_px))
                 .unwrap_or_default(),
-            detail: cfg
-                .detail
-                .filter(|d| d.weight > 0.0)
-                .map(|d| (d.kernel, d.weight)),
+            detail: cfg.detail.filter(|d| d.weight > 0.0).map(|d| DetailLoss {
+                kernel: d.kernel,
+                weight: d.weight,
+            }),
         })
     }
 
@@ -187,7 +189,7 @@ impl Vae {
             sq * w
         };
         let mut loss = loss_of_squares(sq, out, self.kl_floor_nats);
-        if let Some((k, weight)) = self.detail {
+        if let Some(DetailLoss { kernel: k, weight }) = self.detail {
             // e − box_k(e): zero padding, always divided by k² (the kernels' operator).
             let blur = avg_pool2d(
                 diff.clone(),
