@@ -63,6 +63,11 @@ pub struct ControllerConfig {
     /// the first (0, the paper: exact ties only).
     #[serde(default)]
     pub tie_tolerance: f32,
+    /// Beyond the paper: at a reset of (c, h), the LSTM is run from zero over the last this
+    /// many observed (μ, a) of the episode, so that the reset state already carries the car's
+    /// motion (0, the paper: (c, h) = 0).
+    #[serde(default)]
+    pub warm_start: usize,
 }
 
 impl Default for ControllerConfig {
@@ -78,6 +83,7 @@ impl Default for ControllerConfig {
             mode: PlanMode::Paper,
             pessimism: 0.0,
             tie_tolerance: 0.0,
+            warm_start: 0,
         }
     }
 }
@@ -133,6 +139,8 @@ pub struct Controller {
     h: Vec<f32>,
     /// (μ_{t−1}, a_{t−1}) of a good previous step.
     prev: Option<(Vec<f32>, CarAction)>,
+    /// The last `warm_start` good (μ, a) of the episode, oldest first (unbroken by a refusal).
+    history: VecDeque<(Vec<f32>, CarAction)>,
     queue: VecDeque<CarAction>,
     last_plan: Option<Plan>,
     last_state: Option<WorldModelState>,
@@ -244,6 +252,7 @@ impl Controller {
             c: vec![0.0; m],
             h: vec![0.0; m],
             prev: None,
+            history: VecDeque::new(),
             queue: VecDeque::new(),
             last_plan: None,
             last_state: None,
@@ -279,6 +288,7 @@ impl Controller {
         self.c.fill(0.0);
         self.h.fill(0.0);
         self.prev = None;
+        self.history.clear();
         self.queue.clear();
     }
 
@@ -299,12 +309,33 @@ impl Controller {
         self.stats.refused += 1;
         self.t += 1;
         self.prev = None;
+        self.history.clear();
+    }
+
+    /// (c, h) ← the LSTM's step from (z, a) (the deterministic mixture mean of the rollouts).
+    fn advance(&mut self, z0: &[f32], a0: &CarAction) {
+        let net = self.planner.net();
+        let (d, m) = (net.z_dim(), net.hidden());
+        let (mut z1, mut c1, mut h1) = (vec![0f32; d], vec![0f32; m], vec![0f32; m]);
+        net.step_mean(
+            1,
+            z0,
+            &[a0.steer, a0.gas, a0.brake],
+            &self.c,
+            &self.h,
+            self.cfg.tau,
+            &mut z1,
+            &mut c1,
+            &mut h1,
+            &mut self.scratch,
+        );
+        self.c = c1;
+        self.h = h1;
     }
 
     /// One env step from the observation's μ.
     pub fn step_mu(&mut self, mu: &[f32]) -> Result<CarAction, MpcError> {
-        let net = self.planner.net();
-        let (d, m) = (net.z_dim(), net.hidden());
+        let d = self.planner.net().z_dim();
         if mu.len() != d {
             self.refuse();
             return Err(MpcError::Shape(format!(
@@ -320,22 +351,15 @@ impl Controller {
             self.c.fill(0.0);
             self.h.fill(0.0);
             self.stats.resets += 1;
+            self.prev = None;
+            // Warm start (beyond the paper): replay the recent past from the zero state.
+            let history = std::mem::take(&mut self.history);
+            for (z0, a0) in &history {
+                self.advance(z0, a0);
+            }
+            self.history = history;
         } else if let Some((z0, a0)) = self.prev.take() {
-            let (mut z1, mut c1, mut h1) = (vec![0f32; d], vec![0f32; m], vec![0f32; m]);
-            self.planner.net().step_mean(
-                1,
-                &z0,
-                &[a0.steer, a0.gas, a0.brake],
-                &self.c,
-                &self.h,
-                self.cfg.tau,
-                &mut z1,
-                &mut c1,
-                &mut h1,
-                &mut self.scratch,
-            );
-            self.c = c1;
-            self.h = h1;
+            self.advance(&z0, &a0);
         }
         let state = WorldModelState {
             z: mu.to_vec(),
@@ -381,6 +405,12 @@ impl Controller {
             .pop_front()
             .ok_or_else(|| MpcError::Shape("the plan has no actions".into()))?;
         self.prev = Some((mu.to_vec(), a));
+        if self.cfg.warm_start > 0 {
+            if self.history.len() == self.cfg.warm_start {
+                self.history.pop_front();
+            }
+            self.history.push_back((mu.to_vec(), a));
+        }
         self.last_state = Some(state);
         self.t += 1;
         self.stats.steps += 1;

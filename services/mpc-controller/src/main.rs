@@ -80,6 +80,15 @@ struct Models {
     /// unless the reward sees it as clearly worse. In units of the summed reward.
     #[arg(long, default_value_t = 0.0)]
     tie_tolerance: f32,
+    /// Reset the world model's (c, h) every this many steps (the paper: 50). The MDN-RNN was
+    /// trained on sequences that start from the zero state; a reset keeps it near them.
+    #[arg(long, default_value_t = dropj_mpc_controller::candidates::RESET_EVERY)]
+    reset_every: usize,
+    /// Warm start W (beyond the paper): at a reset, run the LSTM from zero over the last W
+    /// observed (μ, a) of the episode instead of planning from the zero state, which knows
+    /// nothing of the car's speed (the frames alone do not show it). 0 is the paper's reset.
+    #[arg(long, default_value_t = 0)]
+    warm_start: usize,
 }
 
 impl Models {
@@ -108,6 +117,9 @@ impl Models {
                 self.tie_tolerance
             ));
         }
+        if self.reset_every == 0 {
+            return Err("--reset-every 0: at least 1".into());
+        }
         Ok(dropj_mpc_controller::policy::PlannerOptions {
             seed: self.policy_seed,
             allow_wm_mismatch: self.allow_wm_mismatch,
@@ -116,6 +128,8 @@ impl Models {
             cem,
             pessimism: self.pessimism,
             tie_tolerance: self.tie_tolerance,
+            reset_every: self.reset_every,
+            warm_start: self.warm_start,
         })
     }
 }
@@ -422,6 +436,12 @@ fn metadata(a: &EvalArgs, method: Method, seeds: &[u64]) -> BTreeMap<String, Str
     meta.insert("replan_every".into(), a.models.replan_every.to_string());
     if a.models.pessimism != 0.0 {
         meta.insert("pessimism".into(), a.models.pessimism.to_string());
+    }
+    if a.models.reset_every != dropj_mpc_controller::candidates::RESET_EVERY {
+        meta.insert("reset_every".into(), a.models.reset_every.to_string());
+    }
+    if a.models.warm_start != 0 {
+        meta.insert("warm_start".into(), a.models.warm_start.to_string());
     }
     if a.models.tie_tolerance != 0.0 {
         meta.insert("tie_tolerance".into(), a.models.tie_tolerance.to_string());

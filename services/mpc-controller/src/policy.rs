@@ -164,6 +164,10 @@ pub struct PlannerOptions {
     pub pessimism: f32,
     /// Scores within this much of the best count as tied, ties to the first (0: the paper).
     pub tie_tolerance: f32,
+    /// (c, h) reset every this many steps (the paper: 50).
+    pub reset_every: usize,
+    /// Replay the last this many (μ, a) into a reset (c, h) (0: the paper's zero state).
+    pub warm_start: usize,
 }
 
 impl Default for PlannerOptions {
@@ -176,6 +180,8 @@ impl Default for PlannerOptions {
             cem: false,
             pessimism: 0.0,
             tie_tolerance: 0.0,
+            reset_every: crate::candidates::RESET_EVERY,
+            warm_start: 0,
         }
     }
 }
@@ -208,6 +214,8 @@ impl Mpc {
             horizon: opts.horizon,
             pessimism: opts.pessimism,
             tie_tolerance: opts.tie_tolerance,
+            reset_every: opts.reset_every,
+            warm_start: opts.warm_start,
             mode: if opts.cem {
                 crate::controller::PlanMode::Cem(Default::default())
             } else {

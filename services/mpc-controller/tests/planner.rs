@@ -464,6 +464,65 @@ fn the_lstm_state_resets_every_50_steps_and_follows_the_real_mu_and_action() {
 }
 
 #[test]
+fn a_warm_start_replays_the_last_w_observations_into_the_reset_state() {
+    let wm = tiny_wm();
+    let net = HostWorldModel::from_burn(&wm).expect("host");
+    let (w, every) = (5, 20);
+    let cfg = ControllerConfig {
+        warm_start: w,
+        reset_every: every,
+        ..ControllerConfig::default()
+    };
+    let mut ctl = controller(&wm, cfg);
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let (d, m) = (wm.z_dim(), wm.hidden());
+    let advance = |c: &[f32], h: &[f32], z0: &[f32], a0: &CarAction| {
+        let (mut z1, mut c1, mut h1) = (vec![0.0; d], vec![0.0; m], vec![0.0; m]);
+        net.step_mean(
+            1,
+            z0,
+            &[a0.steer, a0.gas, a0.brake],
+            c,
+            h,
+            0.1,
+            &mut z1,
+            &mut c1,
+            &mut h1,
+            &mut StepScratch::default(),
+        );
+        (c1, h1)
+    };
+    let (mut c, mut h) = (vec![0f32; m], vec![0f32; m]);
+    let mut seen: Vec<(Vec<f32>, CarAction)> = Vec::new();
+    for t in 0..45 {
+        let mu: Vec<f32> = (0..d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        if t % every == 0 {
+            // The reference: from zero over the last W (μ, a) the episode observed.
+            (c, h) = (vec![0f32; m], vec![0f32; m]);
+            for (z0, a0) in &seen[seen.len().saturating_sub(w)..] {
+                (c, h) = advance(&c, &h, z0, a0);
+            }
+        } else if let Some((z0, a0)) = seen.last() {
+            (c, h) = advance(&c, &h, z0, a0);
+        }
+        let a = ctl.step_mu(&mu).expect("step");
+        let s = ctl.state().expect("state");
+        assert_eq!((&s.c, &s.h), (&c, &h), "t = {t}");
+        if t == every {
+            assert!(
+                s.h.iter().any(|&v| v != 0.0),
+                "a warm reset is not the zero state"
+            );
+        }
+        seen.push((mu, a));
+    }
+    // A new episode forgets the last one: its first state is zero.
+    ctl.reset();
+    ctl.step_mu(&vec![0.5; d]).expect("step");
+    assert!(ctl.state().expect("state").h.iter().all(|&v| v == 0.0));
+}
+
+#[test]
 fn executed_actions_come_from_the_plan_r_at_a_time_or_every_step() {
     let wm = tiny_wm();
     let mut ctl = controller(&wm, ControllerConfig::default());
