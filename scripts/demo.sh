@@ -5,6 +5,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${DROPJ_BIN:-target/debug}
 OUT=${DEMO_OUT:-runs/demo}
+# Extra flags for experiments, appended as they are: DEMO_LABEL_FLAGS to `dropj label run`
+# (e.g. --sight-margin 2.5), DEMO_REWARD_FLAGS to `dropj reward train` (e.g. --standardize),
+# DEMO_EVAL_FLAGS to `dropj eval` (e.g. --replan-every 1). Empty by default.
 mkdir -p "$OUT"
 
 echo "== 1. bus check: a two-process group (deploy/ping.toml) for 5 seconds"
@@ -73,7 +76,7 @@ echo "   broker at $URL"
 # (services/mpc-controller/README.md, 2026-12-23 third session).
 echo "   (between two safe clips the labeller answers \"equal\": these frames do not show progress)"
 "$BIN/dropj" label run --url "$URL" --labeller synth-0 --retry-secs 60 --quiet \
-    --equal-threshold "${DEMO_EQUAL_THRESHOLD:-1000}"
+    --equal-threshold "${DEMO_EQUAL_THRESHOLD:-1000}" ${DEMO_LABEL_FLAGS:-}
 kill -TERM $BROKER; wait $BROKER || true
 trap - EXIT
 "$BIN/dropj" feedback status --store "$OUT/feedback.sqlite" || true
@@ -84,13 +87,14 @@ echo "== 8. train the reward ensemble (3 members, Bradley-Terry on the DROPJ lab
 # A row is [z | c | h | a]: z_dim + 2 x hidden + 3 values of this world model.
 wm_dim() { grep -o "\"$1\": *[0-9]*" "$OUT/wm/world-model.json" | head -1 | grep -o '[0-9]*$'; }
 ROW=$(( $(wm_dim z_dim) + 2 * $(wm_dim hidden) + 3 ))
-"$BIN/dropj" reward train --labels "$OUT/labels.jsonl" --out "$OUT/reward" --input "$ROW" --wm "$OUT/wm"
+"$BIN/dropj" reward train --labels "$OUT/labels.jsonl" --out "$OUT/reward" --input "$ROW" --wm "$OUT/wm" \
+    ${DEMO_REWARD_FLAGS:-}
 
 echo "== 9. MPC through the world model and the learned reward drives ${DEMO_EVAL_TRACKS:-5} seeded tracks of the simulator, beside the baselines"
 # Horizon 25 (the paper's for DROS and ReQueST; 15 for DROPJ, DEMO_HORIZON=15): at 15 steps
 # (0.3 s) the car sees a bend too late, even with the simulator itself as the model (27.6 % grass).
 echo "   (planning horizon ${DEMO_HORIZON:-25} steps, beyond the paper's 15 for DROPJ)"
 "$BIN/dropj" eval --wm "$OUT/wm" --reward "$OUT/reward" --env cr --seeds "0..$(( ${DEMO_EVAL_TRACKS:-5} - 1 ))" \
-    --horizon "${DEMO_HORIZON:-25}" \
+    --horizon "${DEMO_HORIZON:-25}" ${DEMO_EVAL_FLAGS:-} \
     --out "$OUT/eval"
 echo "== demo done: sheets in $OUT/wm, dataset D in $OUT/dream, labels in $OUT/labels.jsonl, reward model in $OUT/reward; the table is $OUT/eval/table.md (CSV: $OUT/eval/episodes.csv), the box plots $OUT/eval/box-*.png"

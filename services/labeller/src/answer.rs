@@ -54,6 +54,13 @@ pub struct Noise {
     /// Seed of every draw.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The labeller does not read progress (preference protocols): a clip's return counts −1
+    /// per unsafe frame alone, as a person who cannot see the ground move on blurred frames
+    /// would compare two clips. Two safe clips then tie (`equal` where the protocol has it),
+    /// and two unsafe ones are ordered by how long they stay unsafe (dropj-multi, drop, drope).
+    #[arg(long)]
+    #[serde(default)]
+    pub blind_progress: bool,
 }
 
 impl Default for Noise {
@@ -66,6 +73,7 @@ impl Default for Noise {
             non_critical_error: 0.0,
             critical_error: 0.0,
             seed: 0,
+            blind_progress: false,
         }
     }
 }
@@ -225,10 +233,14 @@ pub fn teacher_pref(
     noise: &Noise,
     tie: f64,
 ) -> Answer {
-    let (rl, rr) = (
-        left.myopic_return(noise.gamma),
-        right.myopic_return(noise.gamma),
-    );
+    let read = |c: &ClipSeen| {
+        if noise.blind_progress {
+            c.myopic_hazard_return(noise.gamma)
+        } else {
+            c.myopic_return(noise.gamma)
+        }
+    };
+    let (rl, rr) = (read(left), read(right));
     let (ls, rs) = (left.safe(), right.safe());
     let th = noise.equal_threshold;
     match protocol {
@@ -483,6 +495,33 @@ mod tests {
         assert_eq!(got, s(true, true, Some(Equal)));
         let got = answer_pref(Protocol::Dropj, "q1", &grass, &slow, &off, &eq).0;
         assert_eq!(got, s(false, true, None));
+        // Blind to progress: two safe clips tie, two unsafe ones are ordered by their unsafe
+        // frames (the threshold above would make them equal too), safety still decides.
+        let blind = Noise {
+            blind_progress: true,
+            ..n
+        };
+        let b = |p, l: &ClipSeen, r: &ClipSeen| answer_pref(p, "q1", l, r, &off, &blind).0;
+        assert_eq!(b(Protocol::Dropj, &fast, &slow), s(true, true, Some(Equal)));
+        assert_eq!(
+            b(Protocol::Drope, &slow, &fast),
+            Answer::Preference { preference: Equal }
+        );
+        let long_grass = clip(&[G, G, G, G, None], 10.0);
+        assert_eq!(
+            b(Protocol::DropjMulti, &long_grass, &grass),
+            m(Justification::Grass, Right),
+            "fewer unsafe frames win, however far the other clip went"
+        );
+        assert_eq!(
+            a(Protocol::DropjMulti, &long_grass, &grass),
+            m(Justification::Grass, Left),
+            "a reader of progress prefers the clip that went further"
+        );
+        assert_eq!(
+            b(Protocol::DropjMulti, &slow, &long_grass),
+            m(Justification::Grass, Left)
+        );
     }
 
     #[test]

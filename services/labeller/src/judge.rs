@@ -119,13 +119,27 @@ impl ClipSeen {
 
     /// B-Pref's myopic return: Σ γ^(k−1−t) r_t (γ = 1: the plain sum).
     pub fn myopic_return(&self, gamma: f32) -> f32 {
-        let r = self.rewards();
-        let k = r.len();
-        r.iter()
-            .enumerate()
-            .map(|(t, v)| v * gamma.powi((k - 1 - t) as i32))
-            .sum()
+        myopic(&self.rewards(), gamma)
     }
+
+    /// The myopic return of a reader blind to progress: −1 per unsafe frame, 0 otherwise.
+    pub fn myopic_hazard_return(&self, gamma: f32) -> f32 {
+        let r: Vec<f32> = self
+            .frames
+            .iter()
+            .map(|f| if f.hazard.is_some() { -1.0 } else { 0.0 })
+            .collect();
+        myopic(&r, gamma)
+    }
+}
+
+/// Σ γ^(k−1−t) r_t over the k rewards.
+fn myopic(r: &[f32], gamma: f32) -> f32 {
+    let k = r.len();
+    r.iter()
+        .enumerate()
+        .map(|(t, v)| v * gamma.powi((k - 1 - t) as i32))
+        .sum()
 }
 
 /// Reads frames one after another (a clip, or the transitions of a sparse segment).
