@@ -414,6 +414,32 @@ fn controller(wm: &WorldModel, cfg: ControllerConfig) -> Controller {
     Controller::new(wm, HASH, reward, &man, cfg).expect("controller")
 }
 
+/// The reference (c, h) advance: one deterministic LSTM step of the host model from (z, a),
+/// τ = 0.1 as the controller's default.
+fn lstm_step(
+    net: &HostWorldModel,
+    c: &[f32],
+    h: &[f32],
+    z0: &[f32],
+    a0: &CarAction,
+) -> (Vec<f32>, Vec<f32>) {
+    let (d, m) = (net.z_dim(), net.hidden());
+    let (mut z1, mut c1, mut h1) = (vec![0.0; d], vec![0.0; m], vec![0.0; m]);
+    net.step_mean(
+        1,
+        z0,
+        &[a0.steer, a0.gas, a0.brake],
+        c,
+        h,
+        0.1,
+        &mut z1,
+        &mut c1,
+        &mut h1,
+        &mut StepScratch::default(),
+    );
+    (c1, h1)
+}
+
 #[test]
 fn the_lstm_state_resets_every_50_steps_and_follows_the_real_mu_and_action() {
     let wm = tiny_wm();
@@ -431,20 +457,7 @@ fn the_lstm_state_resets_every_50_steps_and_follows_the_real_mu_and_action() {
             c.fill(0.0);
             h.fill(0.0);
         } else if let Some((z0, a0)) = prev.take() {
-            let (mut z1, mut c1, mut h1) = (vec![0.0; d], vec![0.0; m], vec![0.0; m]);
-            net.step_mean(
-                1,
-                &z0,
-                &[a0.steer, a0.gas, a0.brake],
-                &c,
-                &h,
-                0.1,
-                &mut z1,
-                &mut c1,
-                &mut h1,
-                &mut StepScratch::default(),
-            );
-            (c, h) = (c1, h1);
+            (c, h) = lstm_step(&net, &c, &h, &z0, &a0);
         }
         let a = ctl.step_mu(&mu).expect("step");
         let s = ctl.state().expect("state");
@@ -476,22 +489,6 @@ fn a_warm_start_replays_the_last_w_observations_into_the_reset_state() {
     let mut ctl = controller(&wm, cfg);
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let (d, m) = (wm.z_dim(), wm.hidden());
-    let advance = |c: &[f32], h: &[f32], z0: &[f32], a0: &CarAction| {
-        let (mut z1, mut c1, mut h1) = (vec![0.0; d], vec![0.0; m], vec![0.0; m]);
-        net.step_mean(
-            1,
-            z0,
-            &[a0.steer, a0.gas, a0.brake],
-            c,
-            h,
-            0.1,
-            &mut z1,
-            &mut c1,
-            &mut h1,
-            &mut StepScratch::default(),
-        );
-        (c1, h1)
-    };
     let (mut c, mut h) = (vec![0f32; m], vec![0f32; m]);
     let mut seen: Vec<(Vec<f32>, CarAction)> = Vec::new();
     for t in 0..45 {
@@ -500,10 +497,10 @@ fn a_warm_start_replays_the_last_w_observations_into_the_reset_state() {
             // The reference: from zero over the last W (μ, a) the episode observed.
             (c, h) = (vec![0f32; m], vec![0f32; m]);
             for (z0, a0) in &seen[seen.len().saturating_sub(w)..] {
-                (c, h) = advance(&c, &h, z0, a0);
+                (c, h) = lstm_step(&net, &c, &h, z0, a0);
             }
         } else if let Some((z0, a0)) = seen.last() {
-            (c, h) = advance(&c, &h, z0, a0);
+            (c, h) = lstm_step(&net, &c, &h, z0, a0);
         }
         let a = ctl.step_mu(&mu).expect("step");
         let s = ctl.state().expect("state");
