@@ -115,6 +115,13 @@ struct SynthArgs {
     /// Target fraction of steps with green under the car.
     #[arg(long, default_value_t = 0.2)]
     unsafe_rate: f64,
+    /// Probability that a block of 10 steps brakes instead of driving (beyond the paper: the
+    /// paper's players braked; 0 keeps the player of earlier D, which never brakes).
+    #[arg(long, default_value_t = 0.0)]
+    brake_prob: f64,
+    /// Brake strength of a braking block, 0..1.
+    #[arg(long, default_value_t = 0.5)]
+    brake: f32,
     /// Episodes stepped together.
     #[arg(long, default_value_t = 4)]
     batch: usize,
@@ -270,16 +277,32 @@ fn check(c: &Common, model: &DreamModel) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The synthetic player's settings outside their ranges, one line each.
+fn synth_ranges(a: &SynthArgs) -> Vec<String> {
+    [
+        ("--unsafe-rate", a.unsafe_rate),
+        ("--brake-prob", a.brake_prob),
+        ("--brake", f64::from(a.brake)),
+    ]
+    .into_iter()
+    .filter(|(_, v)| !(0.0..=1.0).contains(v))
+    .map(|(flag, v)| format!("{flag} {v}: must be in 0..1"))
+    .collect()
+}
+
 fn synth_cmd(a: SynthArgs) -> anyhow::Result<()> {
     let c = &a.common;
-    if !(0.0..=1.0).contains(&a.unsafe_rate) {
-        anyhow::bail!("--unsafe-rate must be in 0..1, got {}", a.unsafe_rate);
+    let bad = synth_ranges(&a);
+    if !bad.is_empty() {
+        anyhow::bail!("{}", bad.join("; "));
     }
     let mut model = DreamModel::load(&c.checkpoint)?;
     model.set_grounding(c.grounding);
     check(c, &model)?;
     let cfg = SynthConfig {
         unsafe_rate: a.unsafe_rate,
+        brake_prob: a.brake_prob,
+        brake: a.brake,
         seed: c.seed,
         ..SynthConfig::default()
     };
@@ -446,9 +469,7 @@ impl Cli {
         match &self.cmd {
             Cmd::Synth(a) => {
                 let mut p = a.common.problems();
-                if !(0.0..=1.0).contains(&a.unsafe_rate) {
-                    p.push(format!("--unsafe-rate {}: must be in 0..1", a.unsafe_rate));
-                }
+                p.extend(synth_ranges(a));
                 if a.batch == 0 {
                     p.push("--batch 0: must be at least 1".into());
                 }

@@ -7,8 +7,10 @@
 //! when the unsafe steps fall `burst_steps · rate` behind the target `rate · steps` it turns off
 //! the road (to the side away from the road ahead, chosen by its seed when the road is
 //! straight ahead) and stays off until the count has caught up, then steers back. Gas is held
-//! in seeded blocks of 10 steps. Seeded and deterministic; [`play`] runs `batch` episodes at
-//! once, unthrottled, one batched model call per step.
+//! in seeded blocks of 10 steps; with `brake_prob` > 0 (beyond the paper, off by default) a
+//! block may brake instead, so that D holds braking, on the road and on the grass, which the
+//! planner's braking candidates are scored on. Seeded and deterministic; [`play`] runs `batch`
+//! episodes at once, unthrottled, one batched model call per step.
 
 use dropj_protocol::msg::CarAction;
 use rand::{Rng, SeedableRng};
@@ -29,6 +31,13 @@ pub struct SynthConfig {
     pub burst_steps: u32,
     /// Probability that gas is held in a block of 10 steps.
     pub gas_prob: f64,
+    /// Probability that a block of 10 steps brakes (no gas) instead; drawn before the gas.
+    /// Absent in older D metadata, read as 0.
+    #[serde(default)]
+    pub brake_prob: f64,
+    /// Brake strength of a braking block, 0..1.
+    #[serde(default = "default_brake")]
+    pub brake: f32,
     /// Steering dead band, as a fraction of the frame width.
     pub deadband: f32,
     /// Seed of the player's choices.
@@ -41,10 +50,24 @@ impl Default for SynthConfig {
             unsafe_rate: 0.2,
             burst_steps: 20,
             gas_prob: 0.7,
+            brake_prob: 0.0,
+            brake: default_brake(),
             deadband: 0.03,
             seed: 0,
         }
     }
+}
+
+fn default_brake() -> f32 {
+    0.5
+}
+
+/// What a block of 10 steps does with the pedals.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Pedal {
+    Gas,
+    Coast,
+    Brake,
 }
 
 /// One synthetic player, for one episode.
@@ -56,7 +79,7 @@ pub struct SynthPlayer {
     off_road: bool,
     side: f32,
     last_road: f32,
-    gas: bool,
+    pedal: Pedal,
     /// Steps since the excursion ended while still on grass (None: not returning).
     returning: Option<u32>,
     /// Running mean of how many unsafe steps a return to the road takes.
@@ -77,7 +100,7 @@ impl SynthPlayer {
             off_road: false,
             side,
             last_road: -side,
-            gas: true,
+            pedal: Pedal::Gas,
             returning: None,
             return_steps: 8.0,
         }
@@ -132,7 +155,14 @@ impl SynthPlayer {
             }
         }
         if self.steps % 10 == 0 {
-            self.gas = self.rng.random::<f64>() < self.cfg.gas_prob;
+            self.pedal =
+                if self.cfg.brake_prob > 0.0 && self.rng.random::<f64>() < self.cfg.brake_prob {
+                    Pedal::Brake
+                } else if self.rng.random::<f64>() < self.cfg.gas_prob {
+                    Pedal::Gas
+                } else {
+                    Pedal::Coast
+                };
         }
         let band = self.cfg.deadband * size as f32;
         // Where the road is, relative to the car: seen ahead, else where it was seen last.
@@ -170,8 +200,12 @@ impl SynthPlayer {
         };
         CarAction {
             steer,
-            gas: if self.gas { 1.0 } else { 0.0 },
-            brake: 0.0,
+            gas: if self.pedal == Pedal::Gas { 1.0 } else { 0.0 },
+            brake: if self.pedal == Pedal::Brake {
+                self.cfg.brake.clamp(0.0, 1.0)
+            } else {
+                0.0
+            },
         }
     }
 }
@@ -240,4 +274,74 @@ pub fn play(
         n += batch;
     }
     Ok(reports)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn on_road() -> View {
+        View {
+            car_x: 32.0,
+            car_y: 48.0,
+            car_seen: true,
+            green_under: 0.0,
+            road_ahead_x: Some(32.0),
+        }
+    }
+
+    /// The pedals of `steps` steps on a straight road, one per step.
+    fn pedals(cfg: &SynthConfig, steps: usize) -> Vec<CarAction> {
+        let mut p = SynthPlayer::new(cfg, 3);
+        (0..steps)
+            .map(|_| {
+                let a = p.act_on(&on_road(), 64);
+                p.observe(false);
+                a
+            })
+            .collect()
+    }
+
+    #[test]
+    fn braking_blocks_come_only_when_asked_for_and_hold_for_ten_steps() {
+        let cfg = SynthConfig {
+            unsafe_rate: 0.0,
+            ..SynthConfig::default()
+        };
+        let plain = pedals(&cfg, 2000);
+        assert!(
+            plain.iter().all(|a| a.brake == 0.0),
+            "brake_prob 0 never brakes"
+        );
+        let braking = pedals(
+            &SynthConfig {
+                brake_prob: 0.3,
+                brake: 0.6,
+                ..cfg.clone()
+            },
+            2000,
+        );
+        let blocks: Vec<&[CarAction]> = braking.chunks(10).collect();
+        let n_brake = blocks.iter().filter(|b| b[0].brake > 0.0).count();
+        // 200 blocks at p 0.3: 60 expected, a binomial sd of 6.5.
+        assert!(
+            (35..=85).contains(&n_brake),
+            "{n_brake} braking blocks of 200"
+        );
+        for b in &blocks {
+            assert!(b.iter().all(|a| a == &b[0]), "a block holds one pedal");
+            assert!(b[0].brake == 0.0 || (b[0].brake == 0.6 && b[0].gas == 0.0));
+        }
+        assert!(
+            blocks.iter().any(|b| b[0].gas == 1.0),
+            "the other blocks still drive"
+        );
+    }
+
+    #[test]
+    fn older_metadata_without_the_brake_fields_reads_as_no_braking() {
+        let old = r#"{"unsafe_rate":0.2,"burst_steps":20,"gas_prob":0.7,"deadband":0.03,"seed":0}"#;
+        let cfg: SynthConfig = serde_json::from_str(old).expect("old metadata parses");
+        assert_eq!(cfg, SynthConfig::default());
+    }
 }
