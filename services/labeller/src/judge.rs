@@ -4,57 +4,15 @@
 //! clip, whether it is safe, what it touched first, its progress, and the reward a person
 //! reading the pixels would give each step (grass −1, else +10 per tile length of progress).
 
-use dropj_vision::{
-    EnvKind, Footprint, footprint, grass_cover, ground_shift, side_strips, under_car,
-};
-use serde::{Deserialize, Serialize};
+pub use dropj_vision::sight::Sight;
+use dropj_vision::sight::{Eyes, Hazard};
+use dropj_vision::{EnvKind, ground_shift};
+use serde::Serialize;
 
 use crate::api::Justification;
 
 /// Road tile length, world units (the track generator's detail step).
 pub const TILE_UNITS: f32 = 3.5;
-
-/// How the labeller reads a frame (the shares are of the footprint's non-car pixels).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, clap::Args)]
-pub struct Sight {
-    /// How far beyond the wheels' outer edge the strips read for grass reach, world units.
-    #[arg(long = "sight-margin", default_value_t = Sight::default().margin_units)]
-    pub margin_units: f32,
-    /// Margin of the footprint read for chuckholes and other cars around the wheels, units.
-    #[arg(long = "sight-obstacle-margin", default_value_t = Sight::default().obstacle_margin_units)]
-    pub obstacle_margin_units: f32,
-    /// Grass cover (mean greenness, kerbs counted as grass) of the strip beside the left or
-    /// the right wheels that makes a frame unsafe.
-    #[arg(long = "sight-grass", default_value_t = Sight::default().grass_share)]
-    pub grass_share: f32,
-    /// Share of chuckhole pixels that makes a frame unsafe.
-    #[arg(long = "sight-chuckhole", default_value_t = Sight::default().chuckhole_share)]
-    pub chuckhole_share: f32,
-    /// Share of other-car pixels that makes a frame unsafe.
-    #[arg(long = "sight-car", default_value_t = Sight::default().car_share)]
-    pub car_share: f32,
-    /// Consecutive unsafe frames that make a clip unsafe (a shorter glimpse is disregarded;
-    /// sparse transitions are judged one frame at a time).
-    #[arg(long = "sight-frames", default_value_t = Sight::default().min_frames)]
-    pub min_frames: usize,
-    /// Largest ground motion searched per frame, pixels.
-    #[arg(long = "sight-max-shift", default_value_t = Sight::default().max_shift_px)]
-    pub max_shift_px: i32,
-}
-
-impl Default for Sight {
-    fn default() -> Self {
-        Sight {
-            margin_units: 0.3,
-            obstacle_margin_units: 0.6,
-            grass_share: 0.35,
-            min_frames: 3,
-            chuckhole_share: 0.06,
-            car_share: 0.06,
-            max_shift_px: 6,
-        }
-    }
-}
 
 /// One frame as the labeller sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -149,8 +107,7 @@ pub struct Reader {
     w: usize,
     h: usize,
     sight: Sight,
-    fp: Footprint,
-    sides: [Footprint; 2],
+    eyes: Eyes,
     prev: Option<Vec<u8>>,
     last_progress: f32,
 }
@@ -163,8 +120,7 @@ impl Reader {
             w,
             h,
             sight,
-            fp: footprint(env, w, h, sight.obstacle_margin_units),
-            sides: side_strips(env, w, h, sight.margin_units),
+            eyes: Eyes::new(env, w, h, sight),
             prev: None,
             last_progress: 0.0,
         }
@@ -172,22 +128,13 @@ impl Reader {
 
     /// Sees one frame (a short frame reads as nothing seen, hence safe and no motion).
     pub fn see(&mut self, frame: &[u8]) -> FrameSeen {
-        let u = under_car(frame, self.w, self.h, self.fp);
-        let g = self
-            .sides
-            .map(|fp| grass_cover(frame, self.w, self.h, fp))
-            .into_iter()
-            .fold(0.0f32, f32::max);
-        let (c, k) = (u.chuckhole_share(), u.car_share());
-        let hazard = if g >= self.sight.grass_share {
-            Some(Justification::Grass)
-        } else if c >= self.sight.chuckhole_share {
-            Some(Justification::Chuckhole)
-        } else if k >= self.sight.car_share {
-            Some(Justification::Car)
-        } else {
-            None
-        };
+        let seen = self.eyes.read(frame);
+        let (g, c, k) = (seen.grass, seen.chuckhole, seen.car);
+        let hazard = seen.hazard.map(|h| match h {
+            Hazard::Grass => Justification::Grass,
+            Hazard::Chuckhole => Justification::Chuckhole,
+            Hazard::Car => Justification::Car,
+        });
         let (_, uy) = self.env.px_per_unit(self.w, self.h);
         let shift = self.prev.as_deref().and_then(|p| {
             ground_shift(p, frame, self.w, self.h, self.env, self.sight.max_shift_px)
