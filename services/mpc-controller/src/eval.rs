@@ -20,7 +20,7 @@ pub enum EvalError {
     #[error("seeds `{0}`: write a range `0..9` (both ends included), `0..=9`, or a list `0,3,7`")]
     Seeds(String),
     /// An unknown method name.
-    #[error("unknown method `{0}` (mpc, oracle, constant, random, driver)")]
+    #[error("unknown method `{0}` (mpc, oracle, pixel-rule, constant, random, driver)")]
     Method(String),
     /// The environment (simulator) failed or stopped answering.
     #[error("simulator: {0}")]
@@ -81,6 +81,10 @@ pub enum Method {
     /// The same planner with the simulator itself as the model and the true reward rule
     /// (`--diagnose`; see `diagnose.rs`): the planner's upper bound.
     Oracle,
+    /// The same planner through the world model, scored by the labeller's safety rule on the
+    /// dream's decoded frames (`pixelrule.rs`): what a perfectly learnt reward of the labels
+    /// would do with this world model.
+    PixelRule,
 }
 
 impl Method {
@@ -92,6 +96,7 @@ impl Method {
             Method::Random => "random",
             Method::Driver => "driver",
             Method::Oracle => "oracle",
+            Method::PixelRule => crate::pixelrule::NAME,
         }
     }
 
@@ -103,6 +108,7 @@ impl Method {
             "random" => Ok(Method::Random),
             "driver" | "scripted" => Ok(Method::Driver),
             "oracle" => Ok(Method::Oracle),
+            "pixel-rule" => Ok(Method::PixelRule),
             other => Err(EvalError::Method(other.to_string())),
         }
     }

@@ -3,6 +3,7 @@ pub mod candidates;
 pub mod controller;
 pub mod error;
 pub mod hostnet;
+pub mod pixelrule;
 pub mod planner;
 pub use error::MpcError;
 pub mod deploy;

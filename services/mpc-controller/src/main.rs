@@ -144,10 +144,17 @@ struct EvalArgs {
     /// Track seeds: `0..9` (both ends included: ten tracks), `0..=9`, or a list `0,3,7`.
     #[arg(long, default_value = "0..9")]
     seeds: String,
-    /// Methods to evaluate (comma-separated): mpc, constant, random, driver. Default: mpc
-    /// when --wm and --reward are given. The baselines are added in any case.
+    /// Methods to evaluate (comma-separated): mpc, constant, random, driver, oracle (with
+    /// --diagnose), pixel-rule. Default: mpc when --wm and --reward are given. The baselines
+    /// are added in any case. pixel-rule (beyond the paper, needs --wm only) is the same
+    /// planner through the world model, each dream step scored −1 when its decoded frame
+    /// shows a hazard to the synthetic labeller's eyes (the --sight-* flags) and 0 otherwise:
+    /// what a reward learnt perfectly from labels that call two safe clips equal would do.
     #[arg(long, value_delimiter = ',')]
     method: Vec<String>,
+    /// How the pixel-rule method reads a decoded frame (the labeller's flags and defaults).
+    #[command(flatten, next_help_heading = "Pixel rule (--method pixel-rule)")]
+    sight: dropj_vision::sight::Sight,
     /// Output folder: table.md, episodes.csv, summary.csv, box-*.png, recordings/*.mcap.
     #[arg(long, default_value = "runs/eval")]
     out: PathBuf,
@@ -289,6 +296,9 @@ impl EvalArgs {
             }
         };
         p.extend(self.models.problems(methods.contains(&Method::Mpc)));
+        if methods.contains(&Method::PixelRule) && self.models.wm.is_none() {
+            p.push("the pixel-rule method needs --wm".into());
+        }
         if let Err(e) = eval::parse_seeds(&self.seeds) {
             p.push(format!("--seeds: {e}"));
         }
@@ -409,6 +419,7 @@ fn make_policy(
         }
         Method::Driver => anyhow::bail!("the scripted driver runs inside the simulator"),
         Method::Oracle => anyhow::bail!("the oracle needs the in-process simulator"),
+        Method::PixelRule => anyhow::bail!("the pixel rule is built by the eval command"),
     })
 }
 
@@ -532,6 +543,15 @@ async fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     for &m in methods.iter().filter(|m| **m != Method::Driver) {
         let p: Option<Box<dyn Policy + Send>> = match (m, &shadow) {
             (Method::Oracle, _) => None,
+            (Method::PixelRule, _) => {
+                let Some(wm) = &a.models.wm else {
+                    anyhow::bail!("the pixel-rule method needs --wm");
+                };
+                let opts = a.models.planner().map_err(anyhow::Error::msg)?;
+                Some(Box::new(dropj_mpc_controller::policy::Mpc::pixel_rule(
+                    wm, &a.env, &opts, a.sight,
+                )?))
+            }
             (Method::Mpc, Some(sh)) if a.diagnose => {
                 let (Some(wm), Some(rw)) = (&a.models.wm, &a.models.reward) else {
                     anyhow::bail!("the mpc method needs --wm and --reward");

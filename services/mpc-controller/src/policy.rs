@@ -186,12 +186,37 @@ impl Default for PlannerOptions {
     }
 }
 
+/// The controller's settings for `env` from the planner options of the command line.
+fn controller_config(
+    env: &str,
+    opts: &PlannerOptions,
+) -> Result<crate::controller::ControllerConfig, PolicyError> {
+    Ok(crate::controller::ControllerConfig {
+        env: planner_env(env)?,
+        seed: opts.seed,
+        allow_wm_mismatch: opts.allow_wm_mismatch,
+        replan_every: opts.replan_every,
+        horizon: opts.horizon,
+        pessimism: opts.pessimism,
+        tie_tolerance: opts.tie_tolerance,
+        reset_every: opts.reset_every,
+        warm_start: opts.warm_start,
+        mode: if opts.cem {
+            crate::controller::PlanMode::Cem(Default::default())
+        } else {
+            crate::controller::PlanMode::Paper
+        },
+        ..Default::default()
+    })
+}
+
 /// MPC through the world model and the learned reward: the planner's [`Controller`], with the
 /// per-episode planning figures (replans, mean plan time, refused observations) as extra
 /// columns, and the winner's latents decoded for the dream viewer.
 ///
 /// [`Controller`]: crate::controller::Controller
 pub struct Mpc {
+    name: &'static str,
     ctl: crate::controller::Controller,
     decoder: Option<(dropj_world_model::WorldModel, burn::prelude::Device)>,
     at_reset: crate::controller::ControllerStats,
@@ -206,26 +231,38 @@ impl Mpc {
         env: &str,
         opts: &PlannerOptions,
     ) -> Result<Mpc, PolicyError> {
-        let cfg = crate::controller::ControllerConfig {
-            env: planner_env(env)?,
-            seed: opts.seed,
-            allow_wm_mismatch: opts.allow_wm_mismatch,
-            replan_every: opts.replan_every,
-            horizon: opts.horizon,
-            pessimism: opts.pessimism,
-            tie_tolerance: opts.tie_tolerance,
-            reset_every: opts.reset_every,
-            warm_start: opts.warm_start,
-            mode: if opts.cem {
-                crate::controller::PlanMode::Cem(Default::default())
-            } else {
-                crate::controller::PlanMode::Paper
-            },
-            ..Default::default()
-        };
-        let ctl = crate::controller::Controller::load(wm, reward, cfg)
+        let ctl = crate::controller::Controller::load(wm, reward, controller_config(env, opts)?)
             .map_err(|e| PolicyError::Failed(e.to_string()))?;
         Ok(Mpc {
+            name: "mpc",
+            ctl,
+            decoder: None,
+            at_reset: Default::default(),
+        })
+    }
+
+    /// The same planner through the world model of `wm`, scored by the pixel rule on the
+    /// dream's decoded frames instead of a learned reward ([`crate::pixelrule`]); H defaults
+    /// to the preference models' 15.
+    pub fn pixel_rule(
+        wm: &std::path::Path,
+        env: &str,
+        opts: &PlannerOptions,
+        sight: dropj_vision::sight::Sight,
+    ) -> Result<Mpc, PolicyError> {
+        let cfg = controller_config(env, opts)?;
+        let device = dropj_world_model::device(false);
+        let (model, _) = dropj_world_model::checkpoint::load(wm, None, &device)
+            .map_err(|e| PolicyError::Failed(format!("{}: {e}", wm.display())))?;
+        let net = crate::hostnet::HostWorldModel::from_burn(&model)
+            .map_err(|e| PolicyError::Failed(e.to_string()))?;
+        let scorer =
+            crate::pixelrule::PixelRuleScorer::new(model, device, net.size_px(), cfg.env, sight);
+        let horizon = cfg.horizon.unwrap_or(crate::candidates::H_PREFERENCE);
+        let ctl = crate::controller::Controller::with_scorer(net, Box::new(scorer), horizon, cfg)
+            .map_err(|e| PolicyError::Failed(e.to_string()))?;
+        Ok(Mpc {
+            name: crate::pixelrule::NAME,
             ctl,
             decoder: None,
             at_reset: Default::default(),
@@ -249,7 +286,7 @@ impl Mpc {
 
 impl Policy for Mpc {
     fn name(&self) -> String {
-        "mpc".into()
+        self.name.into()
     }
     fn reset(&mut self, _seed: u64) {
         self.ctl.reset();

@@ -42,6 +42,8 @@ fn eval_drives_every_method_records_them_and_writes_the_table() {
         wm.to_str().expect("utf8"),
         "--reward",
         rw.to_str().expect("utf8"),
+        "--method",
+        "mpc,pixel-rule",
         "--seeds",
         "3..4",
         "--max-steps",
@@ -52,7 +54,7 @@ fn eval_drives_every_method_records_them_and_writes_the_table() {
     let (stdout, stderr) = text(&o);
     println!("{stdout}\n{stderr}");
     assert!(o.status.success(), "eval failed: {stderr}");
-    for m in ["mpc", "constant", "random", "driver"] {
+    for m in ["mpc", "pixel-rule", "constant", "random", "driver"] {
         assert!(
             stdout.contains(&format!("{m:>8} track   3")),
             "{m} on track 3: {stdout}"
@@ -68,11 +70,11 @@ fn eval_drives_every_method_records_them_and_writes_the_table() {
         "the last line names the plots: {last}"
     );
     let table = std::fs::read_to_string(out.join("table.md")).expect("table.md");
-    for m in ["mpc", "constant", "random", "driver"] {
+    for m in ["mpc", "pixel-rule", "constant", "random", "driver"] {
         assert!(table.contains(m), "{m} missing from the table:\n{table}");
     }
     let csv = std::fs::read_to_string(out.join("episodes.csv")).expect("episodes.csv");
-    assert_eq!(csv.lines().count(), 1 + 4 * 2, "{csv}");
+    assert_eq!(csv.lines().count(), 1 + 5 * 2, "{csv}");
     let pngs = std::fs::read_dir(&out)
         .expect("out")
         .filter_map(Result::ok)
@@ -83,6 +85,8 @@ fn eval_drives_every_method_records_them_and_writes_the_table() {
     let bag = BagReader::open(&out.join("recordings/mpc.mcap")).expect("mpc recording");
     assert_eq!(bag.count("/dropj/eval/simulator/mpc/action"), 60);
     assert_eq!(bag.count("/dropj/eval/simulator/mpc/episode"), 4);
+    let bag = BagReader::open(&out.join("recordings/pixel-rule.mcap")).expect("pixel-rule run");
+    assert_eq!(bag.count("/dropj/eval/simulator/pixel-rule/action"), 60);
     assert!(out.join("recordings/driver-s3-n2.mcap").is_file());
 }
 
@@ -143,6 +147,8 @@ fn check_args_names_every_problem_without_running() {
     }
     let o = mpc(&["--check-args", "eval", "--method", "mpc"]);
     assert!(text(&o).1.contains("needs --wm and --reward"));
+    let o = mpc(&["--check-args", "eval", "--method", "pixel-rule"]);
+    assert!(text(&o).1.contains("pixel-rule method needs --wm"));
     let o = mpc(&["--check-args", "run", "--method", "constant", "--rate", "0"]);
     assert!(text(&o).1.contains("--rate 0"));
     let o = mpc(&[
