@@ -520,6 +520,43 @@ fn a_warm_start_replays_the_last_w_observations_into_the_reset_state() {
 }
 
 #[test]
+fn stepping_on_frames_equals_stepping_on_their_mu_refusals_included() {
+    // `step` on a frame: the same actions and (c, h) as `step_mu` on the frame's μ (with a
+    // reset every 7 steps and a warm start of 3), and a refused frame leaves (c, h) as a
+    // refused μ does.
+    let wm = tiny_wm();
+    let net = HostWorldModel::from_burn(&wm).expect("host");
+    let cfg = ControllerConfig {
+        reset_every: 7,
+        warm_start: 3,
+        ..ControllerConfig::default()
+    };
+    let (mut on_frames, mut on_mu) = (controller(&wm, cfg.clone()), controller(&wm, cfg));
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let px = net.size_px() * net.size_px() * 3;
+    for t in 0..30 {
+        if t == 11 || t == 12 {
+            on_frames.step(&[0u8; 10]).expect_err("short frame");
+            on_mu.step_mu(&[0.0; 3]).expect_err("short μ");
+            continue;
+        }
+        let frame: Vec<u8> = (0..px).map(|_| rng.random()).collect();
+        let mu = net.encode_mu(&frame).expect("encode");
+        let a = on_frames.step(&frame).expect("frame step");
+        let b = on_mu.step_mu(&mu).expect("μ step");
+        assert_eq!(a, b, "t = {t}");
+        let (sa, sb) = (on_frames.state().expect("a"), on_mu.state().expect("b"));
+        assert_eq!((&sa.z, &sa.c, &sa.h), (&sb.z, &sb.c, &sb.h), "t = {t}");
+    }
+    let (sa, sb) = (on_frames.stats(), on_mu.stats());
+    assert_eq!(
+        (sa.steps, sa.refused, sa.resets),
+        (sb.steps, sb.refused, sb.resets)
+    );
+    assert_eq!((sa.steps, sa.refused, sa.resets), (30, 2, 5));
+}
+
+#[test]
 fn executed_actions_come_from_the_plan_r_at_a_time_or_every_step() {
     let wm = tiny_wm();
     let mut ctl = controller(&wm, ControllerConfig::default());
