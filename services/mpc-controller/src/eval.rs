@@ -82,8 +82,8 @@ pub enum Method {
     /// (`--diagnose`; see `diagnose.rs`): the planner's upper bound.
     Oracle,
     /// The same planner through the world model, scored by the labeller's safety rule on the
-    /// dream's decoded frames (`pixelrule.rs`): what a perfectly learnt reward of the labels
-    /// would do with this world model.
+    /// dream's decoded frames (`pixelrule.rs`): how a reward that had learnt exactly the
+    /// labels' rule would drive with this world model.
     PixelRule,
 }
 

@@ -149,10 +149,12 @@ struct EvalArgs {
     /// are added in any case. pixel-rule (beyond the paper, needs --wm only) is the same
     /// planner through the world model, each dream step scored −1 when its decoded frame
     /// shows a hazard to the synthetic labeller's eyes (the --sight-* flags) and 0 otherwise:
-    /// what a reward learnt perfectly from labels that call two safe clips equal would do.
+    /// how a reward that had learnt exactly the rule of labels calling two safe clips equal
+    /// would drive.
     #[arg(long, value_delimiter = ',')]
     method: Vec<String>,
-    /// How the pixel-rule method reads a decoded frame (the labeller's flags and defaults).
+    /// How the pixel-rule method reads a decoded frame (the labeller's flags and defaults;
+    /// --sight-frames and --sight-max-shift do not apply: rows are read one at a time).
     #[command(flatten, next_help_heading = "Pixel rule (--method pixel-rule)")]
     sight: dropj_vision::sight::Sight,
     /// Output folder: table.md, episodes.csv, summary.csv, box-*.png, recordings/*.mcap.

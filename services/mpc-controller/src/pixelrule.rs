@@ -6,9 +6,9 @@
 //!
 //! This is the true safety rule applied to the dream's decoded frames, as the issue's
 //! diagnostics ask, and it is also the reward that the labeller's answers define when it calls
-//! two safe clips equal: a reward model learnt from those labels can at best match it. So the
-//! row separates the world model (what the dream shows) from the reward model (how well r̂
-//! learnt the rule). Rows are read one at a time, so the labeller's glimpse rule (a clip's
+//! two safe clips equal: a reward model that had learnt exactly that rule would drive as this
+//! row does. So the row separates the world model (what the dream shows) from the reward
+//! model (what r̂ learnt, which may be more than the rule: anticipation). Rows are read one at a time, so the labeller's glimpse rule (a clip's
 //! run of fewer than `--sight-frames` unsafe frames is disregarded) does not apply: every
 //! unsafe row counts. Progress is left out: the labeller reads it from the checker's motion,
 //! which the quick model's reconstructions do not carry (the labeller's README); ties go to the
