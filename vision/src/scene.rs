@@ -240,15 +240,25 @@ pub fn greenness(p: [u8; 3]) -> f32 {
 }
 
 /// The strips beside the car's left and right wheels, from the hull's side (±0.82 units) out
-/// to the wheels' outer edge plus `margin_units`, along the wheels' length plus the margin: an
-/// off-road wheel shows as grass in its side's strip.
-pub fn side_strips(env: EnvKind, w: usize, h: usize, margin_units: f32) -> [Footprint; 2] {
+/// to the wheels' outer edge plus `margin_units`, along the wheels' length plus the margin and
+/// `ahead_units` more in front: an off-road wheel shows as grass in its side's strip (and with
+/// look-ahead, a road edge that the car's straight path meets within that distance).
+pub fn side_strips(
+    env: EnvKind,
+    w: usize,
+    h: usize,
+    margin_units: f32,
+    ahead_units: f32,
+) -> [Footprint; 2] {
     let (cx, cy) = env.car_centre(w, h);
     let (ux, uy) = env.px_per_unit(w, h);
     let cl = |v: f32, n: usize| (v.round().max(0.0) as usize).min(n.saturating_sub(1));
     let (inner, outer) = (0.82 * ux, (1.38 + margin_units) * ux);
     let hy = (2.2 + margin_units) * uy;
-    let (y0, y1) = (cl(cy - hy, h), cl(cy + hy - 1.0, h));
+    let (y0, y1) = (
+        cl(cy - hy - ahead_units.max(0.0) * uy, h),
+        cl(cy + hy - 1.0, h),
+    );
     [
         Footprint {
             x0: cl(cx - outer, w),
@@ -443,7 +453,7 @@ mod tests {
         assert!(off.grass_share() > 0.3, "{off:?}");
         assert_eq!(under_car(&[], 84, 84, fp), Under::default());
         // The side strips: grass on the right only when the road ends left of the car.
-        let [l, r] = side_strips(EnvKind::Cr, 84, 84, 0.3);
+        let [l, r] = side_strips(EnvKind::Cr, 84, 84, 0.3, 0.0);
         assert!(l.x1 < 42 && r.x0 > 42, "{l:?} {r:?}");
         let f = world(84, 84, 0..43, 0);
         assert_eq!(grass_cover(&f, 84, 84, l), 0.0);
@@ -454,6 +464,38 @@ mod tests {
         );
         assert_eq!(greenness(ROAD), 0.0);
         assert_eq!(greenness(GRASS), 1.0);
+    }
+
+    #[test]
+    fn look_ahead_sees_the_road_end_before_the_wheels_reach_it() {
+        // On the road at the car's rows; from 8 rows above the hull's front edge up, grass
+        // lies right of column 42, the car's centre (the road bends left ahead).
+        let (_, cy) = EnvKind::Cr.car_centre(84, 84);
+        let (_, uy) = EnvKind::Cr.px_per_unit(84, 84);
+        let bend = (cy - 2.2 * uy - 8.0).round() as usize;
+        let mut f = world(84, 84, 30..54, 0);
+        let grass = world(84, 84, 0..0, 0);
+        for y in 0..bend {
+            for x in 43..84 {
+                let i = (y * 84 + x) * 3;
+                f[i..i + 3].copy_from_slice(&grass[i..i + 3]);
+            }
+        }
+        let right =
+            |ahead: f32| grass_cover(&f, 84, 84, side_strips(EnvKind::Cr, 84, 84, 0.3, ahead)[1]);
+        assert_eq!(right(0.0), 0.0, "the wheels are on the road");
+        assert!(right(12.0) > 0.35, "{}", right(12.0));
+        let [l, _] = side_strips(EnvKind::Cr, 84, 84, 0.3, 12.0);
+        assert_eq!(
+            grass_cover(&f, 84, 84, l),
+            0.0,
+            "the left side stays on the road"
+        );
+        // Negative look-ahead reads as none.
+        assert_eq!(
+            side_strips(EnvKind::Cr, 84, 84, 0.3, -5.0),
+            side_strips(EnvKind::Cr, 84, 84, 0.3, 0.0)
+        );
     }
 
     #[test]

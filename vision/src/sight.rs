@@ -13,6 +13,13 @@ pub struct Sight {
     /// How far beyond the wheels' outer edge the strips read for grass reach, world units.
     #[arg(long = "sight-margin", default_value_t = Sight::default().margin_units)]
     pub margin_units: f32,
+    /// How far ahead of the wheels' front edge the grass strips reach, world units (0: as far
+    /// ahead as behind). A reader with look-ahead calls a frame unsafe when the road beside the
+    /// car's straight path ends within that distance: the car heads for the grass, before it
+    /// reaches it.
+    #[arg(long = "sight-ahead", default_value_t = Sight::default().ahead_units)]
+    #[serde(default)]
+    pub ahead_units: f32,
     /// Margin of the footprint read for chuckholes and other cars around the wheels, units.
     #[arg(long = "sight-obstacle-margin", default_value_t = Sight::default().obstacle_margin_units)]
     pub obstacle_margin_units: f32,
@@ -39,6 +46,7 @@ impl Default for Sight {
     fn default() -> Self {
         Sight {
             margin_units: 0.3,
+            ahead_units: 0.0,
             obstacle_margin_units: 0.6,
             grass_share: 0.35,
             min_frames: 3,
@@ -91,7 +99,7 @@ impl Eyes {
             h,
             sight,
             fp: footprint(env, w, h, sight.obstacle_margin_units),
-            sides: side_strips(env, w, h, sight.margin_units),
+            sides: side_strips(env, w, h, sight.margin_units, sight.ahead_units),
         }
     }
 
