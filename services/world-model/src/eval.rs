@@ -173,6 +173,49 @@ pub struct OpenLoopError {
     pub rollouts: usize,
     /// Steps per rollout.
     pub horizon: usize,
+    /// How far the dream gets: the real step (after the rollout's start) whose latent lies
+    /// nearest the last dream step's, median over rollouts ([`matched_steps`]; `horizon` when
+    /// the dream keeps pace with the real future, less when it lags).
+    #[serde(default)]
+    pub matched_last_step: f64,
+}
+
+/// For each dream step j of one rollout (`dream`: `[H, d]` latents, step j predicting real step
+/// j + 1), the real step k whose latent in `real` (`[K, d]`, real\[0\] the rollout's start) is
+/// nearest in squared distance (the first of equals). A dream that keeps pace with the real
+/// future matches k = j + 1; one that lags behind it (the ground moves too slowly, the bend
+/// arrives late) matches less.
+pub fn matched_steps(dream: &[f32], real: &[f32], d: usize) -> Vec<usize> {
+    if d == 0 {
+        return Vec::new();
+    }
+    dream
+        .chunks_exact(d)
+        .map(|z| {
+            let mut best = (0usize, f32::INFINITY);
+            for (k, m) in real.chunks_exact(d).enumerate() {
+                let e: f32 = z.iter().zip(m).map(|(a, b)| (a - b) * (a - b)).sum();
+                if e < best.1 {
+                    best = (k, e);
+                }
+            }
+            best.0
+        })
+        .collect()
+}
+
+/// The median of `v` (0 when empty).
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
 
 /// Where open-loop rollouts start: after `warmup` teacher-forced steps from every LSTM reset
@@ -222,6 +265,7 @@ pub fn open_loop(
                 hold_first_mse: 0.0,
                 rollouts: 0,
                 horizon,
+                matched_last_step: 0.0,
             },
             Vec::new(),
         ));
@@ -266,7 +310,20 @@ pub fn open_loop(
     }
     // decode [horizon · b] latents in one go
     let all: Tensor<2> = Tensor::cat(latents, 0);
+    let host = read_vec(all.clone())?;
     let frames = crate::data::tensor_to_frames(model.decode(all))?;
+    // How far each dream got: its last step against the real latents up to 2·horizon ahead.
+    let last: Vec<f64> = starts
+        .iter()
+        .enumerate()
+        .map(|(r, &(i, s))| {
+            let j = horizon.saturating_sub(1);
+            let z = &host[(j * b + r) * d..(j * b + r + 1) * d];
+            let end = (s + 2 * horizon + 1).min(lat[i].len());
+            let real = &lat[i].mu[s * d..end * d];
+            matched_steps(z, real, d).first().copied().unwrap_or(0) as f64
+        })
+        .collect();
     let (mut sd, mut sh) = (0f64, 0f64);
     let mut per_rollout: Vec<Vec<Vec<u8>>> = vec![Vec::with_capacity(horizon); b];
     for j in 0..horizon {
@@ -289,6 +346,7 @@ pub fn open_loop(
             hold_first_mse: sh / n,
             rollouts: b,
             horizon,
+            matched_last_step: if horizon == 0 { 0.0 } else { median(last) },
         },
         per_rollout,
     ))
@@ -400,17 +458,20 @@ pub struct EvalReport {
     pub vae_recon_mse: f64,
 }
 
-/// Runs the whole evaluation on held-out episodes.
+/// Runs the whole evaluation on held-out episodes, with open-loop rollouts of `horizon` steps
+/// that start `warmup` teacher-forced steps after an LSTM reset (the CLI's defaults: 15, 10).
 pub fn evaluate(
     model: &WorldModel,
     eps: &[PreparedEpisode],
     size: usize,
     device: &Device,
+    horizon: usize,
+    warmup: usize,
 ) -> Result<EvalReport, ModelError> {
     let lat = encode_episodes(model, eps, size, device)?;
     let latent = latent_error(model, &lat, 50, device)?;
-    let starts = rollout_starts(&lat, 10, 15, 64);
-    let (open_loop, _) = open_loop(model, eps, &lat, &starts, 10, 15, device)?;
+    let starts = rollout_starts(&lat, warmup, horizon, 64);
+    let (open_loop, _) = open_loop(model, eps, &lat, &starts, warmup, horizon, device)?;
     let longest = lat.iter().map(|e| e.actions.len()).max().unwrap_or(0);
     let long = long_dream(model, &lat, 50, longest.saturating_sub(50).min(900), device)?;
     let mut se = 0f64;
@@ -449,6 +510,50 @@ mod tests {
         m.mdn.head.weight = Param::from_tensor(Tensor::zeros([8, out], device));
         m.mdn.head.bias = Some(Param::from_tensor(Tensor::full([out], 0.15, device)));
         m
+    }
+
+    #[test]
+    fn matched_steps_tell_a_dream_that_keeps_pace_from_one_that_lags() {
+        // Real latents move 0.1 a step along both dimensions.
+        let real: Vec<f32> = (0..31)
+            .flat_map(|k| [0.1 * k as f32, -0.1 * k as f32])
+            .collect();
+        let pace: Vec<f32> = (1..=15)
+            .flat_map(|j| [0.1 * j as f32, -0.1 * j as f32])
+            .collect();
+        let want: Vec<usize> = (1..=15).collect();
+        assert_eq!(matched_steps(&pace, &real, 2), want);
+        // A dream at 40 % of the real speed, a little off the path.
+        let lag: Vec<f32> = (1..=15)
+            .flat_map(|j| [0.04 * j as f32 + 0.01, -0.04 * j as f32])
+            .collect();
+        let got = matched_steps(&lag, &real, 2);
+        assert_eq!(got[14], 6, "{got:?}");
+        assert!(got.iter().zip(&want).all(|(g, w)| g <= w), "{got:?}");
+        assert!(matched_steps(&lag, &real, 0).is_empty());
+    }
+
+    #[test]
+    fn open_loop_reports_how_far_the_dream_got() {
+        let device = Device::flex();
+        let d = 32;
+        // μ_k = 0.01·k per dimension: the non-residual constant head's 0.15 is μ_15.
+        let lat = LatentEpisode {
+            z_dim: d,
+            mu: (0..80).flat_map(|k| vec![0.01 * k as f32; d]).collect(),
+            log_var: vec![0.0; 80 * d],
+            actions: vec![[0.0, 1.0, 0.0]; 79],
+        };
+        let size = ArchConfig::quick().vae.input_size_px;
+        let ep = PreparedEpisode {
+            name: "ramp".into(),
+            frames: vec![vec![0u8; size * size * 3]; 80],
+            actions: lat.actions.clone(),
+        };
+        let m = constant_head(false, &device);
+        // Start at step 10: the dream's every step is μ_15, five steps after the start.
+        let (r, _) = open_loop(&m, &[ep], &[lat], &[(0, 10)], 0, 15, &device).expect("dream");
+        assert_eq!(r.matched_last_step, 5.0, "{r:?}");
     }
 
     #[test]

@@ -30,8 +30,8 @@ struct Cli {
 enum Cmd {
     /// Train a world model from recordings (or synthetic data) into a checkpoint directory.
     Train(TrainArgs),
-    /// Print the held-out figures: next-latent error vs copy-last, 15-step open-loop frames vs
-    /// holding the first frame.
+    /// Print the held-out figures: next-latent error vs copy-last, open-loop dream frames vs
+    /// holding the first frame (15 steps by default) and how far the dreams get.
     Eval(EvalArgs),
     /// Write the reconstruction and dream sheets of a checkpoint on held-out episodes.
     Sheets(EvalArgs),
@@ -112,6 +112,13 @@ struct EvalArgs {
     /// Use the wgpu GPU backend (build with --features wgpu).
     #[arg(long)]
     gpu: bool,
+    /// `eval`: steps of each open-loop dream rollout (the planner's H is 15 or 25).
+    #[arg(long, default_value_t = 15, value_parser = clap::value_parser!(u64).range(1..=200))]
+    horizon: u64,
+    /// `eval`: teacher-forced steps after an LSTM reset before each rollout starts (0: the
+    /// dream starts from a reset (c, h), as the planner's does at every 50th step).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(0..=49))]
+    warmup: u64,
 }
 
 /// The episodes to work on: synthetic ones in memory, or recordings indexed and read one
@@ -354,7 +361,14 @@ fn run_eval(a: EvalArgs, sheets: bool) -> anyhow::Result<()> {
         .map(|&i| source.load(i, size))
         .collect::<Result<_, _>>()
         .map_err(anyhow::Error::msg)?;
-    let r = evaluate(&model, &eps, size, &device)?;
+    let r = evaluate(
+        &model,
+        &eps,
+        size,
+        &device,
+        a.horizon as usize,
+        a.warmup as usize,
+    )?;
     println!("held-out episodes: {}", eps.len());
     println!(
         "next-latent MSE: MDN-RNN {:.5} vs copy-last {:.5} ({:.1} % lower; target ≥ 30 %) over {} transitions",
@@ -374,6 +388,10 @@ fn run_eval(a: EvalArgs, sheets: bool) -> anyhow::Result<()> {
             "dream NOT closer"
         },
         r.open_loop.rollouts
+    );
+    println!(
+        "  how far the {}-step dreams get: their last latent is nearest the real one {:.1} steps ahead (median; {} keeps pace with the real future)",
+        r.open_loop.horizon, r.open_loop.matched_last_step, r.open_loop.horizon
     );
     println!(
         "  (latent variance per dimension {:.5}: copy-last error is {:.2} % of it)",
