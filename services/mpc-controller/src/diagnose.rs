@@ -21,7 +21,9 @@
 //!   (c, h) advanced along the real μ and actions from the controller's (c, h) at the replan, as
 //!   the controller advances them, with no reset inside the horizon, as in the dream) is
 //!   summed per candidate: ρ(r̂ on real, true) is the reward's fidelity, ρ(dream, r̂ on real)
-//!   the world model's (same reward, dreamt against real states).
+//!   the world model's (same reward, dreamt against real states). The dream's *pace*: each
+//!   candidate's open-loop dream from the real state against its true μ, the true step nearest
+//!   the dream's last latent as a share of the steps dreamt (1: the dream keeps up).
 //!
 //! The candidate sets the controller drew are reproduced by a second sampler with the
 //! controller's seed, env and horizon, drawn once per replan as the controller draws; each
@@ -435,6 +437,11 @@ pub struct ReplanDiagnosis {
     pub true_top3: bool,
     /// Highest true score − the pick's.
     pub regret: f64,
+    /// How far the dream keeps up with the true future, mean over the candidates: the true
+    /// step k whose μ lies nearest the dream's last latent over n steps, as k / n (1: keeps
+    /// pace; less: the dream lags, so what lies ahead arrives late in it). `None` when no
+    /// candidate's true future has two frames.
+    pub pace: Option<f64>,
 }
 
 fn rho(a: &[f64], b: &[f64]) -> Option<f64> {
@@ -463,11 +470,26 @@ impl ReplanDiagnosis {
             true_best: higher == 0,
             true_top3: higher < 3,
             regret: top - pick,
+            pace: None,
             dream,
             truth,
             rhat,
         }
     }
+}
+
+/// How far one open-loop dream keeps up with its true future: `dream[j]` is the latent
+/// predicted after j + 1 actions, `truth[k]` the true μ after k (truth\[0\] the start); k / n
+/// for the true step k nearest the last of the n = min(dream, truth − 1) dream latents
+/// (`None` when n = 0).
+pub fn dream_pace(dream: &[&[f32]], truth: &[&[f32]], d: usize) -> Option<f64> {
+    let n = dream.len().min(truth.len().saturating_sub(1));
+    if n == 0 || d == 0 {
+        return None;
+    }
+    let real: Vec<f32> = truth[..=n].iter().flat_map(|z| z.iter().copied()).collect();
+    let k = dropj_world_model::eval::matched_steps(dream[n - 1], &real, d);
+    k.first().map(|&k| k as f64 / n as f64)
 }
 
 /// One MPC episode's diagnostics.
@@ -506,6 +528,8 @@ pub struct EpisodeSummary {
     pub rho_reward: f64,
     /// Mean ρ(dream, r̂ on real).
     pub rho_model: f64,
+    /// Mean pace of the dreams ([`ReplanDiagnosis::pace`]).
+    pub pace: f64,
 }
 
 fn mean_defined(xs: impl Iterator<Item = Option<f64>>) -> f64 {
@@ -544,6 +568,7 @@ impl EpisodeDiagnosis {
             },
             rho_reward: mean_defined(r.iter().map(|x| x.rho_reward)),
             rho_model: mean_defined(r.iter().map(|x| x.rho_model)),
+            pace: mean_defined(r.iter().map(|x| x.pace)),
         }
     }
 }
@@ -682,6 +707,36 @@ impl DiagnosedMpc {
                 std::mem::swap(&mut h, &mut h1);
             }
         }
+        // Each candidate's open-loop dream from the real state, against its true μ.
+        let mut paces = Vec::new();
+        for (i, zs) in z_of.iter().enumerate() {
+            let n = zs.len().saturating_sub(1);
+            let (mut z, mut c, mut h) = (zs[0].to_vec(), state.c.clone(), state.h.clone());
+            let (mut z1, mut c1, mut h1) = (vec![0f32; d], vec![0f32; m], vec![0f32; m]);
+            let mut dream = Vec::with_capacity(n);
+            for a in cands.seqs[i].iter().take(n) {
+                net.step_mean(
+                    1,
+                    &z,
+                    &[a.steer, a.gas, a.brake],
+                    &c,
+                    &h,
+                    tau,
+                    &mut z1,
+                    &mut c1,
+                    &mut h1,
+                    &mut scratch,
+                );
+                std::mem::swap(&mut z, &mut z1);
+                std::mem::swap(&mut c, &mut c1);
+                std::mem::swap(&mut h, &mut h1);
+                dream.push(z.clone());
+            }
+            let dream: Vec<&[f32]> = dream.iter().map(Vec::as_slice).collect();
+            if let Some(p) = dream_pace(&dream, zs, d) {
+                paces.push(p);
+            }
+        }
         let r = self
             .reward
             .rewards(&rows, sd, &acts)
@@ -690,13 +745,15 @@ impl DiagnosedMpc {
         for (v, &i) in r.iter().zip(&owner) {
             rhat[i] += f64::from(*v);
         }
-        Ok(ReplanDiagnosis::new(
+        let mut rd = ReplanDiagnosis::new(
             self.t,
             plan.best,
             plan.scores.iter().map(|&s| f64::from(s)).collect(),
             fut.iter().map(|f| f.score).collect(),
             rhat,
-        ))
+        );
+        rd.pace = (!paces.is_empty()).then(|| paces.iter().sum::<f64>() / paces.len() as f64);
+        Ok(rd)
     }
 }
 
@@ -785,6 +842,7 @@ impl Policy for DiagnosedMpc {
             x.push(("rho_plan".into(), s.rho_plan));
             x.push(("true_best".into(), s.true_best));
             x.push(("rho_reward".into(), s.rho_reward));
+            x.push(("dream_pace".into(), s.pace));
         }
         x
     }
@@ -898,12 +956,12 @@ pub fn markdown(
                 k => format!("every {k}th replan"),
             }
         ));
-        md.push_str("ρ: Spearman rank correlation over the candidates of one replan, averaged over the replans where it is defined. *plan* = ρ(dream score, true score); *reward* = ρ(Σ r̂ of the real rollout's states, true score); *model* = ρ(dream score, Σ r̂ of the real states): the world model's share alone. *undefined*: replans without a ρ plan (all true or all dream scores equal). *decisive*: replans whose true scores differ; over them, *best* / *top 3*: the dream's pick is the true best / within the true top 3 (no candidate, or fewer than 3, truly better), and *regret*: true score of the true best − of the pick.\n\n");
-        md.push_str("| seed | replans | diagnosed | ρ plan | undefined | decisive | best | top 3 | regret | ρ reward | ρ model |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+        md.push_str("ρ: Spearman rank correlation over the candidates of one replan, averaged over the replans where it is defined. *plan* = ρ(dream score, true score); *reward* = ρ(Σ r̂ of the real rollout's states, true score); *model* = ρ(dream score, Σ r̂ of the real states): the world model's share alone. *undefined*: replans without a ρ plan (all true or all dream scores equal). *decisive*: replans whose true scores differ; over them, *best* / *top 3*: the dream's pick is the true best / within the true top 3 (no candidate, or fewer than 3, truly better), and *regret*: true score of the true best − of the pick. *pace*: how far each candidate's open-loop dream keeps up with its true future (the true step whose μ lies nearest the dream's last latent, over the steps dreamt; 1 keeps pace, less lags), mean over the candidates and replans.\n\n");
+        md.push_str("| seed | replans | diagnosed | ρ plan | undefined | decisive | best | top 3 | regret | ρ reward | ρ model | pace |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
         let sums: Vec<EpisodeSummary> = diags.iter().map(EpisodeDiagnosis::summary).collect();
         for (d, x) in diags.iter().zip(&sums) {
             md.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {} % | {} % | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} % | {} % | {} | {} | {} | {} |\n",
                 d.seed,
                 d.replans,
                 x.diagnosed,
@@ -914,7 +972,8 @@ pub fn markdown(
                 f(100.0 * x.true_top3, 1),
                 f(x.regret, 2),
                 f(x.rho_reward, 3),
-                f(x.rho_model, 3)
+                f(x.rho_model, 3),
+                f(x.pace, 3)
             ));
         }
         let m = |g: fn(&EpisodeSummary) -> f64| {
@@ -926,7 +985,7 @@ pub fn markdown(
             }
         };
         md.push_str(&format!(
-            "| **mean** (counts: total) | {} | {} | {} | {} | {} | {} % | {} % | {} | {} | {} |\n\n",
+            "| **mean** (counts: total) | {} | {} | {} | {} | {} | {} % | {} % | {} | {} | {} | {} |\n\n",
             diags.iter().map(|d| d.replans).sum::<u64>(),
             sums.iter().map(|x| x.diagnosed).sum::<usize>(),
             f(m(|x| x.rho_plan), 3),
@@ -936,7 +995,8 @@ pub fn markdown(
             f(100.0 * m(|x| x.true_top3), 1),
             f(m(|x| x.regret), 2),
             f(m(|x| x.rho_reward), 3),
-            f(m(|x| x.rho_model), 3)
+            f(m(|x| x.rho_model), 3),
+            f(m(|x| x.pace), 3)
         ));
         md.push_str(&format!(
             "Diagnostics took {:.1} s; {} replans skipped.\n\n",
@@ -969,12 +1029,12 @@ pub fn write_report(
     };
     std::fs::write(&files.markdown, &md)?;
     let mut csv = String::from(
-        "seed,replans,diagnosed,rho_plan,undefined,decisive,true_best,true_top3,regret,rho_reward,rho_model,skipped,secs\n",
+        "seed,replans,diagnosed,rho_plan,undefined,decisive,true_best,true_top3,regret,rho_reward,rho_model,skipped,secs,pace\n",
     );
     for d in diags {
         let x = d.summary();
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{:.3}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{}\n",
             d.seed,
             d.replans,
             x.diagnosed,
@@ -987,12 +1047,13 @@ pub fn write_report(
             csv_f(x.rho_reward),
             csv_f(x.rho_model),
             d.skipped,
-            d.secs
+            d.secs,
+            csv_f(x.pace)
         ));
     }
     std::fs::write(&files.csv, csv)?;
     let mut rc = String::from(
-        "seed,step,best,rho_plan,rho_reward,rho_model,decisive,true_best,true_top3,regret,dream,truth,rhat\n",
+        "seed,step,best,rho_plan,rho_reward,rho_model,decisive,true_best,true_top3,regret,dream,truth,rhat,pace\n",
     );
     let join = |v: &[f64]| {
         v.iter()
@@ -1004,7 +1065,7 @@ pub fn write_report(
         for r in &d.records {
             let o = |x: Option<f64>| x.map(csv_f).unwrap_or_default();
             rc.push_str(&format!(
-                "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
                 d.seed,
                 r.step,
                 r.best,
@@ -1017,7 +1078,8 @@ pub fn write_report(
                 r.regret,
                 join(&r.dream),
                 join(&r.truth),
-                join(&r.rhat)
+                join(&r.rhat),
+                o(r.pace)
             ));
         }
     }
@@ -1028,6 +1090,22 @@ pub fn write_report(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dream_pace_is_one_for_a_dream_that_keeps_up_and_less_for_one_that_lags() {
+        let truth: Vec<Vec<f32>> = (0..15).map(|k| vec![0.1 * k as f32, 1.0]).collect();
+        let t: Vec<&[f32]> = truth.iter().map(Vec::as_slice).collect();
+        let keep: Vec<&[f32]> = t[1..].to_vec();
+        assert_eq!(dream_pace(&keep, &t, 2), Some(1.0));
+        // Half the true speed: after 14 steps the dream is where the truth was after 7.
+        let half: Vec<Vec<f32>> = (1..15).map(|j| vec![0.05 * j as f32, 1.0]).collect();
+        let h: Vec<&[f32]> = half.iter().map(Vec::as_slice).collect();
+        assert_eq!(dream_pace(&h, &t, 2), Some(0.5));
+        // A true future cut short (the episode ended): only the steps both have count.
+        assert_eq!(dream_pace(&keep, &t[..5], 2), Some(1.0));
+        assert_eq!(dream_pace(&keep, &t[..1], 2), None);
+        assert_eq!(dream_pace(&[], &t, 2), None);
+    }
 
     #[test]
     fn a_replans_figures_from_its_scores() {

@@ -312,6 +312,7 @@ fn eval_diagnose_adds_the_oracle_row_and_writes_the_fidelity_figures() {
     assert!(out.join("recordings/oracle.mcap").is_file());
     let md = read(&out.join("diagnose.md"));
     assert!(md.contains("| oracle |") && md.contains("| mpc |"), "{md}");
+    assert!(md.contains("| pace |"), "{md}");
     assert!(stdout.contains("Oracle MPC"), "printed next to the table");
     // The shadow matched the bus simulator on every step of both shadowed methods.
     let steps = 2 * 2 * (80 + 1);
@@ -344,6 +345,8 @@ fn eval_diagnose_adds_the_oracle_row_and_writes_the_fidelity_figures() {
             .map(|x| x.parse().expect("score"))
             .collect();
         assert_eq!(truth.len(), 15, "S = 15 true scores");
+        let pace: f64 = f[13].parse().expect("every replan has a pace");
+        assert!((0.0..=1.0).contains(&pace), "pace {pace} in {line}");
     }
     assert_eq!(reps.lines().count(), 1 + 40);
     assert!(defined > 0, "some ρ is defined: {reps}");
