@@ -442,6 +442,8 @@ pub struct ReplanDiagnosis {
     /// pace; less: the dream lags, so what lies ahead arrives late in it). `None` when no
     /// candidate's true future has two frames.
     pub pace: Option<f64>,
+    /// Each candidate's pace, in candidate order (NaN where undefined).
+    pub paces: Vec<f64>,
 }
 
 fn rho(a: &[f64], b: &[f64]) -> Option<f64> {
@@ -471,6 +473,7 @@ impl ReplanDiagnosis {
             true_top3: higher < 3,
             regret: top - pick,
             pace: None,
+            paces: Vec::new(),
             dream,
             truth,
             rhat,
@@ -733,9 +736,7 @@ impl DiagnosedMpc {
                 dream.push(z.clone());
             }
             let dream: Vec<&[f32]> = dream.iter().map(Vec::as_slice).collect();
-            if let Some(p) = dream_pace(&dream, zs, d) {
-                paces.push(p);
-            }
+            paces.push(dream_pace(&dream, zs, d).unwrap_or(f64::NAN));
         }
         let r = self
             .reward
@@ -752,7 +753,11 @@ impl DiagnosedMpc {
             fut.iter().map(|f| f.score).collect(),
             rhat,
         );
-        rd.pace = (!paces.is_empty()).then(|| paces.iter().sum::<f64>() / paces.len() as f64);
+        rd.pace = Some(mean_defined(
+            paces.iter().map(|&p| p.is_finite().then_some(p)),
+        ))
+        .filter(|p| p.is_finite());
+        rd.paces = paces;
         Ok(rd)
     }
 }
@@ -1053,7 +1058,7 @@ pub fn write_report(
     }
     std::fs::write(&files.csv, csv)?;
     let mut rc = String::from(
-        "seed,step,best,rho_plan,rho_reward,rho_model,decisive,true_best,true_top3,regret,dream,truth,rhat,pace\n",
+        "seed,step,best,rho_plan,rho_reward,rho_model,decisive,true_best,true_top3,regret,dream,truth,rhat,pace,paces\n",
     );
     let join = |v: &[f64]| {
         v.iter()
@@ -1065,7 +1070,7 @@ pub fn write_report(
         for r in &d.records {
             let o = |x: Option<f64>| x.map(csv_f).unwrap_or_default();
             rc.push_str(&format!(
-                "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
                 d.seed,
                 r.step,
                 r.best,
@@ -1079,7 +1084,8 @@ pub fn write_report(
                 join(&r.dream),
                 join(&r.truth),
                 join(&r.rhat),
-                o(r.pace)
+                o(r.pace),
+                join(&r.paces)
             ));
         }
     }

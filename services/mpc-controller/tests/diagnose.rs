@@ -347,6 +347,7 @@ fn eval_diagnose_adds_the_oracle_row_and_writes_the_fidelity_figures() {
         assert_eq!(truth.len(), 15, "S = 15 true scores");
         let pace: f64 = f[13].parse().expect("every replan has a pace");
         assert!((0.0..=1.0).contains(&pace), "pace {pace} in {line}");
+        assert_eq!(f[14].split(' ').count(), 15, "a pace per candidate: {line}");
     }
     assert_eq!(reps.lines().count(), 1 + 40);
     assert!(defined > 0, "some ρ is defined: {reps}");
