@@ -6,8 +6,8 @@ cd "$(dirname "$0")/.."
 BIN=${DROPJ_BIN:-target/debug}
 OUT=${DEMO_OUT:-runs/demo}
 # Extra flags for experiments, appended as they are: DEMO_LABEL_FLAGS to `dropj label run`
-# (e.g. --sight-margin 2.5), DEMO_REWARD_FLAGS to `dropj reward train` (e.g. --standardize),
-# DEMO_EVAL_FLAGS to `dropj eval` (e.g. --replan-every 1). Empty by default.
+# (e.g. --sight-margin 2.5), DEMO_REWARD_FLAGS to `dropj reward train` (e.g. --seed 1),
+# DEMO_EVAL_FLAGS to `dropj eval` (e.g. --warm-start 16). Empty by default.
 mkdir -p "$OUT"
 
 echo "== 1. bus check: a two-process group (deploy/ping.toml) for 5 seconds"
@@ -74,27 +74,39 @@ echo "   broker at $URL"
 # person who cannot see it answers "equally", as the paper's users did on 48 % of their both-safe
 # pairs. Coin-flip preferences made the reward, and the MPC, slower and less safe
 # (services/mpc-controller/README.md, 2026-12-23 third session).
-echo "   (between two safe clips the labeller answers \"equal\": these frames do not show progress)"
+# It also calls heading for the grass unsafe (DEMO_SIGHT_AHEAD: world units ahead of the wheels
+# its grass strips reach): a clip whose straight path meets the road's edge within 6 units is
+# unsafe before a wheel is off, which teaches the reward to anticipate the bends that the quick
+# model's dream shows late (services/mpc-controller/README.md, 2026-12-24 second session).
+echo "   (between two safe clips the labeller answers \"equal\": these frames do not show progress;"
+echo "    heading for the grass within ${DEMO_SIGHT_AHEAD:-6} units ahead counts as unsafe)"
 "$BIN/dropj" label run --url "$URL" --labeller synth-0 --retry-secs 60 --quiet \
-    --equal-threshold "${DEMO_EQUAL_THRESHOLD:-1000}" ${DEMO_LABEL_FLAGS:-}
+    --equal-threshold "${DEMO_EQUAL_THRESHOLD:-1000}" --sight-ahead "${DEMO_SIGHT_AHEAD:-6}" \
+    ${DEMO_LABEL_FLAGS:-}
 kill -TERM $BROKER; wait $BROKER || true
 trap - EXIT
 "$BIN/dropj" feedback status --store "$OUT/feedback.sqlite" || true
 "$BIN/dropj" feedback export --store "$OUT/feedback.sqlite" --dream "$OUT/dream" --trainer "$OUT/labels.jsonl"
 echo "   (a person labels the same way in the browser: dropj feedback serve ... --labeller <you>, then open the printed URL)"
 
-echo "== 8. train the reward ensemble (3 members, Bradley-Terry on the DROPJ labels)"
+echo "== 8. train the reward ensemble (3 members, Bradley-Terry on the DROPJ labels, inputs standardised)"
 # A row is [z | c | h | a]: z_dim + 2 x hidden + 3 values of this world model.
 wm_dim() { grep -o "\"$1\": *[0-9]*" "$OUT/wm/world-model.json" | head -1 | grep -o '[0-9]*$'; }
 ROW=$(( $(wm_dim z_dim) + 2 * $(wm_dim hidden) + 3 ))
 "$BIN/dropj" reward train --labels "$OUT/labels.jsonl" --out "$OUT/reward" --input "$ROW" --wm "$OUT/wm" \
-    ${DEMO_REWARD_FLAGS:-}
+    --standardize ${DEMO_REWARD_FLAGS:-}
 
 echo "== 9. MPC through the world model and the learned reward drives ${DEMO_EVAL_TRACKS:-5} seeded tracks of the simulator, beside the baselines"
 # Horizon 25 (the paper's for DROS and ReQueST; 15 for DROPJ, DEMO_HORIZON=15): at 15 steps
 # (0.3 s) the car sees a bend too late, even with the simulator itself as the model (27.6 % grass).
-echo "   (planning horizon ${DEMO_HORIZON:-25} steps, beyond the paper's 15 for DROPJ)"
+# Beyond the paper too: a plan on every step (DEMO_REPLAN_EVERY; the paper replans every 4), ties
+# within 0.01 of the best to the first candidate (DEMO_TIE_TOLERANCE) and ensemble pessimism
+# 0.5 (DEMO_PESSIMISM: each step scores the members' mean − 0.5 sd), the flags under which three
+# reward seeds all met issue 14's bar on this pipeline's world model.
+echo "   (planning horizon ${DEMO_HORIZON:-25} steps, beyond the paper's 15 for DROPJ; a plan every"
+echo "    ${DEMO_REPLAN_EVERY:-1} step(s), tie tolerance ${DEMO_TIE_TOLERANCE:-0.01}, pessimism ${DEMO_PESSIMISM:-0.5})"
 "$BIN/dropj" eval --wm "$OUT/wm" --reward "$OUT/reward" --env cr --seeds "0..$(( ${DEMO_EVAL_TRACKS:-5} - 1 ))" \
-    --horizon "${DEMO_HORIZON:-25}" ${DEMO_EVAL_FLAGS:-} \
+    --horizon "${DEMO_HORIZON:-25}" --replan-every "${DEMO_REPLAN_EVERY:-1}" \
+    --tie-tolerance "${DEMO_TIE_TOLERANCE:-0.01}" --pessimism "${DEMO_PESSIMISM:-0.5}" ${DEMO_EVAL_FLAGS:-} \
     --out "$OUT/eval"
 echo "== demo done: sheets in $OUT/wm, dataset D in $OUT/dream, labels in $OUT/labels.jsonl, reward model in $OUT/reward; the table is $OUT/eval/table.md (CSV: $OUT/eval/episodes.csv), the box plots $OUT/eval/box-*.png"
