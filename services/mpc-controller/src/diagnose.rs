@@ -684,9 +684,28 @@ impl DiagnosedMpc {
         let mut owner = Vec::new();
         let mut scratch = StepScratch::default();
         let tau = ctl.config().tau;
+        // One LSTM step of one row: the next z into `z_next`, (c, h) advanced in place.
+        let (mut c1, mut h1) = (vec![0f32; m], vec![0f32; m]);
+        let mut advance =
+            |z: &[f32], a: &CarAction, c: &mut Vec<f32>, h: &mut Vec<f32>, z_next: &mut [f32]| {
+                net.step_mean(
+                    1,
+                    z,
+                    &[a.steer, a.gas, a.brake],
+                    c,
+                    h,
+                    tau,
+                    z_next,
+                    &mut c1,
+                    &mut h1,
+                    &mut scratch,
+                );
+                std::mem::swap(c, &mut c1);
+                std::mem::swap(h, &mut h1);
+            };
+        let mut z1 = vec![0f32; d];
         for (i, zs) in z_of.iter().enumerate() {
             let (mut c, mut h) = (state.c.clone(), state.h.clone());
-            let (mut z1, mut c1, mut h1) = (vec![0f32; d], vec![0f32; m], vec![0f32; m]);
             for (t, z) in zs.iter().enumerate().take(fut[i].steps as usize) {
                 let a = cands.seqs[i][t];
                 rows.extend_from_slice(z);
@@ -694,20 +713,7 @@ impl DiagnosedMpc {
                 rows.extend_from_slice(&h);
                 acts.push(a);
                 owner.push(i);
-                net.step_mean(
-                    1,
-                    z,
-                    &[a.steer, a.gas, a.brake],
-                    &c,
-                    &h,
-                    tau,
-                    &mut z1,
-                    &mut c1,
-                    &mut h1,
-                    &mut scratch,
-                );
-                std::mem::swap(&mut c, &mut c1);
-                std::mem::swap(&mut h, &mut h1);
+                advance(z, &a, &mut c, &mut h, &mut z1);
             }
         }
         // Each candidate's open-loop dream from the real state, against its true μ.
@@ -715,24 +721,10 @@ impl DiagnosedMpc {
         for (i, zs) in z_of.iter().enumerate() {
             let n = zs.len().saturating_sub(1);
             let (mut z, mut c, mut h) = (zs[0].to_vec(), state.c.clone(), state.h.clone());
-            let (mut z1, mut c1, mut h1) = (vec![0f32; d], vec![0f32; m], vec![0f32; m]);
             let mut dream = Vec::with_capacity(n);
             for a in cands.seqs[i].iter().take(n) {
-                net.step_mean(
-                    1,
-                    &z,
-                    &[a.steer, a.gas, a.brake],
-                    &c,
-                    &h,
-                    tau,
-                    &mut z1,
-                    &mut c1,
-                    &mut h1,
-                    &mut scratch,
-                );
+                advance(&z, a, &mut c, &mut h, &mut z1);
                 std::mem::swap(&mut z, &mut z1);
-                std::mem::swap(&mut c, &mut c1);
-                std::mem::swap(&mut h, &mut h1);
                 dream.push(z.clone());
             }
             let dream: Vec<&[f32]> = dream.iter().map(Vec::as_slice).collect();
