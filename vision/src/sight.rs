@@ -11,35 +11,55 @@ use crate::scene::{EnvKind, Footprint, footprint, grass_cover, side_strips, unde
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct Sight {
     /// How far beyond the wheels' outer edge the strips read for grass reach, world units.
-    #[arg(long = "sight-margin", default_value_t = Sight::default().margin_units)]
+    #[arg(long = "sight-margin", value_parser = non_negative, default_value_t = Sight::default().margin_units)]
     pub margin_units: f32,
     /// How far ahead of the wheels' front edge the grass strips reach, world units (0: as far
     /// ahead as behind). A reader with look-ahead calls a frame unsafe when the road beside the
     /// car's straight path ends within that distance: the car heads for the grass, before it
     /// reaches it.
-    #[arg(long = "sight-ahead", default_value_t = Sight::default().ahead_units)]
+    #[arg(long = "sight-ahead", value_parser = non_negative, default_value_t = Sight::default().ahead_units)]
     #[serde(default)]
     pub ahead_units: f32,
     /// Margin of the footprint read for chuckholes and other cars around the wheels, units.
-    #[arg(long = "sight-obstacle-margin", default_value_t = Sight::default().obstacle_margin_units)]
+    #[arg(long = "sight-obstacle-margin", value_parser = non_negative, default_value_t = Sight::default().obstacle_margin_units)]
     pub obstacle_margin_units: f32,
     /// Grass cover (mean greenness, kerbs counted as grass) of the strip beside the left or
     /// the right wheels that makes a frame unsafe.
-    #[arg(long = "sight-grass", default_value_t = Sight::default().grass_share)]
+    #[arg(long = "sight-grass", value_parser = share, default_value_t = Sight::default().grass_share)]
     pub grass_share: f32,
     /// Share of chuckhole pixels that makes a frame unsafe.
-    #[arg(long = "sight-chuckhole", default_value_t = Sight::default().chuckhole_share)]
+    #[arg(long = "sight-chuckhole", value_parser = share, default_value_t = Sight::default().chuckhole_share)]
     pub chuckhole_share: f32,
     /// Share of other-car pixels that makes a frame unsafe.
-    #[arg(long = "sight-car", default_value_t = Sight::default().car_share)]
+    #[arg(long = "sight-car", value_parser = share, default_value_t = Sight::default().car_share)]
     pub car_share: f32,
     /// Consecutive unsafe frames that make a clip unsafe (a shorter glimpse is disregarded;
     /// sparse transitions are judged one frame at a time).
     #[arg(long = "sight-frames", default_value_t = Sight::default().min_frames)]
     pub min_frames: usize,
     /// Largest ground motion searched per frame, pixels.
-    #[arg(long = "sight-max-shift", default_value_t = Sight::default().max_shift_px)]
+    #[arg(long = "sight-max-shift", value_parser = clap::value_parser!(i32).range(0..), default_value_t = Sight::default().max_shift_px)]
     pub max_shift_px: i32,
+}
+
+/// A distance in world units: finite and not negative (a negative reach would read nothing).
+fn non_negative(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        Ok(v) => Err(format!(
+            "{v} is not a distance: give a finite value ≥ 0 (world units)"
+        )),
+        Err(e) => Err(format!("{s:?} is not a number: {e}")),
+    }
+}
+
+/// A share of pixels: in [0, 1].
+fn share(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        Ok(v) => Err(format!("{v} is not a share: give a value in [0, 1]")),
+        Err(e) => Err(format!("{s:?} is not a number: {e}")),
+    }
 }
 
 impl Default for Sight {
@@ -126,6 +146,45 @@ impl Eyes {
             chuckhole: c,
             car: k,
             hazard,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::Sight;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        sight: Sight,
+    }
+
+    fn parse(args: &[&str]) -> Result<Sight, String> {
+        Cli::try_parse_from(std::iter::once("t").chain(args.iter().copied()))
+            .map(|c| c.sight)
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn the_flags_read_as_the_defaults_and_refuse_what_reads_nothing() {
+        assert_eq!(parse(&[]).expect("defaults"), Sight::default());
+        let s = parse(&["--sight-ahead", "6", "--sight-margin", "0"]).expect("valid");
+        assert_eq!((s.ahead_units, s.margin_units), (6.0, 0.0));
+        for (flag, bad, says) in [
+            ("--sight-ahead", "-1", "not a distance"),
+            ("--sight-margin", "-0.5", "not a distance"),
+            ("--sight-obstacle-margin", "inf", "not a distance"),
+            ("--sight-ahead", "six", "not a number"),
+            ("--sight-grass", "1.5", "not a share"),
+            ("--sight-car", "-0.1", "not a share"),
+            ("--sight-max-shift", "-2", "-2"),
+        ] {
+            let arg = format!("{flag}={bad}");
+            let e = parse(&[&arg]).expect_err(&arg);
+            assert!(e.contains(says) && e.contains(flag), "{arg}: {e}");
         }
     }
 }
