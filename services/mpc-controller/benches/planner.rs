@@ -201,14 +201,16 @@ fn main() {
     }
     let scorer = RewardScorer::new(reward.clone());
     let mut sampler = CandidateSampler::new(EnvKind::Cr, H_PREFERENCE, 3).expect("sampler");
-    let mut rows = Vec::new();
+    let (mut rows, mut stepped) = (Vec::new(), Vec::new());
     let replan = time_ms(reps, 10, || {
         let p = planner
             .plan(&state, &sampler.sample(), &scorer)
             .expect("plan");
         rows.push(p.rows as f64);
+        stepped.push(p.stepped as f64);
     });
-    let mean_rows = rows.iter().sum::<f64>() / rows.len() as f64;
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (mean_rows, mean_stepped) = (mean(&rows), mean(&stepped));
     let rollout = time_ms(reps, 10, || {
         planner
             .plan(&state, &sampler.sample(), &Zero)
@@ -329,4 +331,81 @@ fn main() {
         println!();
         println!("PyTorch not measured: {why}");
     }
+
+    // What the goal asks of this host: the multiply-adds of one env step against the
+    // matrix-product peak of its cores, measured in the same run.
+    let enc_macs = net.encode_macs() as f64;
+    let step_macs = net.step_macs() as f64;
+    let reward_row = (pref.spec().macs() * pref.members()) as f64;
+    let replan_macs = mean_stepped * step_macs + mean_rows * reward_row;
+    let env_macs = enc_macs + step_macs + replan_macs / 4.0;
+    let gflops = |macs: f64, ms: f64| 2.0 * macs / ms / 1e6;
+    let (peak1, peak_n) = (product_peak(1), product_peak(threads));
+    println!();
+    println!("## Work per env step against this host's matrix-product peak (same run)");
+    println!();
+    println!("| figure | value |");
+    println!("|---|---|");
+    println!(
+        "| multiply-adds per env step: encode {:.1} M + (c, h) {:.2} M + replan {:.1} M / 4 ({mean_stepped:.0} rows stepped × {:.2} M, {mean_rows:.0} scored × {:.2} M) | {:.1} M |",
+        enc_macs / 1e6,
+        step_macs / 1e6,
+        replan_macs / 1e6,
+        step_macs / 1e6,
+        reward_row / 1e6,
+        env_macs / 1e6
+    );
+    println!(
+        "| achieved: replan / encode / env step, {threads} threads | {:.1} / {:.1} / {:.1} GFLOP/s |",
+        gflops(replan_macs, replan),
+        gflops(enc_macs, encode),
+        gflops(env_macs, per_step)
+    );
+    println!(
+        "| this host's product peak (gemm, 1024³, one product per thread): 1 thread / {threads} threads | {peak1:.1} / {peak_n:.1} GFLOP/s |"
+    );
+    println!(
+        "| env steps/s if every multiply-add ran at the {threads}-thread peak | {:.0} |",
+        peak_n * 1e9 / (2.0 * env_macs)
+    );
+}
+
+/// GFLOP/s of `threads` threads each running its own 1024³ product at once (median of 7
+/// after a warm-up): the ceiling of the kernels on this host's cores.
+fn product_peak(threads: usize) -> f64 {
+    const N: usize = 1024;
+    let barrier = std::sync::Barrier::new(threads);
+    let medians: Vec<f64> = std::thread::scope(|s| {
+        let hs: Vec<_> = (0..threads)
+            .map(|_| {
+                s.spawn(|| {
+                    let a = vec![0.5f32; N * N];
+                    let b = vec![0.25f32; N * N];
+                    let mut c = vec![0f32; N * N];
+                    let mut go = || {
+                        dropj_kernels::linalg::matmul(
+                            N,
+                            N,
+                            N,
+                            &a,
+                            dropj_kernels::linalg::Op::N,
+                            &b,
+                            dropj_kernels::linalg::Op::N,
+                            &mut c,
+                            false,
+                        )
+                    };
+                    barrier.wait();
+                    time_ms(7, 1, &mut go)
+                })
+            })
+            .collect();
+        hs.into_iter()
+            .map(|h| h.join().expect("peak thread"))
+            .collect()
+    });
+    medians
+        .iter()
+        .map(|ms| 2.0 * (N * N * N) as f64 / ms / 1e6)
+        .sum()
 }

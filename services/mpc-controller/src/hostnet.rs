@@ -150,6 +150,24 @@ impl HostWorldModel {
         self.size_px
     }
 
+    /// Multiply-adds of one [`encode_mu`](Self::encode_mu): each convolution's
+    /// `c_out · (c_in·k²) · positions`, then `fc_mu`'s `flat · d` (what a roofline counts).
+    pub fn encode_macs(&self) -> u64 {
+        let conv: usize = self
+            .enc
+            .iter()
+            .map(|l| l.c_out * l.geom.rows() * l.geom.out_positions())
+            .sum();
+        (conv + self.flat * self.d) as u64
+    }
+
+    /// Multiply-adds of one row of [`step_mean`](Self::step_mean): the gate product
+    /// `(d + 3 + m) · 4m` and the mixture head `m · 3Kd`.
+    pub fn step_macs(&self) -> u64 {
+        let (d, m, k) = (self.d, self.m, self.k);
+        ((d + ACTION_DIM + m) * 4 * m + m * 3 * k * d) as u64
+    }
+
     /// μ of one rgb8 HWC frame of `size_px`² pixels (values /255, as the world model reads
     /// frames).
     pub fn encode_mu(&self, frame: &[u8]) -> Result<Vec<f32>, MpcError> {

@@ -204,8 +204,11 @@ pub struct Plan {
     pub actions: Vec<CarAction>,
     /// The winner's predicted latents z_0 (the real μ) … z_H.
     pub latents: Vec<Vec<f32>>,
-    /// Distinct rows that were stepped and scored (≤ S·H).
+    /// Distinct rows that were scored (≤ S·H).
     pub rows: usize,
+    /// Rows the MDN-RNN stepped: the distinct rows of steps 0 … H−2 (the last step's rows are
+    /// scored, not stepped) and the winner's one step to z_H.
+    pub stepped: usize,
 }
 
 /// The planner: the host world model and its work buffers.
@@ -300,10 +303,11 @@ impl Planner {
         let mut scores = vec![0f32; s_n];
         let mut latents: Vec<Vec<Vec<f32>>> = vec![Vec::new(); s_n];
         let mut last: Vec<Vec<f32>> = vec![Vec::new(); s_n];
-        let mut rows = 0;
+        let (mut rows, mut stepped) = (0, 1);
         for part in done {
             let mut part = part?;
             rows += part.rows;
+            stepped += part.stepped;
             for (j, &i) in part.members.iter().enumerate() {
                 scores[i] = part.scores[j];
                 latents[i] = std::mem::take(&mut part.latents[j]);
@@ -336,6 +340,7 @@ impl Planner {
             actions: cands.seqs[best].clone(),
             latents: best_latents,
             rows,
+            stepped,
         })
     }
 
@@ -452,6 +457,7 @@ struct Part {
     /// Per member: its last scored row's state s_{H−1}.
     last: Vec<Vec<f32>>,
     rows: usize,
+    stepped: usize,
 }
 
 /// Rolls out `members` of `cands` from `state`, each distinct action prefix once, and scores
@@ -478,6 +484,7 @@ fn rollout_and_score(
     let mut index = vec![0usize; s_n * h_n];
     let (mut z, mut a, mut c, mut h) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut z2, mut c2, mut h2) = (Vec::new(), Vec::new(), Vec::new());
+    let mut stepped = 0;
     for t in 0..h_n {
         // Distinct (state, action) pairs of this step, in first-seen member order.
         let mut keys: Vec<(usize, [u32; 3])> = Vec::with_capacity(s_n);
@@ -504,6 +511,7 @@ fn rollout_and_score(
         }
         // Step every distinct row to the next step's states.
         let u_n = keys.len();
+        stepped += u_n;
         z.clear();
         a.clear();
         c.clear();
@@ -575,6 +583,7 @@ fn rollout_and_score(
         latents,
         last,
         rows: rows_action.len(),
+        stepped,
     })
 }
 

@@ -216,7 +216,46 @@ fn batched_scores_equal_the_one_candidate_at_a_time_loop() {
             plan.rows < 15 * H_PREFERENCE,
             "shared prefixes are scored once"
         );
+        // Rows are the distinct action prefixes of lengths 1..=H; the stepped rows those of
+        // lengths 1..H, and the winner's step to z_H.
+        let prefixes = |t: usize| {
+            let mut seen: Vec<&[CarAction]> = Vec::new();
+            for q in &cands.seqs {
+                if !seen.contains(&&q[..t]) {
+                    seen.push(&q[..t]);
+                }
+            }
+            seen.len()
+        };
+        let scored: usize = (1..=H_PREFERENCE).map(prefixes).sum();
+        assert_eq!(plan.rows, scored);
+        assert_eq!(plan.stepped, scored - prefixes(H_PREFERENCE) + 1);
     }
+}
+
+#[test]
+fn the_host_models_multiply_adds_follow_its_shapes() {
+    let wm = tiny_wm();
+    let net = HostWorldModel::from_burn(&wm).expect("host");
+    // quick: 8-16-32-64-128 channels, k 4, strides 2-2-2-1-1 on 84² → 41², 19², 8², 5², 2².
+    let convs = [
+        (3, 8, 41),
+        (8, 16, 19),
+        (16, 32, 8),
+        (32, 64, 5),
+        (64, 128, 2),
+    ];
+    let want: usize = convs
+        .iter()
+        .map(|&(c_in, c_out, side)| c_out * c_in * 16 * side * side)
+        .sum::<usize>()
+        + 128 * 2 * 2 * wm.z_dim();
+    assert_eq!(net.encode_macs(), want as u64);
+    let (d, m) = (wm.z_dim(), wm.hidden());
+    assert_eq!(
+        net.step_macs(),
+        ((d + 3 + m) * 4 * m + m * 3 * 5 * d) as u64
+    );
 }
 
 #[test]

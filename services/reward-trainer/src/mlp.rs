@@ -86,6 +86,11 @@ impl MlpSpec {
         self.widths.windows(2).map(|w| w[0] * w[1] + w[1]).sum()
     }
 
+    /// Multiply-adds of one row's forward pass (the weights' count: each is used once).
+    pub fn macs(&self) -> usize {
+        self.widths.windows(2).map(|w| w[0] * w[1]).sum()
+    }
+
     /// Parameters initialised as PyTorch's `nn.Linear` does: weight and bias uniform in
     /// ±1/√fan_in.
     pub fn init(&self, rng: &mut impl Rng) -> Vec<f32> {
@@ -269,6 +274,13 @@ mod tests {
             hidden,
             output,
         }
+    }
+
+    #[test]
+    fn multiply_adds_are_the_weights_of_each_layer() {
+        let s = spec(Hidden::Relu, Output::Linear);
+        assert_eq!(s.macs(), 5 * 7 + 7 * 6 + 6 * 3);
+        assert_eq!(s.param_count(), s.macs() + 7 + 6 + 3);
     }
 
     /// The loss Σ c·y for fixed random c, in f64 through the same flat layout.
