@@ -23,7 +23,11 @@ trap - EXIT
 echo "== 2. collect a small Car Racing dataset with the driver mix (MCAP, ROS 2 profile) and print its coverage"
 echo "   (the scripted driver with held hard steering, braking, coasting, weaving and grass excursions,"
 echo "    so that the world model sees what the MPC's candidates do; --driver scripted records the plain driver)"
-"$BIN/dropj" collect --env cr --episodes "${DEMO_EPISODES:-30}" --driver mix --report --out "$OUT/data/cr"
+# DEMO_COLLECT_SEED: the first track of the collection (episode k drives track seed + k); the
+# default 0 records tracks 0-29, which include the tracks the MPC is evaluated on, and 1000 keeps
+# them out of the world model's data.
+"$BIN/dropj" collect --env cr --episodes "${DEMO_EPISODES:-30}" --seed "${DEMO_COLLECT_SEED:-0}" \
+    --driver mix --report --out "$OUT/data/cr"
 "$BIN/dropj" bag info "$OUT"/data/cr/*.mcap
 
 # The quick config's own budgets train a usable model in 7-8 minutes on 2 cores
@@ -101,8 +105,8 @@ echo "== 9. MPC through the world model and the learned reward drives ${DEMO_EVA
 # (0.3 s) the car sees a bend too late, even with the simulator itself as the model (27.6 % grass).
 # Beyond the paper too: a plan on every step (DEMO_REPLAN_EVERY; the paper replans every 4), ties
 # within 0.01 of the best to the first candidate (DEMO_TIE_TOLERANCE) and ensemble pessimism
-# 0.5 (DEMO_PESSIMISM: each step scores the members' mean − 0.5 sd), the flags under which three
-# reward seeds all met issue 14's bar on this pipeline's world model.
+# 0.5 (DEMO_PESSIMISM: each step scores the members' mean − 0.5 sd), the flags under which four
+# reward seeds of five met issue 14's bar on this pipeline's world model.
 echo "   (planning horizon ${DEMO_HORIZON:-25} steps, beyond the paper's 15 for DROPJ; a plan every"
 echo "    ${DEMO_REPLAN_EVERY:-1} step(s), tie tolerance ${DEMO_TIE_TOLERANCE:-0.01}, pessimism ${DEMO_PESSIMISM:-0.5})"
 "$BIN/dropj" eval --wm "$OUT/wm" --reward "$OUT/reward" --env cr --seeds "0..$(( ${DEMO_EVAL_TRACKS:-5} - 1 ))" \
