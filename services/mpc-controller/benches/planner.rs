@@ -6,6 +6,9 @@
 //! `scripts/reference/torch_mpc.py`, run with `.venv-torch/bin/python` (`make bench-deps`, or
 //! `DROPJ_TORCH_PYTHON`); when it cannot run, its columns say "not measured" and the reason
 //! follows the table. Weights are freshly initialised (timings do not depend on their values).
+//! A second table sets the multiply-adds of one env step (counted from the networks' shapes and
+//! the replan's own row counts) against this host's matrix-product peak, measured in the same
+//! run: the most env steps/s these cores could give.
 //! Knobs: `MPC_BENCH_REPS` (default 200), `MPC_BENCH_THREADS` (both sides; default all cores),
 //! `MPC_BENCH_SKIP_TORCH=1`, `MPC_BENCH_ONLY=rollout|encode|replan` (time that part alone, for
 //! profiling).
