@@ -315,22 +315,16 @@ impl Controller {
     /// (c, h) ← the LSTM's step from (z, a) (the deterministic mixture mean of the rollouts).
     fn advance(&mut self, z0: &[f32], a0: &CarAction) {
         let net = self.planner.net();
-        let (d, m) = (net.z_dim(), net.hidden());
-        let (mut z1, mut c1, mut h1) = (vec![0f32; d], vec![0f32; m], vec![0f32; m]);
-        net.step_mean(
-            1,
+        let mut z1 = vec![0f32; net.z_dim()];
+        net.step_row(
             z0,
-            &[a0.steer, a0.gas, a0.brake],
-            &self.c,
-            &self.h,
+            [a0.steer, a0.gas, a0.brake],
+            &mut self.c,
+            &mut self.h,
             self.cfg.tau,
             &mut z1,
-            &mut c1,
-            &mut h1,
             &mut self.scratch,
         );
-        self.c = c1;
-        self.h = h1;
     }
 
     /// One env step from the observation's μ.

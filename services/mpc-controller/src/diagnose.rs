@@ -684,24 +684,17 @@ impl DiagnosedMpc {
         let mut owner = Vec::new();
         let mut scratch = StepScratch::default();
         let tau = ctl.config().tau;
-        // One LSTM step of one row: the next z into `z_next`, (c, h) advanced in place.
-        let (mut c1, mut h1) = (vec![0f32; m], vec![0f32; m]);
         let mut advance =
             |z: &[f32], a: &CarAction, c: &mut Vec<f32>, h: &mut Vec<f32>, z_next: &mut [f32]| {
-                net.step_mean(
-                    1,
+                net.step_row(
                     z,
-                    &[a.steer, a.gas, a.brake],
+                    [a.steer, a.gas, a.brake],
                     c,
                     h,
                     tau,
                     z_next,
-                    &mut c1,
-                    &mut h1,
                     &mut scratch,
                 );
-                std::mem::swap(c, &mut c1);
-                std::mem::swap(h, &mut h1);
             };
         let mut z1 = vec![0f32; d];
         for (i, zs) in z_of.iter().enumerate() {

@@ -40,6 +40,9 @@ pub struct StepScratch {
     x: Vec<f32>,
     gates: Vec<f32>,
     head: Vec<f32>,
+    /// (c, h) of [`HostWorldModel::step_row`]'s next step, swapped into place.
+    c_row: Vec<f32>,
+    h_row: Vec<f32>,
 }
 
 /// The VAE encoder and MDN-RNN weights on the host, in the kernels' (burn's) layouts.
@@ -226,6 +229,30 @@ impl HostWorldModel {
             true,
         );
         Ok(mu)
+    }
+
+    /// One row's deterministic step with (c, h) advanced in place: the next z into `z_next`
+    /// (the controller's step on the real μ, and the diagnostics' rollouts of one candidate).
+    #[allow(clippy::too_many_arguments)]
+    pub fn step_row(
+        &self,
+        z: &[f32],
+        a: [f32; ACTION_DIM],
+        c: &mut Vec<f32>,
+        h: &mut Vec<f32>,
+        tau: f32,
+        z_next: &mut [f32],
+        scratch: &mut StepScratch,
+    ) {
+        let mut c1 = std::mem::take(&mut scratch.c_row);
+        let mut h1 = std::mem::take(&mut scratch.h_row);
+        c1.resize(self.m, 0.0);
+        h1.resize(self.m, 0.0);
+        self.step_mean(1, z, &a, c, h, tau, z_next, &mut c1, &mut h1, scratch);
+        std::mem::swap(c, &mut c1);
+        std::mem::swap(h, &mut h1);
+        scratch.c_row = c1;
+        scratch.h_row = h1;
     }
 
     /// One deterministic step for `b` rows: `z` `[b, d]`, raw actions `a` `[b, 3]`, `c`, `h`
