@@ -158,6 +158,53 @@ pub fn im2col(g: &Geom, n: usize, x: &[f32], cols: &mut [f32]) {
     });
 }
 
+/// `rows[ho·wo, k·k·c] = im2row(x[h, w, c])` for one image stored channel-last ("HWC"): row
+/// `oy·wo + ox` is the patch under output position (oy, ox), its values in (ki, kj, c) order,
+/// zeros where the kernel covers padding (overwrites `rows`). The transpose of [`im2col`] up
+/// to that reordering of a row: with the weight permuted to `[c_out, k, k, c]`, a convolution
+/// is `rows · Wᵀ`, whose result is the HWC output. In HWC the `k·c` values of one kernel row
+/// lie side by side, so a patch is `k` copies.
+///
+/// # Panics
+/// If a slice is shorter than the geometry needs (a programming error).
+pub fn im2row_hwc(g: &Geom, x: &[f32], rows: &mut [f32]) {
+    assert!(x.len() >= g.c * g.in_positions(), "im2row: short input");
+    assert!(
+        rows.len() >= g.rows() * g.out_positions(),
+        "im2row: short rows"
+    );
+    let (c, k, s, p) = (g.c, g.k, g.s, g.p);
+    let run = k * c;
+    let width = g.rows();
+    for oy in 0..g.ho {
+        for ox in 0..g.wo {
+            let row = &mut rows[(oy * g.wo + ox) * width..(oy * g.wo + ox + 1) * width];
+            // Input columns ox·s − p … ox·s − p + k − 1; all inside unless near a padded edge.
+            let x0 = (ox * s).checked_sub(p).filter(|&v| v + k <= g.w);
+            for (ki, dst) in row.chunks_exact_mut(run).enumerate() {
+                let Some(iy) = (oy * s + ki).checked_sub(p).filter(|&v| v < g.h) else {
+                    dst.fill(0.0);
+                    continue;
+                };
+                let line = iy * g.w;
+                match x0 {
+                    Some(x0) => dst.copy_from_slice(&x[(line + x0) * c..(line + x0 + k) * c]),
+                    None => {
+                        for (kj, px) in dst.chunks_exact_mut(c).enumerate() {
+                            match (ox * s + kj).checked_sub(p).filter(|&v| v < g.w) {
+                                Some(ix) => {
+                                    px.copy_from_slice(&x[(line + ix) * c..(line + ix + 1) * c]);
+                                }
+                                None => px.fill(0.0),
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// `x[c, n, h, w] += col2im(cols[c·k·k, n·ho·wo])`: the adjoint of [`im2col`] (accumulates;
 /// zero `x` first for a plain result).
 ///
@@ -272,6 +319,36 @@ mod tests {
                 (lhs - rhs).abs() < 1e-3 * lhs.abs().max(1.0),
                 "{g:?}: {lhs} vs {rhs}"
             );
+        }
+    }
+
+    #[test]
+    fn im2row_of_the_channel_last_image_is_im2col_transposed_and_reordered() {
+        for &(h, w, k, s, p) in &[
+            (9, 9, 3, 1, 0),
+            (9, 7, 4, 2, 0),
+            (8, 8, 3, 2, 1),
+            (6, 6, 5, 1, 2),
+            (5, 5, 4, 3, 2),
+            (2, 2, 7, 1, 3),
+            (3, 1, 3, 2, 1),
+        ] {
+            let c = 3;
+            let g = Geom::new(c, h, w, k, s, p).expect("geometry");
+            let x = rand_vec(c * h * w, 1.0, 9);
+            let cols = naive_im2col(&g, 1, &x);
+            let hwc: Vec<f32> = (0..h * w * c).map(|i| x[(i % c) * h * w + i / c]).collect();
+            let mut rows = vec![f32::NAN; g.rows() * g.out_positions()];
+            im2row_hwc(&g, &hwc, &mut rows);
+            let pout = g.out_positions();
+            let want: Vec<f32> = (0..rows.len())
+                .map(|i| {
+                    let (pos, r) = (i / g.rows(), i % g.rows());
+                    let (ki, kj, ch) = (r / (k * c), r / c % k, r % c);
+                    cols[((ch * k + ki) * k + kj) * pout + pos]
+                })
+                .collect();
+            assert_close(&format!("im2row {g:?}"), &rows, &want, 0.0);
         }
     }
 

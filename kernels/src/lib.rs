@@ -19,6 +19,7 @@ pub mod adam;
 pub mod conv;
 pub mod linalg;
 pub mod mdn;
+pub mod packed;
 pub mod vae;
 
 /// Shapes that do not fit together, found when a network is built or fed.

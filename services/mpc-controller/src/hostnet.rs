@@ -1,17 +1,24 @@
 //! The world model's inference path at control rate, written out on `dropj-kernels`' matrix
 //! products instead of burn's op graph: the VAE encoder's posterior mean μ (convolutions as
-//! im2col + one product each, ReLU, then `fc_mu`) and the MDN-RNN's deterministic step
-//! (`(h', c') = LSTM([z, a], (h, c))`, then z' = Σ_k softmax(logit_k / τ) · mean_k per latent
-//! dimension, means offset by z when the head is residual).
+//! im2row + one product each on the channel-last image, ReLU, then `fc_mu`) and the MDN-RNN's
+//! deterministic step (`(h', c') = LSTM([z, a], (h, c))`, then z' = Σ_k softmax(logit_k / τ) ·
+//! mean_k per latent dimension, means offset by z when the head is residual).
 //!
 //! burn's CPU backend pays a fixed cost per op, and a 15-candidate, 15-step rollout is a few
-//! hundred small ops; here a step is three products and two loops over preallocated buffers.
+//! hundred small ops; here a step is two products and two loops over preallocated buffers.
 //! The weights are copied once from a loaded burn `WorldModel` through the world model's
 //! `mirror` (the parameter table the kernels share with burn, checked name by name), so both
 //! paths compute the same network; `tests/hostnet.rs` compares them.
+//!
+//! Products of few rows (a rollout's 5–15 rows, the encoder's last layers with 4–64 output
+//! positions) run on weights packed once at load ([`dropj_kernels::packed`]): `gemm` would
+//! repack them on every call, which cost more than the product (the encoder's last layer, 4
+//! positions × 3072 × 384, took 0.59 ms on `gemm` and 0.11 ms packed). The head's log σ
+//! columns, which the mixture mean never reads, are left out of the packed head.
 
-use dropj_kernels::conv::{Geom, im2col};
+use dropj_kernels::conv::{Geom, im2row_hwc};
 use dropj_kernels::linalg::{Op, matmul};
+use dropj_kernels::packed::{Packed, matmul_packed, matmul_packed_par};
 // The branch-free exp / σ / tanh of the kernels' MDN-RNN training (tested there against f64).
 use dropj_kernels::mdn::MdnNet;
 use dropj_kernels::mdn::{exp_fast, sigmoid_fast as sigmoid, tanh_fast as tanh};
@@ -25,12 +32,28 @@ use crate::MpcError;
 /// Action width (steer, gas, brake).
 pub const ACTION_DIM: usize = 3;
 
+/// Output positions from which an encoder layer runs on `gemm` (which packs the many patch
+/// rows well) rather than on packed weights.
+const GEMM_POSITIONS: usize = 100;
+/// Multiply-adds from which a packed encoder layer splits its output channels over the rayon
+/// pool.
+const SPLIT_MACS: usize = 2_000_000;
+
+/// An encoder layer's weight, `[c_out, k, k, c_in]` (burn's `[c_out, c_in, k, k]` permuted to
+/// the channel-last patch order of `im2row_hwc`).
+#[derive(Debug, Clone)]
+enum ConvW {
+    /// Row-major, the right operand of `gemm` used transposed (many output positions).
+    Gemm(Vec<f32>),
+    /// Packed for few output positions.
+    Packed(Packed),
+}
+
 #[derive(Debug, Clone)]
 struct ConvL {
     geom: Geom,
     c_out: usize,
-    /// `[c_out, c_in·k·k]`.
-    w: Vec<f32>,
+    w: ConvW,
     b: Vec<f32>,
 }
 
@@ -53,17 +76,19 @@ pub struct HostWorldModel {
     k: usize,
     residual: bool,
     size_px: usize,
-    /// `[W_ih; W_hh]`: `[d + A + m, 4m]`.
-    w_x: Vec<f32>,
+    /// `[W_ih; W_hh]`: `[d + A + m, 4m]`, packed.
+    w_x: Packed,
     /// b_ih + b_hh, `[4m]`.
     b_gates: Vec<f32>,
-    /// `[m, d·3K]`.
-    w_head: Vec<f32>,
+    /// The head's logit and mean columns, `[m, d·2K]` (per latent j: K logits, K means),
+    /// packed.
+    w_head: Packed,
     b_head: Vec<f32>,
     enc: Vec<ConvL>,
     flat: usize,
-    /// `[flat, d]`.
-    w_mu: Vec<f32>,
+    /// `fc_mu`'s `[flat, d]` with its rows in the channel-last order of the last layer's
+    /// output, packed.
+    w_mu: Packed,
     b_mu: Vec<f32>,
 }
 
@@ -103,32 +128,72 @@ impl HostWorldModel {
         for (i, l) in vspec.encoder.iter().enumerate() {
             let geom = Geom::new(c, side, side, l.kernel, l.stride, l.padding)
                 .ok_or_else(|| MpcError::Model(format!("encoder layer {i} has no output")))?;
+            let w = take(vs, &vp, &format!("encoder.{i}.weight"))?;
+            let (k, rows) = (geom.k, geom.rows());
+            // [c_out, c, ki, kj] → [c_out, ki, kj, c]
+            let hwc: Vec<f32> = (0..l.out_channels * rows)
+                .map(|idx| {
+                    let (o, r) = (idx / rows, idx % rows);
+                    let (ki, kj, ch) = (r / (k * c), r / c % k, r % c);
+                    w[o * rows + (ch * k + ki) * k + kj]
+                })
+                .collect();
             enc.push(ConvL {
                 geom,
                 c_out: l.out_channels,
-                w: take(vs, &vp, &format!("encoder.{i}.weight"))?.to_vec(),
+                w: if geom.out_positions() >= GEMM_POSITIONS {
+                    ConvW::Gemm(hwc)
+                } else {
+                    ConvW::Packed(Packed::from_nk(&hwc, l.out_channels, rows))
+                },
                 b: take(vs, &vp, &format!("encoder.{i}.bias"))?.to_vec(),
             });
             c = l.out_channels;
             side = geom.ho;
         }
+        let (d, m, k) = (mspec.z_dim, mspec.hidden, mspec.mixtures);
+        let flat = c * side * side;
+        let w_mu = take(vs, &vp, "fc_mu.weight")?;
+        if w_mu.len() != flat * d {
+            return Err(MpcError::Model(format!(
+                "fc_mu has {} weights for {flat} inputs × {d}",
+                w_mu.len()
+            )));
+        }
+        let positions = side * side;
+        // Row p·c + ch of the channel-last input is row ch·positions + p of burn's flatten.
+        let w_mu_hwc: Vec<f32> = (0..flat * d)
+            .map(|idx| {
+                let (r, j) = (idx / d, idx % d);
+                let (p, ch) = (r / c, r % c);
+                w_mu[(ch * positions + p) * d + j]
+            })
+            .collect();
+        let w_x = [
+            take(ms, &mp, "lstm_ih.weight")?,
+            take(ms, &mp, "lstm_hh.weight")?,
+        ]
+        .concat();
+        let (w_head, b_head) = (take(ms, &mp, "head.weight")?, take(ms, &mp, "head.bias")?);
+        let (hw, hw2) = (d * 3 * k, d * 2 * k);
+        // The columns the mixture mean reads: per latent j, its K logits and K means.
+        let keep = |col: usize| (col / (2 * k)) * 3 * k + col % (2 * k);
+        let head2: Vec<f32> = (0..m * hw2)
+            .map(|idx| w_head[(idx / hw2) * hw + keep(idx % hw2)])
+            .collect();
         Ok(HostWorldModel {
-            d: mspec.z_dim,
-            m: mspec.hidden,
-            k: mspec.mixtures,
+            d,
+            m,
+            k,
             residual: mspec.residual,
             size_px: vspec.input_size_px,
-            w_x: [
-                take(ms, &mp, "lstm_ih.weight")?,
-                take(ms, &mp, "lstm_hh.weight")?,
-            ]
-            .concat(),
+            w_x: Packed::from_kn(&w_x, d + ACTION_DIM + m, 4 * m),
             b_gates: b_ih.iter().zip(b_hh).map(|(a, b)| a + b).collect(),
-            w_head: take(ms, &mp, "head.weight")?.to_vec(),
-            b_head: take(ms, &mp, "head.bias")?.to_vec(),
+            w_head: Packed::from_kn(&head2, m, hw2),
+            b_head: (0..hw2).map(|col| b_head[keep(col)]).collect(),
             enc,
-            flat: c * side * side,
-            w_mu: take(vs, &vp, "fc_mu.weight")?.to_vec(),
+            flat,
+            w_mu: Packed::from_kn(&w_mu_hwc, flat, d),
             b_mu: take(vs, &vp, "fc_mu.bias")?.to_vec(),
         })
     }
@@ -165,10 +230,11 @@ impl HostWorldModel {
     }
 
     /// Multiply-adds of one row of [`step_mean`](Self::step_mean): the gate product
-    /// `(d + 3 + m) · 4m` and the mixture head `m · 3Kd`.
+    /// `(d + 3 + m) · 4m` and the mixture head's logits and means `m · 2Kd` (its log σ are
+    /// never computed).
     pub fn step_macs(&self) -> u64 {
         let (d, m, k) = (self.d, self.m, self.k);
-        ((d + ACTION_DIM + m) * 4 * m + m * 3 * k * d) as u64
+        ((d + ACTION_DIM + m) * 4 * m + m * 2 * k * d) as u64
     }
 
     /// μ of one rgb8 HWC frame of `size_px`² pixels (values /255, as the world model reads
@@ -182,34 +248,28 @@ impl HostWorldModel {
                 s * s * 3
             )));
         }
-        let plane = s * s;
-        let mut x = vec![0f32; 3 * plane];
-        for (p, px) in frame.chunks_exact(3).enumerate() {
-            x[p] = f32::from(px[0]) / 255.0;
-            x[plane + p] = f32::from(px[1]) / 255.0;
-            x[2 * plane + p] = f32::from(px[2]) / 255.0;
-        }
-        let mut cols = Vec::new();
+        // Channel-last throughout: the frame is HWC already.
+        let mut x: Vec<f32> = frame.iter().map(|&v| f32::from(v) / 255.0).collect();
+        let mut rows = Vec::new();
+        let threads = rayon::current_num_threads();
         for l in &self.enc {
             let g = &l.geom;
             let p = g.out_positions();
-            cols.resize(g.rows() * p, 0.0);
-            im2col(g, 1, &x, &mut cols);
-            let mut y = vec![0f32; l.c_out * p];
-            for (row, &b) in y.chunks_exact_mut(p).zip(&l.b) {
-                row.fill(b);
+            rows.resize(g.rows() * p, 0.0);
+            im2row_hwc(g, &x, &mut rows);
+            let mut y = vec![0f32; p * l.c_out];
+            for row in y.chunks_exact_mut(l.c_out) {
+                row.copy_from_slice(&l.b);
             }
-            matmul(
-                l.c_out,
-                p,
-                g.rows(),
-                &l.w,
-                Op::N,
-                &cols,
-                Op::N,
-                &mut y,
-                true,
-            );
+            match &l.w {
+                ConvW::Gemm(w) => {
+                    matmul(p, l.c_out, g.rows(), &rows, Op::N, w, Op::T, &mut y, true);
+                }
+                ConvW::Packed(w) if threads > 1 && p * l.c_out * g.rows() >= SPLIT_MACS => {
+                    matmul_packed_par(p, &rows, w, &mut y, threads);
+                }
+                ConvW::Packed(w) => matmul_packed(p, &rows, w, &mut y),
+            }
             for v in &mut y {
                 *v = v.max(0.0);
             }
@@ -217,17 +277,7 @@ impl HostWorldModel {
         }
         debug_assert_eq!(x.len(), self.flat);
         let mut mu = self.b_mu.clone();
-        matmul(
-            1,
-            self.d,
-            self.flat,
-            &x,
-            Op::N,
-            &self.w_mu,
-            Op::N,
-            &mut mu,
-            true,
-        );
+        matmul_packed(1, &x, &self.w_mu, &mut mu);
         Ok(mu)
     }
 
@@ -273,8 +323,6 @@ impl HostWorldModel {
     ) {
         let (d, m, k) = (self.d, self.m, self.k);
         let g4 = 4 * m;
-        // Row-major [b, 4m] outputs: gemm computes them column-major as [4m, b], so the
-        // weights' 4m outputs are its microkernel's rows even for a batch of ~10.
         // One product for both gate inputs: [z | a | h] · [W_ih; W_hh].
         let kx = d + ACTION_DIM + m;
         scratch.x.clear();
@@ -290,7 +338,8 @@ impl HostWorldModel {
         for row in gates.chunks_exact_mut(g4) {
             row.copy_from_slice(&self.b_gates);
         }
-        matmul(b, g4, kx, &scratch.x, Op::N, &self.w_x, Op::N, gates, true);
+        debug_assert_eq!(self.w_x.k(), kx);
+        matmul_packed(b, &scratch.x, &self.w_x, gates);
         // Gate activations in place, in contiguous runs (so the loops vectorise), then the cell.
         for r in 0..b {
             let g = &mut gates[r * g4..(r + 1) * g4];
@@ -317,17 +366,17 @@ impl HostWorldModel {
                 *hn = ov * tanh(cn);
             }
         }
-        let hw = d * 3 * k;
+        let hw = d * 2 * k;
         scratch.head.resize(b * hw, 0.0);
         let head = &mut scratch.head[..b * hw];
         for row in head.chunks_exact_mut(hw) {
             row.copy_from_slice(&self.b_head);
         }
-        matmul(b, hw, m, h_out, Op::N, &self.w_head, Op::N, head, true);
+        matmul_packed(b, &h_out[..b * m], &self.w_head, head);
         let inv_tau = 1.0 / tau.max(1e-6);
         for r in 0..b {
             for j in 0..d {
-                let p = &head[r * hw + j * 3 * k..r * hw + (j + 1) * 3 * k];
+                let p = &head[r * hw + j * 2 * k..r * hw + (j + 1) * 2 * k];
                 let (logit, mean) = (&p[..k], &p[k..2 * k]);
                 let mx = logit.iter().fold(f32::NEG_INFINITY, |acc, &v| acc.max(v));
                 let (mut num, mut den) = (0f32, 0f32);

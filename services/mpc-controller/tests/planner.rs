@@ -252,9 +252,10 @@ fn the_host_models_multiply_adds_follow_its_shapes() {
         + 128 * 2 * 2 * wm.z_dim();
     assert_eq!(net.encode_macs(), want as u64);
     let (d, m) = (wm.z_dim(), wm.hidden());
+    // The gates, then the head's 5 logits and 5 means per latent (not its log σ).
     assert_eq!(
         net.step_macs(),
-        ((d + 3 + m) * 4 * m + m * 3 * 5 * d) as u64
+        ((d + 3 + m) * 4 * m + m * 2 * 5 * d) as u64
     );
 }
 

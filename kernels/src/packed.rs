@@ -1,0 +1,249 @@
+//! Products of a few rows with a fixed weight matrix, the shape of inference at control rate:
+//! a rollout steps 5–15 rows through the LSTM, a reward member scores ~90, and the encoder's
+//! last convolutions have 4–25 output positions.
+//!
+//! `gemm` packs both operands on every call; for a handful of rows that repacking of the
+//! weights costs more than the product (on a 2-core EPYC, 6 rows through the 291 × 1024 gate
+//! matrix ran at a third of the core's product peak). Here the weights are packed once, when
+//! the model is loaded, into panels of [`NR`] output columns laid out k-major, so a product
+//! streams each panel once per block of [`MR`] rows and keeps the block's accumulators in
+//! registers. The inner loops are plain Rust, compiled by `multiversion` for AVX2 + FMA where
+//! the CPU has them (detected at run time) and for the baseline otherwise; every multiply-add
+//! is a fused `mul_add`, so the numbers are the same on both paths.
+
+use rayon::prelude::*;
+
+/// Output columns per panel (two AVX2 vectors).
+pub const NR: usize = 16;
+/// Rows per register block.
+pub const MR: usize = 6;
+
+/// A `k × n` right operand packed into `⌈n / NR⌉` panels of `k × NR` (columns past `n` zero).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Packed {
+    k: usize,
+    n: usize,
+    panels: Vec<f32>,
+}
+
+impl Packed {
+    /// Packs `w`, stored row-major `k × n` (the right operand as stored, `Op::N`).
+    ///
+    /// # Panics
+    /// If `w` holds fewer than `k · n` values (a programming error, never data).
+    pub fn from_kn(w: &[f32], k: usize, n: usize) -> Packed {
+        assert!(w.len() >= k * n, "Packed: {} < {k}×{n}", w.len());
+        Packed::build(k, n, |kk, j| w[kk * n + j])
+    }
+
+    /// Packs `w`, stored row-major `n × k` and used transposed (a linear layer's `[out, in]`
+    /// weight, or a convolution's `[c_out, c_in·k²]`).
+    ///
+    /// # Panics
+    /// If `w` holds fewer than `n · k` values.
+    pub fn from_nk(w: &[f32], n: usize, k: usize) -> Packed {
+        assert!(w.len() >= k * n, "Packed: {} < {n}×{k}", w.len());
+        Packed::build(k, n, |kk, j| w[j * k + kk])
+    }
+
+    fn build(k: usize, n: usize, at: impl Fn(usize, usize) -> f32) -> Packed {
+        let np = n.div_ceil(NR);
+        let mut panels = vec![0f32; np * k * NR];
+        for (p, panel) in panels.chunks_exact_mut(k * NR).enumerate() {
+            for (kk, row) in panel.chunks_exact_mut(NR).enumerate() {
+                for (jj, v) in row.iter_mut().enumerate() {
+                    let j = p * NR + jj;
+                    if j < n {
+                        *v = at(kk, j);
+                    }
+                }
+            }
+        }
+        Packed { k, n, panels }
+    }
+
+    /// Inner dimension k.
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    /// Output columns n.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    fn panel_count(&self) -> usize {
+        self.n.div_ceil(NR)
+    }
+}
+
+/// `C[m×n] += X[m×k] · B` on the calling thread, `X` and `C` row-major and contiguous.
+///
+/// # Panics
+/// If `x` or `c` is shorter than its shape needs (a programming error, never data).
+pub fn matmul_packed(m: usize, x: &[f32], b: &Packed, c: &mut [f32]) {
+    check(m, x, b, c);
+    panels(m, x, b, 0, b.panel_count(), c);
+}
+
+/// [`matmul_packed`] with the panels split into `parts` contiguous ranges run on the rayon
+/// pool (for one large product that should use every core, e.g. an encoder layer).
+///
+/// # Panics
+/// As [`matmul_packed`].
+pub fn matmul_packed_par(m: usize, x: &[f32], b: &Packed, c: &mut [f32], parts: usize) {
+    check(m, x, b, c);
+    let np = b.panel_count();
+    let parts = parts.clamp(1, np.max(1));
+    if parts == 1 {
+        panels(m, x, b, 0, np, c);
+        return;
+    }
+    // Each part writes its own columns of C into a buffer of its own; they are copied back
+    // after (C's rows interleave the parts' columns).
+    let bounds: Vec<(usize, usize)> = (0..parts)
+        .map(|i| (np * i / parts, np * (i + 1) / parts))
+        .collect();
+    let outs: Vec<Vec<f32>> = bounds
+        .par_iter()
+        .map(|&(p0, p1)| {
+            let (j0, j1) = (p0 * NR, (p1 * NR).min(b.n));
+            let w = j1 - j0;
+            let mut part = vec![0f32; m * w];
+            for (dst, src) in part.chunks_exact_mut(w.max(1)).zip(c.chunks_exact(b.n)) {
+                dst.copy_from_slice(&src[j0..j1]);
+            }
+            panels_into(m, x, b, p0, p1, &mut part, w, j0);
+            part
+        })
+        .collect();
+    for (&(p0, p1), part) in bounds.iter().zip(&outs) {
+        let (j0, j1) = (p0 * NR, (p1 * NR).min(b.n));
+        let w = j1 - j0;
+        if w == 0 {
+            continue;
+        }
+        for (src, dst) in part.chunks_exact(w).zip(c.chunks_exact_mut(b.n)) {
+            dst[j0..j1].copy_from_slice(src);
+        }
+    }
+}
+
+fn check(m: usize, x: &[f32], b: &Packed, c: &[f32]) {
+    let fits = |len: usize, r: usize, cols: usize| r.checked_mul(cols).is_some_and(|n| len >= n);
+    assert!(
+        fits(x.len(), m, b.k),
+        "matmul_packed: X has {} < {m}×{}",
+        x.len(),
+        b.k
+    );
+    assert!(
+        fits(c.len(), m, b.n),
+        "matmul_packed: C has {} < {m}×{}",
+        c.len(),
+        b.n
+    );
+}
+
+fn panels(m: usize, x: &[f32], b: &Packed, p0: usize, p1: usize, c: &mut [f32]) {
+    panels_into(m, x, b, p0, p1, c, b.n, 0);
+}
+
+/// Panels `p0..p1` of `B` into `c`, whose rows are `ldc` wide and start at column `j0` of the
+/// product.
+#[allow(clippy::too_many_arguments)]
+#[multiversion::multiversion(targets("x86_64+avx2+fma", "aarch64+neon"))]
+fn panels_into(
+    m: usize,
+    x: &[f32],
+    b: &Packed,
+    p0: usize,
+    p1: usize,
+    c: &mut [f32],
+    ldc: usize,
+    j0: usize,
+) {
+    let k = b.k;
+    if k == 0 {
+        return;
+    }
+    for p in p0..p1 {
+        let panel = &b.panels[p * k * NR..(p + 1) * k * NR];
+        let jp = p * NR;
+        let width = NR.min(b.n - jp);
+        let mut r = 0;
+        while r < m {
+            let rows = MR.min(m - r);
+            let xs = &x[r * k..(r + rows) * k];
+            let mut acc = [[0f32; NR]; MR];
+            match rows {
+                6 => block::<6>(k, xs, panel, &mut acc),
+                5 => block::<5>(k, xs, panel, &mut acc),
+                4 => block::<4>(k, xs, panel, &mut acc),
+                3 => block::<3>(k, xs, panel, &mut acc),
+                2 => block::<2>(k, xs, panel, &mut acc),
+                _ => block::<1>(k, xs, panel, &mut acc),
+            }
+            for (i, a) in acc.iter().take(rows).enumerate() {
+                let off = (r + i) * ldc + jp - j0;
+                for (o, v) in c[off..off + width].iter_mut().zip(a) {
+                    *o += v;
+                }
+            }
+            r += rows;
+        }
+    }
+}
+
+/// `acc[i][j] = Σ_kk xs[i·k + kk] · panel[kk·NR + j]` for `R` rows, fused multiply-adds in
+/// order of kk.
+#[inline(always)]
+fn block<const R: usize>(k: usize, xs: &[f32], panel: &[f32], acc: &mut [[f32; NR]; MR]) {
+    let mut a = [[0f32; NR]; R];
+    let rows: [&[f32]; R] = std::array::from_fn(|i| &xs[i * k..(i + 1) * k]);
+    for (kk, w) in panel.chunks_exact(NR).enumerate().take(k) {
+        for i in 0..R {
+            let xv = rows[i][kk];
+            for j in 0..NR {
+                a[i][j] = xv.mul_add(w[j], a[i][j]);
+            }
+        }
+    }
+    acc[..R].copy_from_slice(&a);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::linalg::{Op, matmul};
+    use crate::testutil::{assert_close, rand_vec};
+
+    #[test]
+    fn packed_products_equal_gemm_for_every_row_count_and_ragged_widths() {
+        for (m, k, n) in [
+            (1, 1, 1),
+            (6, 291, 1024),
+            (7, 37, 21),
+            (13, 5, 16),
+            (86, 547, 256),
+            (4, 300, 33),
+            (0, 8, 8),
+        ] {
+            let x = rand_vec(m * k, 1.0, 1);
+            let w = rand_vec(k * n, 1.0, 2);
+            let c0 = rand_vec(m * n, 1.0, 3);
+            let mut want = c0.clone();
+            matmul(m, n, k, &x, Op::N, &w, Op::N, &mut want, true);
+            let mut got = c0.clone();
+            matmul_packed(m, &x, &Packed::from_kn(&w, k, n), &mut got);
+            assert_close(&format!("{m}×{k}×{n}"), &got, &want, 1e-4);
+            // The same product with the weights stored transposed, [n, k].
+            let wt: Vec<f32> = (0..n * k).map(|i| w[(i % k) * n + i / k]).collect();
+            for parts in [1, 2, 3] {
+                let mut got = c0.clone();
+                matmul_packed_par(m, &x, &Packed::from_nk(&wt, n, k), &mut got, parts);
+                assert_close(&format!("{m}×{k}×{n} in {parts}"), &got, &want, 1e-4);
+            }
+        }
+    }
+}
