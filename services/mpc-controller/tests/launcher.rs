@@ -5,7 +5,7 @@
 
 use dropj_bus::observer::Observer;
 use dropj_protocol::msg::{CarAction, ServiceStatus};
-use dropj_tests::{Kill, bin, free_port};
+use dropj_tests::{Stop, bin, free_port};
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -73,7 +73,7 @@ depends_on = ["sim0"]
         ),
     )
     .expect("group file");
-    let _up = Kill(
+    let _up = Stop(
         Command::new(bin("dropj"))
             .arg("up")
             .arg(&file)
