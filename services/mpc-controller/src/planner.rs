@@ -21,6 +21,7 @@
 use dropj_env::keyboard::scale_action;
 use dropj_protocol::msg::CarAction;
 use dropj_reward_trainer::checkpoint::RewardModel;
+use dropj_reward_trainer::mlp::PackedMlp;
 use dropj_world_model::WorldModelState;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -52,14 +53,23 @@ pub trait Scorer: Sync {
 #[derive(Debug, Clone)]
 pub struct RewardScorer {
     model: RewardModel,
+    /// A preference ensemble's members, packed once for the planner's products.
+    members: Vec<PackedMlp>,
     pessimism: f32,
 }
 
 impl RewardScorer {
     /// Wraps a loaded reward model.
     pub fn new(model: RewardModel) -> RewardScorer {
+        let members = match &model {
+            RewardModel::Preference(m) => (0..m.members())
+                .map(|i| m.spec().pack(m.member(i)))
+                .collect(),
+            RewardModel::Sparse(_) => Vec::new(),
+        };
         RewardScorer {
             model,
+            members,
             pessimism: 0.0,
         }
     }
@@ -105,12 +115,12 @@ impl Scorer for RewardScorer {
         match &self.model {
             // The members one after the other on this thread (the planner already runs one
             // scorer call per core); the mean as the ensemble's `reward` takes it.
-            RewardModel::Preference(m) => {
-                let k = m.members() as f32;
+            RewardModel::Preference(_) => {
+                let k = self.members.len() as f32;
                 let mut out = vec![0f32; n];
                 let mut sq = vec![0f32; if self.pessimism != 0.0 { n } else { 0 }];
-                for i in 0..m.members() {
-                    let (r, _) = m.spec().forward(m.member(i), &rows, n, false);
+                for member in &self.members {
+                    let r = member.forward(&rows, n);
                     for (o, v) in out.iter_mut().zip(&r) {
                         *o += v / k;
                     }

@@ -10,6 +10,7 @@
 
 use dropj_kernels::Slot;
 use dropj_kernels::linalg::{Op, matmul};
+use dropj_kernels::packed::{Packed, matmul_packed};
 use rand::Rng;
 
 /// The activation after every hidden linear layer.
@@ -179,6 +180,33 @@ impl MlpSpec {
         (cur.unwrap_or_default(), tape)
     }
 
+    /// `params`' weights packed once for inference ([`PackedMlp::forward`]): a planner
+    /// scores ~90 rows per call, where `gemm`'s repacking of every weight on every call took
+    /// a fifth of the product's time.
+    ///
+    /// # Panics
+    /// If `params` is not [`MlpSpec::param_count`] long (a programming error).
+    pub fn pack(&self, params: &[f32]) -> PackedMlp {
+        assert_eq!(
+            params.len(),
+            self.param_count(),
+            "MlpSpec::pack: parameters"
+        );
+        let mut layers = Vec::with_capacity(self.layers());
+        let mut off = 0;
+        for l in 0..self.layers() {
+            let (i, o) = (self.widths[l], self.widths[l + 1]);
+            let w = Packed::from_nk(&params[off..off + o * i], o, i);
+            let b = params[off + o * i..off + o * i + o].to_vec();
+            off += o * i + o;
+            layers.push((w, b));
+        }
+        PackedMlp {
+            spec: self.clone(),
+            layers,
+        }
+    }
+
     /// Backward pass: given the forward's input `x`, `out` and `tape`, and dL/d(out)
     /// (`[n, d_out]`), adds dL/dθ into `grad` (flat, like the parameters) and returns dL/dx
     /// (`[n, d_in]`) when `want_input` is set.
@@ -254,6 +282,49 @@ impl MlpSpec {
     }
 }
 
+/// An MLP's weights packed for inference ([`MlpSpec::pack`]); the same outputs as
+/// [`MlpSpec::forward`] up to the order of the sums.
+#[derive(Debug, Clone)]
+pub struct PackedMlp {
+    spec: MlpSpec,
+    /// Per linear layer: its weight packed, and its bias.
+    layers: Vec<(Packed, Vec<f32>)>,
+}
+
+impl PackedMlp {
+    /// The shape.
+    pub fn spec(&self) -> &MlpSpec {
+        &self.spec
+    }
+
+    /// Forward pass over `n` rows (`x` is `[n, d_in]` row-major): the `[n, d_out]` outputs.
+    ///
+    /// # Panics
+    /// If `x` holds fewer than `n · d_in` values (a programming error).
+    pub fn forward(&self, x: &[f32], n: usize) -> Vec<f32> {
+        let last = self.layers.len().saturating_sub(1);
+        let mut cur: Vec<f32> = Vec::new();
+        for (l, (w, b)) in self.layers.iter().enumerate() {
+            let mut y = vec![0f32; n * w.n()];
+            for row in y.chunks_exact_mut(w.n()) {
+                row.copy_from_slice(b);
+            }
+            matmul_packed(n, if l == 0 { x } else { &cur }, w, &mut y);
+            if l < last {
+                for v in &mut y {
+                    *v = self.spec.act(*v);
+                }
+            } else if self.spec.output == Output::Tanh {
+                for v in &mut y {
+                    *v = v.tanh();
+                }
+            }
+            cur = y;
+        }
+        cur
+    }
+}
+
 /// What a forward pass keeps for the backward pass: each hidden layer's activations (the
 /// inputs of the layers after the first; the activations' slopes are read from them).
 #[derive(Debug, Default)]
@@ -281,6 +352,35 @@ mod tests {
         let s = spec(Hidden::Relu, Output::Linear);
         assert_eq!(s.macs(), 5 * 7 + 7 * 6 + 6 * 3);
         assert_eq!(s.param_count(), s.macs() + 7 + 6 + 3);
+    }
+
+    #[test]
+    fn the_packed_forward_gives_the_forward_outputs() {
+        for (hidden, output) in [
+            (Hidden::LeakyRelu(0.01), Output::Tanh),
+            (Hidden::Relu, Output::Linear),
+        ] {
+            let s = MlpSpec {
+                widths: vec![37, 20, 17, 3],
+                hidden,
+                output,
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let p = s.init(&mut rng);
+            let packed = s.pack(&p);
+            for n in [1, 6, 13] {
+                let x: Vec<f32> = (0..n * 37).map(|_| rng.random_range(-2.0..2.0)).collect();
+                let (want, _) = s.forward(&p, &x, n, false);
+                let got = packed.forward(&x, n);
+                assert_eq!(got.len(), want.len());
+                for (g, w) in got.iter().zip(&want) {
+                    assert!(
+                        (g - w).abs() <= 1e-5 * w.abs().max(1.0),
+                        "{n} rows: {g} vs {w}"
+                    );
+                }
+            }
+        }
     }
 
     /// The loss Σ c·y for fixed random c, in f64 through the same flat layout.
