@@ -168,35 +168,45 @@ pub fn im2col(g: &Geom, n: usize, x: &[f32], cols: &mut [f32]) {
 /// # Panics
 /// If a slice is shorter than the geometry needs (a programming error).
 pub fn im2row_hwc(g: &Geom, x: &[f32], rows: &mut [f32]) {
+    im2row_hwc_range(g, x, 0..g.out_positions(), rows);
+}
+
+/// The rows of output positions `positions` of [`im2row_hwc`] (row `i` of `rows` is position
+/// `positions.start + i`): one core's share of a convolution split by positions.
+///
+/// # Panics
+/// If a slice is shorter than the geometry needs, or the range ends past the positions.
+pub fn im2row_hwc_range(g: &Geom, x: &[f32], positions: std::ops::Range<usize>, rows: &mut [f32]) {
     assert!(x.len() >= g.c * g.in_positions(), "im2row: short input");
     assert!(
-        rows.len() >= g.rows() * g.out_positions(),
-        "im2row: short rows"
+        positions.end <= g.out_positions(),
+        "im2row: positions past the end"
     );
+    let width = g.rows();
+    assert!(rows.len() >= width * positions.len(), "im2row: short rows");
     let (c, k, s, p) = (g.c, g.k, g.s, g.p);
     let run = k * c;
-    let width = g.rows();
-    for oy in 0..g.ho {
-        for ox in 0..g.wo {
-            let row = &mut rows[(oy * g.wo + ox) * width..(oy * g.wo + ox + 1) * width];
-            // Input columns ox·s − p … ox·s − p + k − 1; all inside unless near a padded edge.
-            let x0 = (ox * s).checked_sub(p).filter(|&v| v + k <= g.w);
-            for (ki, dst) in row.chunks_exact_mut(run).enumerate() {
-                let Some(iy) = (oy * s + ki).checked_sub(p).filter(|&v| v < g.h) else {
-                    dst.fill(0.0);
-                    continue;
-                };
-                let line = iy * g.w;
-                match x0 {
-                    Some(x0) => dst.copy_from_slice(&x[(line + x0) * c..(line + x0 + k) * c]),
-                    None => {
-                        for (kj, px) in dst.chunks_exact_mut(c).enumerate() {
-                            match (ox * s + kj).checked_sub(p).filter(|&v| v < g.w) {
-                                Some(ix) => {
-                                    px.copy_from_slice(&x[(line + ix) * c..(line + ix + 1) * c]);
-                                }
-                                None => px.fill(0.0),
+    let first = positions.start;
+    for pos in positions {
+        let (oy, ox) = (pos / g.wo, pos % g.wo);
+        let row = &mut rows[(pos - first) * width..(pos - first + 1) * width];
+        // Input columns ox·s − p … ox·s − p + k − 1; all inside unless near a padded edge.
+        let x0 = (ox * s).checked_sub(p).filter(|&v| v + k <= g.w);
+        for (ki, dst) in row.chunks_exact_mut(run).enumerate() {
+            let Some(iy) = (oy * s + ki).checked_sub(p).filter(|&v| v < g.h) else {
+                dst.fill(0.0);
+                continue;
+            };
+            let line = iy * g.w;
+            match x0 {
+                Some(x0) => dst.copy_from_slice(&x[(line + x0) * c..(line + x0 + k) * c]),
+                None => {
+                    for (kj, px) in dst.chunks_exact_mut(c).enumerate() {
+                        match (ox * s + kj).checked_sub(p).filter(|&v| v < g.w) {
+                            Some(ix) => {
+                                px.copy_from_slice(&x[(line + ix) * c..(line + ix + 1) * c]);
                             }
+                            None => px.fill(0.0),
                         }
                     }
                 }
@@ -349,6 +359,13 @@ mod tests {
                 })
                 .collect();
             assert_close(&format!("im2row {g:?}"), &rows, &want, 0.0);
+            // Any split of the positions gives the same rows.
+            let mid = g.out_positions() / 3;
+            let mut halves = vec![f32::NAN; rows.len()];
+            let (a, b) = halves.split_at_mut(mid * g.rows());
+            im2row_hwc_range(&g, &hwc, 0..mid, a);
+            im2row_hwc_range(&g, &hwc, mid..g.out_positions(), b);
+            assert_close(&format!("im2row split {g:?}"), &halves, &rows, 0.0);
         }
     }
 

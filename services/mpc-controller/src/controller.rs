@@ -312,17 +312,13 @@ impl Controller {
         self.history.clear();
     }
 
-    /// (c, h) ← the LSTM's step from (z, a) (the deterministic mixture mean of the rollouts).
+    /// (c, h) ← the LSTM's step from (z, a) (the next z is not needed here).
     fn advance(&mut self, z0: &[f32], a0: &CarAction) {
-        let net = self.planner.net();
-        let mut z1 = vec![0f32; net.z_dim()];
-        net.step_row(
+        self.planner.net().advance_row(
             z0,
             [a0.steer, a0.gas, a0.brake],
             &mut self.c,
             &mut self.h,
-            self.cfg.tau,
-            &mut z1,
             &mut self.scratch,
         );
     }

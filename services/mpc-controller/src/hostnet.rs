@@ -16,7 +16,7 @@
 //! positions × 3072 × 384, took 0.59 ms on `gemm` and 0.11 ms packed). The head's log σ
 //! columns, which the mixture mean never reads, are left out of the packed head.
 
-use dropj_kernels::conv::{Geom, im2row_hwc};
+use dropj_kernels::conv::{Geom, im2row_hwc, im2row_hwc_range};
 use dropj_kernels::linalg::{Op, matmul};
 use dropj_kernels::packed::{Packed, matmul_packed, matmul_packed_par};
 // The branch-free exp / σ / tanh of the kernels' MDN-RNN training (tested there against f64).
@@ -27,6 +27,8 @@ use dropj_kernels::{Slot, vae::VaeSpec};
 use dropj_world_model::WorldModel;
 use dropj_world_model::mirror::{mdn_spec, read_params, vae_spec};
 
+use rayon::prelude::*;
+
 use crate::MpcError;
 
 /// Action width (steer, gas, brake).
@@ -35,9 +37,9 @@ pub const ACTION_DIM: usize = 3;
 /// Output positions from which an encoder layer runs on `gemm` (which packs the many patch
 /// rows well) rather than on packed weights.
 const GEMM_POSITIONS: usize = 100;
-/// Multiply-adds from which a packed encoder layer splits its output channels over the rayon
-/// pool.
-const SPLIT_MACS: usize = 2_000_000;
+/// Multiply-adds from which an encoder layer splits over the rayon pool: its output positions
+/// (`gemm` layers) or its output channels (packed layers).
+const SPLIT_MACS: usize = 1_500_000;
 
 /// An encoder layer's weight, `[c_out, k, k, c_in]` (burn's `[c_out, c_in, k, k]` permuted to
 /// the channel-last patch order of `im2row_hwc`).
@@ -255,20 +257,40 @@ impl HostWorldModel {
         for l in &self.enc {
             let g = &l.geom;
             let p = g.out_positions();
-            rows.resize(g.rows() * p, 0.0);
-            im2row_hwc(g, &x, &mut rows);
+            let split = threads > 1 && p * l.c_out * g.rows() >= SPLIT_MACS;
             let mut y = vec![0f32; p * l.c_out];
             for row in y.chunks_exact_mut(l.c_out) {
                 row.copy_from_slice(&l.b);
             }
             match &l.w {
+                ConvW::Gemm(w) if split => {
+                    // Each core takes a contiguous run of positions: its patches and its
+                    // rows of the output.
+                    let per = p.div_ceil(threads);
+                    let x = &x;
+                    y.par_chunks_mut(per * l.c_out)
+                        .enumerate()
+                        .for_each(|(i, ys)| {
+                            let n = ys.len() / l.c_out;
+                            let mut rows = vec![0f32; n * g.rows()];
+                            im2row_hwc_range(g, x, i * per..i * per + n, &mut rows);
+                            matmul(n, l.c_out, g.rows(), &rows, Op::N, w, Op::T, ys, true);
+                        });
+                }
                 ConvW::Gemm(w) => {
+                    rows.resize(g.rows() * p, 0.0);
+                    im2row_hwc(g, &x, &mut rows);
                     matmul(p, l.c_out, g.rows(), &rows, Op::N, w, Op::T, &mut y, true);
                 }
-                ConvW::Packed(w) if threads > 1 && p * l.c_out * g.rows() >= SPLIT_MACS => {
-                    matmul_packed_par(p, &rows, w, &mut y, threads);
+                ConvW::Packed(w) => {
+                    rows.resize(g.rows() * p, 0.0);
+                    im2row_hwc(g, &x, &mut rows);
+                    if split {
+                        matmul_packed_par(p, &rows, w, &mut y, threads);
+                    } else {
+                        matmul_packed(p, &rows, w, &mut y);
+                    }
                 }
-                ConvW::Packed(w) => matmul_packed(p, &rows, w, &mut y),
             }
             for v in &mut y {
                 *v = v.max(0.0);
@@ -305,6 +327,27 @@ impl HostWorldModel {
         scratch.h_row = h1;
     }
 
+    /// One row's LSTM step with (c, h) advanced in place, without the mixture head: the
+    /// controller's step on the real μ, which keeps (c, h) only.
+    pub fn advance_row(
+        &self,
+        z: &[f32],
+        a: [f32; ACTION_DIM],
+        c: &mut Vec<f32>,
+        h: &mut Vec<f32>,
+        scratch: &mut StepScratch,
+    ) {
+        let mut c1 = std::mem::take(&mut scratch.c_row);
+        let mut h1 = std::mem::take(&mut scratch.h_row);
+        c1.resize(self.m, 0.0);
+        h1.resize(self.m, 0.0);
+        self.lstm(1, z, &a, c, h, &mut c1, &mut h1, scratch);
+        std::mem::swap(c, &mut c1);
+        std::mem::swap(h, &mut h1);
+        scratch.c_row = c1;
+        scratch.h_row = h1;
+    }
+
     /// One deterministic step for `b` rows: `z` `[b, d]`, raw actions `a` `[b, 3]`, `c`, `h`
     /// `[b, m]` → next z, c, h written into `z_out`, `c_out`, `h_out` (same shapes).
     #[allow(clippy::too_many_arguments)]
@@ -321,7 +364,24 @@ impl HostWorldModel {
         h_out: &mut [f32],
         scratch: &mut StepScratch,
     ) {
-        let (d, m, k) = (self.d, self.m, self.k);
+        self.lstm(b, z, a, c, h, c_out, h_out, scratch);
+        self.mixture_mean(b, z, h_out, tau, z_out, scratch);
+    }
+
+    /// `(c', h') = LSTM([z, a], (h, c))` for `b` rows.
+    #[allow(clippy::too_many_arguments)]
+    fn lstm(
+        &self,
+        b: usize,
+        z: &[f32],
+        a: &[f32],
+        c: &[f32],
+        h: &[f32],
+        c_out: &mut [f32],
+        h_out: &mut [f32],
+        scratch: &mut StepScratch,
+    ) {
+        let (d, m) = (self.d, self.m);
         let g4 = 4 * m;
         // One product for both gate inputs: [z | a | h] · [W_ih; W_hh].
         let kx = d + ACTION_DIM + m;
@@ -366,6 +426,20 @@ impl HostWorldModel {
                 *hn = ov * tanh(cn);
             }
         }
+    }
+
+    /// z' = Σ_k softmax(logit_k / τ) · mean_k per latent (offset by z when residual), from
+    /// the new h of `b` rows.
+    fn mixture_mean(
+        &self,
+        b: usize,
+        z: &[f32],
+        h_out: &[f32],
+        tau: f32,
+        z_out: &mut [f32],
+        scratch: &mut StepScratch,
+    ) {
+        let (d, m, k) = (self.d, self.m, self.k);
         let hw = d * 2 * k;
         scratch.head.resize(b * hw, 0.0);
         let head = &mut scratch.head[..b * hw];

@@ -306,16 +306,50 @@ impl Planner {
         }
         let net = &self.net;
         let tau = self.cfg.tau;
-        let done: Vec<Result<Part, MpcError>> = parts
+        let rolled: Vec<Rollout> = parts
             .par_iter()
-            .map(|(_, members)| rollout_and_score(net, tau, state, cands, members, scorer))
+            .map(|(_, members)| rollout(net, tau, state, cands, members))
             .collect();
+        // The scoring is two thirds of a replan and its rows are independent: split them
+        // evenly over the cores, whichever part they came from (the parts' row counts differ
+        // by up to a fifth).
+        let total: usize = rolled.iter().map(|r| r.actions.len()).sum();
+        let share = total.div_ceil(parts_n.max(1)).max(1);
+        let mut jobs: Vec<(usize, usize, usize)> = Vec::new();
+        let mut filled = 0;
+        for (p, r) in rolled.iter().enumerate() {
+            let mut lo = 0;
+            while lo < r.actions.len() {
+                let hi = (lo + share - filled % share).min(r.actions.len());
+                jobs.push((p, lo, hi));
+                filled += hi - lo;
+                lo = hi;
+            }
+        }
+        let sd = net.state_dim();
+        let rewarded: Vec<Result<Vec<f32>, MpcError>> = jobs
+            .par_iter()
+            .map(|&(p, lo, hi)| {
+                let r = &rolled[p];
+                score_rows(scorer, &r.states[lo * sd..hi * sd], sd, &r.actions[lo..hi])
+            })
+            .collect();
+        let mut rewards: Vec<Vec<f32>> = rolled
+            .iter()
+            .map(|r| Vec::with_capacity(r.actions.len()))
+            .collect();
+        for (&(p, _, _), r) in jobs.iter().zip(rewarded) {
+            rewards[p].extend(r?);
+        }
+        let done = rolled
+            .into_iter()
+            .zip(&rewards)
+            .map(|(r, rw)| r.into_part(rw, sd, net.z_dim()));
         let mut scores = vec![0f32; s_n];
         let mut latents: Vec<Vec<Vec<f32>>> = vec![Vec::new(); s_n];
         let mut last: Vec<Vec<f32>> = vec![Vec::new(); s_n];
         let (mut rows, mut stepped) = (0, 1);
-        for part in done {
-            let mut part = part?;
+        for mut part in done {
             rows += part.rows;
             stepped += part.stepped;
             for (j, &i) in part.members.iter().enumerate() {
@@ -458,6 +492,18 @@ fn prefix_rows(cands: &CandidateSet, members: &[usize]) -> usize {
     total
 }
 
+/// One core's rollout of its candidates: every distinct row, scored or not yet.
+struct Rollout {
+    members: Vec<usize>,
+    /// All scored rows' states, `[n, state_dim]`, and actions.
+    states: Vec<f32>,
+    actions: Vec<CarAction>,
+    /// Each (member, step)'s row: `index[j · H + t]`.
+    index: Vec<usize>,
+    horizon: usize,
+    stepped: usize,
+}
+
 /// What one core's share of a replan returns.
 struct Part {
     members: Vec<usize>,
@@ -470,16 +516,71 @@ struct Part {
     stepped: usize,
 }
 
-/// Rolls out `members` of `cands` from `state`, each distinct action prefix once, and scores
-/// all their rows in one call of `scorer`.
-fn rollout_and_score(
+/// The scorer's rewards of `actions.len()` rows, checked for count and finiteness.
+fn score_rows(
+    scorer: &dyn Scorer,
+    states: &[f32],
+    sd: usize,
+    actions: &[CarAction],
+) -> Result<Vec<f32>, MpcError> {
+    let r = scorer.rewards(states, sd, actions)?;
+    if r.len() != actions.len() {
+        return Err(MpcError::Scorer {
+            name: scorer.name().into(),
+            why: format!("{} rewards for {} rows", r.len(), actions.len()),
+        });
+    }
+    check_finite(&format!("rewards of {}", scorer.name()), &r)?;
+    Ok(r)
+}
+
+impl Rollout {
+    /// The members' scores (Σ_t r̂ of their rows, in f64), latents and last states, given
+    /// the rewards `r` of every row.
+    fn into_part(self, r: &[f32], sd: usize, d: usize) -> Part {
+        let h_n = self.horizon;
+        let s_n = self.members.len();
+        let scores = (0..s_n)
+            .map(|j| {
+                self.index[j * h_n..(j + 1) * h_n]
+                    .iter()
+                    .map(|&row| f64::from(r[row]))
+                    .sum::<f64>() as f32
+            })
+            .collect();
+        let latents = (0..s_n)
+            .map(|j| {
+                self.index[j * h_n..(j + 1) * h_n]
+                    .iter()
+                    .map(|&row| self.states[row * sd..row * sd + d].to_vec())
+                    .collect()
+            })
+            .collect();
+        let last = (0..s_n)
+            .map(|j| {
+                let row = self.index[j * h_n + h_n - 1];
+                self.states[row * sd..(row + 1) * sd].to_vec()
+            })
+            .collect();
+        Part {
+            members: self.members,
+            scores,
+            latents,
+            last,
+            rows: self.actions.len(),
+            stepped: self.stepped,
+        }
+    }
+}
+
+/// Rolls out `members` of `cands` from `state`, each distinct action prefix once.
+fn rollout(
     net: &HostWorldModel,
     tau: f32,
     state: &WorldModelState,
     cands: &CandidateSet,
     members: &[usize],
-    scorer: &dyn Scorer,
-) -> Result<Part, MpcError> {
+) -> Rollout {
     let (s_n, h_n) = (members.len(), cands.horizon);
     let (d, m) = (net.z_dim(), net.hidden());
     let sd = net.state_dim();
@@ -557,44 +658,14 @@ fn rollout_and_score(
         }
         parent = local;
     }
-    let r = scorer.rewards(&rows_state, sd, &rows_action)?;
-    if r.len() != rows_action.len() {
-        return Err(MpcError::Scorer {
-            name: scorer.name().into(),
-            why: format!("{} rewards for {} rows", r.len(), rows_action.len()),
-        });
-    }
-    check_finite(&format!("rewards of {}", scorer.name()), &r)?;
-    let scores = (0..s_n)
-        .map(|j| {
-            index[j * h_n..(j + 1) * h_n]
-                .iter()
-                .map(|&row| f64::from(r[row]))
-                .sum::<f64>() as f32
-        })
-        .collect();
-    let latents = (0..s_n)
-        .map(|j| {
-            index[j * h_n..(j + 1) * h_n]
-                .iter()
-                .map(|&row| rows_state[row * sd..row * sd + d].to_vec())
-                .collect()
-        })
-        .collect();
-    let last = (0..s_n)
-        .map(|j| {
-            let row = index[j * h_n + h_n - 1];
-            rows_state[row * sd..(row + 1) * sd].to_vec()
-        })
-        .collect();
-    Ok(Part {
+    Rollout {
         members: members.to_vec(),
-        scores,
-        latents,
-        last,
-        rows: rows_action.len(),
+        states: rows_state,
+        actions: rows_action,
+        index,
+        horizon: h_n,
         stepped,
-    })
+    }
 }
 
 #[cfg(test)]

@@ -103,6 +103,36 @@ fn assert_close(what: &str, a: &[f32], b: &[f32], tol: f32) {
     }
 }
 
+/// The paper's CR encoder is large enough that its layers split over the cores (positions
+/// for the first ones, output channels for the last): on 2 threads it gives exactly the
+/// 1-thread μ, and burn's.
+#[test]
+fn the_cr_encoder_split_over_two_cores_gives_the_one_core_mean_and_burns() {
+    let dev = Device::flex();
+    let mut wm = WorldModel::new(&ArchConfig::cr(), &dev).expect("cr world model");
+    let vslots = VaeNet::new(vae_spec(&wm.vae).expect("spec"))
+        .expect("net")
+        .slots()
+        .to_vec();
+    seeded(&mut wm.vae, &vslots, 7);
+    let net = HostWorldModel::from_burn(&wm).expect("host model");
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let frame: Vec<u8> = (0..84 * 84 * 3).map(|_| rng.random()).collect();
+    let on = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool")
+            .install(|| net.encode_mu(&frame).expect("encode"))
+    };
+    let (one, two) = (on(1), on(2));
+    assert_eq!(one, two, "the split changes no sum");
+    let theirs = wm
+        .encode_mu(frames_to_tensor(&[&frame], 84, &dev))
+        .expect("burn encode");
+    assert_close("μ", &two, &theirs, 1e-4);
+}
+
 #[test]
 fn the_host_kernels_compute_burns_encoder_mean_and_dream_step() {
     let wm = tiny_wm();
