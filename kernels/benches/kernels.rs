@@ -5,12 +5,17 @@
 //! parameters. Each row is the median (and the fastest) of timed calls after warm-ups, on
 //! random weights and data. `KERNELS_BENCH_REPS` sets the timed calls (default 15).
 //! The side-by-side comparison with burn and PyTorch is the world model's bench (`wm`).
+//! A second table times the inference products of the MPC (the CR world model's rollout
+//! step, a reward member's layers, the encoder's last convolutions) on `gemm` and on weights
+//! packed once (`packed`), in the same run, one thread each.
 
 use std::time::Instant;
 
 use dropj_kernels::KernelError;
 use dropj_kernels::adam::Adam;
+use dropj_kernels::linalg::{Op, matmul};
 use dropj_kernels::mdn::{MdnBatch, MdnNet, MdnSpec};
+use dropj_kernels::packed::{Packed, matmul_packed};
 use dropj_kernels::vae::{ConvLayer, VaeNet, VaeScratch, VaeSpec};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -161,5 +166,83 @@ fn main() -> Result<(), KernelError> {
         }
     }
     row("Adam step, 3.34 M params", threads, adam(reps)?);
+    packed_table(reps.max(15) * 20);
     Ok(())
+}
+
+/// Microseconds (median of `reps` after 5 warm-ups) of `f`.
+fn median_us(reps: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..5 {
+        f();
+    }
+    let mut v: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// The MPC's inference products on `gemm` (both operands packed on every call) and on
+/// weights packed once, side by side on this thread.
+fn packed_table(reps: usize) {
+    println!();
+    println!(
+        "Inference products, one thread, `gemm` against weights packed once (median of {reps}):"
+    );
+    println!();
+    println!(
+        "| product (rows × k × n) | gemm µs (faster orientation) | packed µs | gemm / packed | packed GFLOP/s |"
+    );
+    println!("|---|---|---|---|---|");
+    // (name, rows m, inner k, outputs n, weight stored [n, k] (used transposed) or [k, n])
+    let shapes = [
+        (
+            "LSTM gates of a rollout step, CR (6 rows)",
+            6,
+            32 + 3 + 256,
+            1024,
+            false,
+        ),
+        (
+            "mixture head's logits and means, CR (6 rows)",
+            6,
+            256,
+            320,
+            false,
+        ),
+        ("reward member, first layer (86 rows)", 86, 547, 256, true),
+        ("reward member, hidden layer (86 rows)", 86, 256, 256, true),
+        ("CR encoder layer 4 (25 positions)", 25, 96 * 16, 192, true),
+        ("CR encoder layer 5 (4 positions)", 4, 192 * 16, 384, true),
+    ];
+    for (i, (name, m, k, n, nk)) in shapes.into_iter().enumerate() {
+        let x = rand_vec(m * k, 1.0, 40 + i as u64);
+        let w = rand_vec(k * n, 0.1, 50 + i as u64);
+        let mut c = vec![0f32; m * n];
+        let op = if nk { Op::T } else { Op::N };
+        let mut g = median_us(reps, || matmul(m, n, k, &x, Op::N, &w, op, &mut c, true));
+        if nk {
+            // The other orientation, Cᵀ = W · Xᵀ (how an im2col convolution runs it); the
+            // faster of the two is gemm's figure.
+            let mut ct = vec![0f32; n * m];
+            g = g.min(median_us(reps, || {
+                matmul(n, m, k, &w, Op::N, &x, Op::T, &mut ct, true)
+            }));
+        }
+        let p = if nk {
+            Packed::from_nk(&w, n, k)
+        } else {
+            Packed::from_kn(&w, k, n)
+        };
+        let q = median_us(reps, || matmul_packed(m, &x, &p, &mut c));
+        let gflops = 2.0 * (m * n * k) as f64 / q / 1e3;
+        println!(
+            "| {name}: {m} × {k} × {n} | {g:.1} | {q:.1} | {:.2}× | {gflops:.1} |",
+            g / q
+        );
+    }
 }
