@@ -401,31 +401,7 @@ impl HostWorldModel {
         debug_assert_eq!(self.w_x.k(), kx);
         matmul_packed(b, &scratch.x, &self.w_x, gates);
         // Gate activations in place, in contiguous runs (so the loops vectorise), then the cell.
-        for r in 0..b {
-            let g = &mut gates[r * g4..(r + 1) * g4];
-            let (ifg, o) = g.split_at_mut(3 * m);
-            let (if_, gg) = ifg.split_at_mut(2 * m);
-            if_.iter_mut().for_each(|v| *v = sigmoid(*v));
-            o.iter_mut().for_each(|v| *v = sigmoid(*v));
-            gg.iter_mut().for_each(|v| *v = tanh(*v));
-            let (i, f) = if_.split_at(m);
-            let c1 = &mut c_out[r * m..(r + 1) * m];
-            for (((cn, &c0), (&iv, &fv)), &gv) in c1
-                .iter_mut()
-                .zip(&c[r * m..(r + 1) * m])
-                .zip(i.iter().zip(f.iter()))
-                .zip(gg.iter())
-            {
-                *cn = fv * c0 + iv * gv;
-            }
-            for ((hn, &cn), &ov) in h_out[r * m..(r + 1) * m]
-                .iter_mut()
-                .zip(c1.iter())
-                .zip(o.iter())
-            {
-                *hn = ov * tanh(cn);
-            }
-        }
+        cells(b, m, gates, c, c_out, h_out);
     }
 
     /// z' = Σ_k softmax(logit_k / τ) · mean_k per latent (offset by z when residual), from
@@ -462,6 +438,39 @@ impl HostWorldModel {
                 let base = if self.residual { z[r * d + j] } else { 0.0 };
                 z_out[r * d + j] = base + num / den;
             }
+        }
+    }
+}
+
+/// For each of `b` rows: the gate activations of `gates` (`[i, f, g, o]`, m each) in place,
+/// then c' = f·c + i·g and h' = o·tanh(c'). Compiled for AVX2 + FMA where the CPU has them
+/// (the same arithmetic, 8 lanes at a time).
+#[multiversion::multiversion(targets("x86_64+avx2+fma", "aarch64+neon"))]
+fn cells(b: usize, m: usize, gates: &mut [f32], c: &[f32], c_out: &mut [f32], h_out: &mut [f32]) {
+    let g4 = 4 * m;
+    for r in 0..b {
+        let g = &mut gates[r * g4..(r + 1) * g4];
+        let (ifg, o) = g.split_at_mut(3 * m);
+        let (if_, gg) = ifg.split_at_mut(2 * m);
+        if_.iter_mut().for_each(|v| *v = sigmoid(*v));
+        o.iter_mut().for_each(|v| *v = sigmoid(*v));
+        gg.iter_mut().for_each(|v| *v = tanh(*v));
+        let (i, f) = if_.split_at(m);
+        let c1 = &mut c_out[r * m..(r + 1) * m];
+        for (((cn, &c0), (&iv, &fv)), &gv) in c1
+            .iter_mut()
+            .zip(&c[r * m..(r + 1) * m])
+            .zip(i.iter().zip(f.iter()))
+            .zip(gg.iter())
+        {
+            *cn = fv * c0 + iv * gv;
+        }
+        for ((hn, &cn), &ov) in h_out[r * m..(r + 1) * m]
+            .iter_mut()
+            .zip(c1.iter())
+            .zip(o.iter())
+        {
+            *hn = ov * tanh(cn);
         }
     }
 }
