@@ -294,14 +294,19 @@ impl Controller {
 
     /// One env step from an 84×84 RGB preprocessed observation (rgb8, HWC): the action to
     /// execute now.
+    ///
+    /// The step runs on a worker of the current rayon pool (`rayon::scope` moves a call from
+    /// outside the pool onto one, and runs a call from inside it in place): called from
+    /// another thread, that thread and the pool's were three threads on two cores, and the
+    /// workers waiting between the step's parallel parts slowed its serial parts.
     pub fn step(&mut self, frame: &[u8]) -> Result<CarAction, MpcError> {
-        match self.planner.net().encode_mu(frame) {
-            Ok(mu) => self.step_mu(&mu),
+        rayon::scope(|_| match self.planner.net().encode_mu(frame) {
+            Ok(mu) => self.step_mu_here(&mu),
             Err(e) => {
                 self.refuse();
                 Err(e)
             }
-        }
+        })
     }
 
     fn refuse(&mut self) {
@@ -323,8 +328,13 @@ impl Controller {
         );
     }
 
-    /// One env step from the observation's μ.
+    /// One env step from the observation's μ (on a worker of the current rayon pool, as
+    /// [`Controller::step`]).
     pub fn step_mu(&mut self, mu: &[f32]) -> Result<CarAction, MpcError> {
+        rayon::scope(|_| self.step_mu_here(mu))
+    }
+
+    fn step_mu_here(&mut self, mu: &[f32]) -> Result<CarAction, MpcError> {
         let d = self.planner.net().z_dim();
         if mu.len() != d {
             self.refuse();
