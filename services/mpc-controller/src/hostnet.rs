@@ -241,7 +241,14 @@ impl HostWorldModel {
 
     /// μ of one rgb8 HWC frame of `size_px`² pixels (values /255, as the world model reads
     /// frames).
+    ///
+    /// Runs on a worker of the current rayon pool (in place when called from one), as
+    /// `Planner::plan` does.
     pub fn encode_mu(&self, frame: &[u8]) -> Result<Vec<f32>, MpcError> {
+        rayon::scope(|_| self.encode_here(frame))
+    }
+
+    fn encode_here(&self, frame: &[u8]) -> Result<Vec<f32>, MpcError> {
         let s = self.size_px;
         if frame.len() != s * s * 3 {
             return Err(MpcError::Frame(format!(

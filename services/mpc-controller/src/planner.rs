@@ -269,7 +269,19 @@ impl Planner {
     }
 
     /// One replan: scores every candidate of `cands` from `state` with `scorer`.
+    ///
+    /// Runs on a worker of the current rayon pool (`rayon::scope`: in place when called from
+    /// one), so that a caller outside the pool is not a third thread beside its two workers.
     pub fn plan(
+        &mut self,
+        state: &WorldModelState,
+        cands: &CandidateSet,
+        scorer: &dyn Scorer,
+    ) -> Result<Plan, MpcError> {
+        rayon::scope(|_| self.plan_here(state, cands, scorer))
+    }
+
+    fn plan_here(
         &mut self,
         state: &WorldModelState,
         cands: &CandidateSet,
