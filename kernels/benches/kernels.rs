@@ -170,20 +170,25 @@ fn main() -> Result<(), KernelError> {
     Ok(())
 }
 
-/// Microseconds (median of `reps` after 5 warm-ups) of `f`.
-fn median_us(reps: usize, mut f: impl FnMut()) -> f64 {
+/// Microseconds (medians of `reps` after 5 warm-ups) of `f` and `g`, timed alternately (each
+/// rep times one call of each), so that both see the same moments of a noisy host.
+fn median_us_pair(reps: usize, mut f: impl FnMut(), mut g: impl FnMut()) -> (f64, f64) {
     for _ in 0..5 {
         f();
+        g();
     }
-    let mut v: Vec<f64> = (0..reps)
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64() * 1e6
-        })
-        .collect();
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    let time = |h: &mut dyn FnMut()| {
+        let t = Instant::now();
+        h();
+        t.elapsed().as_secs_f64() * 1e6
+    };
+    let (mut a, mut b): (Vec<f64>, Vec<f64>) =
+        (0..reps).map(|_| (time(&mut f), time(&mut g))).unzip();
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    (med(&mut a), med(&mut b))
 }
 
 /// The MPC's inference products on `gemm` (both operands packed on every call) and on
@@ -224,21 +229,29 @@ fn packed_table(reps: usize) {
         let w = rand_vec(k * n, 0.1, 50 + i as u64);
         let mut c = vec![0f32; m * n];
         let op = if nk { Op::T } else { Op::N };
-        let mut g = median_us(reps, || matmul(m, n, k, &x, Op::N, &w, op, &mut c, true));
-        if nk {
-            // The other orientation, Cᵀ = W · Xᵀ (how an im2col convolution runs it); the
-            // faster of the two is gemm's figure.
-            let mut ct = vec![0f32; n * m];
-            g = g.min(median_us(reps, || {
-                matmul(n, m, k, &w, Op::N, &x, Op::T, &mut ct, true)
-            }));
-        }
         let p = if nk {
             Packed::from_nk(&w, n, k)
         } else {
             Packed::from_kn(&w, k, n)
         };
-        let q = median_us(reps, || matmul_packed(m, &x, &p, &mut c));
+        let mut c2 = vec![0f32; m * n];
+        let (mut g, q) = median_us_pair(
+            reps,
+            || matmul(m, n, k, &x, Op::N, &w, op, &mut c, true),
+            || matmul_packed(m, &x, &p, &mut c2),
+        );
+        if nk {
+            // The other orientation, Cᵀ = W · Xᵀ (how an im2col convolution runs it); the
+            // faster of the two is gemm's figure.
+            let mut ct = vec![0f32; n * m];
+            let mut c3 = vec![0f32; m * n];
+            let (g2, _) = median_us_pair(
+                reps,
+                || matmul(n, m, k, &w, Op::N, &x, Op::T, &mut ct, true),
+                || matmul_packed(m, &x, &p, &mut c3),
+            );
+            g = g.min(g2);
+        }
         let gflops = 2.0 * (m * n * k) as f64 / q / 1e3;
         println!(
             "| {name}: {m} × {k} × {n} | {g:.1} | {q:.1} | {:.2}× | {gflops:.1} |",
