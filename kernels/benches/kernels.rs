@@ -206,6 +206,20 @@ fn packed_table(reps: usize) {
     // (name, rows m, inner k, outputs n, weight stored [n, k] (used transposed) or [k, n])
     let shapes = [
         (
+            "LSTM gates of the step on the real μ, CR (1 row)",
+            1,
+            32 + 3 + 256,
+            1024,
+            false,
+        ),
+        (
+            "LSTM gates of a rollout step, CR (3 rows)",
+            3,
+            32 + 3 + 256,
+            1024,
+            false,
+        ),
+        (
             "LSTM gates of a rollout step, CR (6 rows)",
             6,
             32 + 3 + 256,

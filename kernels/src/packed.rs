@@ -17,6 +17,9 @@ use rayon::prelude::*;
 pub const NR: usize = 16;
 /// Rows per register block.
 pub const MR: usize = 6;
+/// Up to this many rows, a product takes two panels at a time (3 rows over two panels would
+/// need 12 accumulators and 4 weight vectors: more than AVX2's 16 registers).
+const PAIR_ROWS: usize = 2;
 
 /// A `k × n` right operand packed into `⌈n / NR⌉` panels of `k × NR` (columns past `n` zero).
 #[derive(Debug, Clone, PartialEq)]
@@ -167,9 +170,30 @@ fn panels_into(
     if k == 0 {
         return;
     }
-    for p in p0..p1 {
-        let panel = &b.panels[p * k * NR..(p + 1) * k * NR];
+    let mut p = p0;
+    while p < p1 {
         let jp = p * NR;
+        if m <= PAIR_ROWS && p + 1 < p1 {
+            // One or two rows: two panels at once, so that the block has 4 or 8 independent
+            // accumulators (one row over one panel has 2, and waits on the FMA latency).
+            let pa = &b.panels[p * k * NR..(p + 1) * k * NR];
+            let pb = &b.panels[(p + 1) * k * NR..(p + 2) * k * NR];
+            let mut acc = [[0f32; 2 * NR]; PAIR_ROWS];
+            match m {
+                2 => pair::<2>(k, x, pa, pb, &mut acc),
+                _ => pair::<1>(k, x, pa, pb, &mut acc),
+            }
+            let width = (2 * NR).min(b.n - jp);
+            for (i, a) in acc.iter().take(m).enumerate() {
+                let off = i * ldc + jp - j0;
+                for (o, v) in c[off..off + width].iter_mut().zip(a) {
+                    *o += v;
+                }
+            }
+            p += 2;
+            continue;
+        }
+        let panel = &b.panels[p * k * NR..(p + 1) * k * NR];
         let width = NR.min(b.n - jp);
         let mut r = 0;
         while r < m {
@@ -192,7 +216,36 @@ fn panels_into(
             }
             r += rows;
         }
+        p += 1;
     }
+}
+
+/// [`block`] for `R` ≤ [`PAIR_ROWS`] rows over two adjacent panels: the same sums, in the same order.
+#[inline(always)]
+fn pair<const R: usize>(
+    k: usize,
+    xs: &[f32],
+    pa: &[f32],
+    pb: &[f32],
+    acc: &mut [[f32; 2 * NR]; PAIR_ROWS],
+) {
+    let mut a = [[0f32; 2 * NR]; R];
+    let rows: [&[f32]; R] = std::array::from_fn(|i| &xs[i * k..(i + 1) * k]);
+    for (kk, (wa, wb)) in pa
+        .chunks_exact(NR)
+        .zip(pb.chunks_exact(NR))
+        .enumerate()
+        .take(k)
+    {
+        for i in 0..R {
+            let xv = rows[i][kk];
+            for j in 0..NR {
+                a[i][j] = xv.mul_add(wa[j], a[i][j]);
+                a[i][NR + j] = xv.mul_add(wb[j], a[i][NR + j]);
+            }
+        }
+    }
+    acc[..R].copy_from_slice(&a);
 }
 
 /// `acc[i][j] = Σ_kk xs[i·k + kk] · panel[kk·NR + j]` for `R` rows, fused multiply-adds in
@@ -227,6 +280,9 @@ mod tests {
             (13, 5, 16),
             (86, 547, 256),
             (4, 300, 33),
+            (2, 64, 40),
+            (3, 17, 80),
+            (1, 291, 1024),
             (0, 8, 8),
         ] {
             let x = rand_vec(m * k, 1.0, 1);
