@@ -295,19 +295,22 @@ mod tests {
         cols
     }
 
+    /// (h, w, k, s, p): strides 1–3, padding 0–3, kernels wider than the image.
+    const GEOMETRIES: [(usize, usize, usize, usize, usize); 9] = [
+        (9, 9, 3, 1, 0),
+        (9, 7, 4, 2, 0),
+        (8, 8, 3, 2, 1),
+        (6, 6, 5, 1, 2),
+        (11, 11, 5, 2, 0),
+        (5, 5, 4, 3, 2),
+        (1, 1, 5, 1, 2),
+        (2, 2, 7, 1, 3),
+        (3, 1, 3, 2, 1),
+    ];
+
     #[test]
     fn im2col_matches_the_definition_and_col2im_is_its_adjoint() {
-        for &(h, w, k, s, p) in &[
-            (9, 9, 3, 1, 0),
-            (9, 7, 4, 2, 0),
-            (8, 8, 3, 2, 1),
-            (6, 6, 5, 1, 2),
-            (11, 11, 5, 2, 0),
-            (5, 5, 4, 3, 2),
-            (1, 1, 5, 1, 2),
-            (2, 2, 7, 1, 3),
-            (3, 1, 3, 2, 1),
-        ] {
+        for (h, w, k, s, p) in GEOMETRIES {
             let g = Geom::new(2, h, w, k, s, p).expect("geometry");
             let n = 3;
             let x = rand_vec(g.c * n * h * w, 1.0, 7);
@@ -334,15 +337,7 @@ mod tests {
 
     #[test]
     fn im2row_of_the_channel_last_image_is_im2col_transposed_and_reordered() {
-        for &(h, w, k, s, p) in &[
-            (9, 9, 3, 1, 0),
-            (9, 7, 4, 2, 0),
-            (8, 8, 3, 2, 1),
-            (6, 6, 5, 1, 2),
-            (5, 5, 4, 3, 2),
-            (2, 2, 7, 1, 3),
-            (3, 1, 3, 2, 1),
-        ] {
+        for (h, w, k, s, p) in GEOMETRIES {
             let c = 3;
             let g = Geom::new(c, h, w, k, s, p).expect("geometry");
             let x = rand_vec(c * h * w, 1.0, 9);

@@ -311,7 +311,7 @@ impl HostWorldModel {
     }
 
     /// One row's deterministic step with (c, h) advanced in place: the next z into `z_next`
-    /// (the controller's step on the real μ, and the diagnostics' rollouts of one candidate).
+    /// (the diagnostics' rollouts of one candidate).
     #[allow(clippy::too_many_arguments)]
     pub fn step_row(
         &self,
@@ -323,15 +323,9 @@ impl HostWorldModel {
         z_next: &mut [f32],
         scratch: &mut StepScratch,
     ) {
-        let mut c1 = std::mem::take(&mut scratch.c_row);
-        let mut h1 = std::mem::take(&mut scratch.h_row);
-        c1.resize(self.m, 0.0);
-        h1.resize(self.m, 0.0);
-        self.step_mean(1, z, &a, c, h, tau, z_next, &mut c1, &mut h1, scratch);
-        std::mem::swap(c, &mut c1);
-        std::mem::swap(h, &mut h1);
-        scratch.c_row = c1;
-        scratch.h_row = h1;
+        self.in_place(c, h, scratch, |c, h, c1, h1, s| {
+            self.step_mean(1, z, &a, c, h, tau, z_next, c1, h1, s);
+        });
     }
 
     /// One row's LSTM step with (c, h) advanced in place, without the mixture head: the
@@ -344,11 +338,25 @@ impl HostWorldModel {
         h: &mut Vec<f32>,
         scratch: &mut StepScratch,
     ) {
+        self.in_place(c, h, scratch, |c, h, c1, h1, s| {
+            self.lstm(1, z, &a, c, h, c1, h1, s);
+        });
+    }
+
+    /// Runs a one-row `step` from (c, h) into the scratch's (c', h'), then swaps them into
+    /// place.
+    fn in_place(
+        &self,
+        c: &mut Vec<f32>,
+        h: &mut Vec<f32>,
+        scratch: &mut StepScratch,
+        step: impl FnOnce(&[f32], &[f32], &mut [f32], &mut [f32], &mut StepScratch),
+    ) {
         let mut c1 = std::mem::take(&mut scratch.c_row);
         let mut h1 = std::mem::take(&mut scratch.h_row);
         c1.resize(self.m, 0.0);
         h1.resize(self.m, 0.0);
-        self.lstm(1, z, &a, c, h, &mut c1, &mut h1, scratch);
+        step(c, h, &mut c1, &mut h1, scratch);
         std::mem::swap(c, &mut c1);
         std::mem::swap(h, &mut h1);
         scratch.c_row = c1;
