@@ -35,6 +35,8 @@ test-only:
 	# features without dev-dependencies and compile zenoh, tokio and friends a second time).
 	$(CARGO) build --workspace --all-targets
 	$(CARGO) test --workspace
+	# Tests end what they start: nothing run from target/ may outlive them.
+	bash scripts/no-strays.sh
 
 bench: ## benchmarks, printed as tables side by side with their references
 	bash scripts/bench.sh
