@@ -3,13 +3,15 @@
 //! last convolutions have 4–25 output positions.
 //!
 //! `gemm` packs both operands on every call; for a handful of rows that repacking of the
-//! weights costs more than the product (on a 2-core EPYC, 6 rows through the 291 × 1024 gate
-//! matrix ran at a third of the core's product peak). Here the weights are packed once, when
-//! the model is loaded, into panels of [`NR`] output columns laid out k-major, so a product
-//! streams each panel once per block of [`MR`] rows and keeps the block's accumulators in
-//! registers. The inner loops are plain Rust, compiled by `multiversion` for AVX2 + FMA where
-//! the CPU has them (detected at run time) and for the baseline otherwise; every multiply-add
-//! is a fused `mul_add`, so the numbers are the same on both paths.
+//! weights costs about as much as the product (on a 2-core EPYC, 6 rows through the 291 × 1024
+//! gate matrix took 72–97 µs on `gemm` and 40–66 µs here; the kernels bench has the table).
+//! Here the weights are packed once, when the model is loaded, into panels of [`NR`] output
+//! columns laid out k-major, so a product streams each panel once per block of [`MR`] rows and
+//! keeps the block's accumulators in registers. The inner loops are plain Rust, compiled by
+//! `multiversion` for AVX2 + FMA (or NEON) where the CPU has them (detected at run time) and for
+//! the baseline otherwise. Every multiply-add is a fused `mul_add`, so the numbers are the same
+//! on both paths; on an x86 CPU without FMA (none since 2013) the baseline's software `fmaf` is
+//! slow but exact.
 
 use rayon::prelude::*;
 

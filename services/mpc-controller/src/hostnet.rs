@@ -12,9 +12,10 @@
 //!
 //! Products of few rows (a rollout's 5–15 rows, the encoder's last layers with 4–64 output
 //! positions) run on weights packed once at load ([`dropj_kernels::packed`]): `gemm` would
-//! repack them on every call, which cost more than the product (the encoder's last layer, 4
-//! positions × 3072 × 384, took 0.59 ms on `gemm` and 0.11 ms packed). The head's log σ
-//! columns, which the mixture mean never reads, are left out of the packed head.
+//! repack them on every call, which cost as much as the product or more (the encoder's last
+//! layer, 4 positions × 3072 × 384: 0.39–0.49 ms on `gemm` in either orientation, 0.10–0.38 ms
+//! packed, in the kernels bench's runs of 2026-12-24). The head's log σ columns, which the
+//! mixture mean never reads, are left out of the packed head.
 
 use dropj_kernels::conv::{Geom, im2row_hwc, im2row_hwc_range};
 use dropj_kernels::linalg::{Op, matmul};
