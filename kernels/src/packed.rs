@@ -4,7 +4,7 @@
 //!
 //! `gemm` packs both operands on every call; for a handful of rows that repacking of the
 //! weights costs about as much as the product (on a 2-core EPYC, 6 rows through the 291 × 1024
-//! gate matrix took 72–97 µs on `gemm` and 40–66 µs here; the kernels bench has the table).
+//! gate matrix took 70–103 µs on `gemm` and 39–69 µs here; the kernels bench has the table).
 //! Here the weights are packed once, when the model is loaded, into panels of [`NR`] output
 //! columns laid out k-major, so a product streams each panel once per block of [`MR`] rows and
 //! keeps the block's accumulators in registers. The inner loops are plain Rust, compiled by
