@@ -33,7 +33,8 @@ use crate::error::check_finite;
 use crate::hostnet::{ACTION_DIM, HostWorldModel, StepScratch};
 
 /// Per-row rewards of rolled-out states: what a candidate's score sums. Called from the
-/// planner's worker threads (one call per core per replan), hence `&self` and `Sync`.
+/// planner's worker threads (a few calls per replan, each on an even share of its rows), hence
+/// `&self` and `Sync`.
 pub trait Scorer: Sync {
     /// r(s, a) for each of the `actions.len()` rows: `states` is `[n, state_dim]`, each row
     /// `[z | c | h]` (z first, `z_dim` values), `actions` raw (unscaled).
@@ -113,8 +114,8 @@ impl Scorer for RewardScorer {
         }
         check_finite("reward rows", &rows)?;
         match &self.model {
-            // The members one after the other on this thread (the planner already runs one
-            // scorer call per core); the mean as the ensemble's `reward` takes it.
+            // The members one after the other on this thread (the planner already splits the
+            // rows over the cores); the mean as the ensemble's `reward` takes it.
             RewardModel::Preference(_) => {
                 let k = self.members.len() as f32;
                 let mut out = vec![0f32; n];
