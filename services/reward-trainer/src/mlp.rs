@@ -118,6 +118,20 @@ impl MlpSpec {
         }
     }
 
+    /// What follows a linear layer, in place: the hidden activation, or after the last layer
+    /// the output map (both forward passes use it).
+    fn activate(&self, last: bool, y: &mut [f32]) {
+        if !last {
+            for v in y.iter_mut() {
+                *v = self.act(*v);
+            }
+        } else if self.output == Output::Tanh {
+            for v in y.iter_mut() {
+                *v = v.tanh();
+            }
+        }
+    }
+
     /// The activation's slope, read from its output (both activations keep the sign of a
     /// positive input and map the rest to ≤ 0, so y > 0 exactly when the input was > 0).
     fn act_grad(&self, y: f32) -> f32 {
@@ -162,15 +176,7 @@ impl MlpSpec {
             }
             let input = cur.as_deref().unwrap_or(x);
             matmul(n, o, i, input, Op::N, w, Op::T, &mut y, true);
-            if l < last {
-                for v in &mut y {
-                    *v = self.act(*v);
-                }
-            } else if self.output == Output::Tanh {
-                for v in &mut y {
-                    *v = v.tanh();
-                }
-            }
+            self.activate(l == last, &mut y);
             if let Some(prev) = cur.replace(y)
                 && keep
             {
@@ -310,15 +316,7 @@ impl PackedMlp {
                 row.copy_from_slice(b);
             }
             matmul_packed(n, if l == 0 { x } else { &cur }, w, &mut y);
-            if l < last {
-                for v in &mut y {
-                    *v = self.spec.act(*v);
-                }
-            } else if self.spec.output == Output::Tanh {
-                for v in &mut y {
-                    *v = v.tanh();
-                }
-            }
+            self.spec.activate(l == last, &mut y);
             cur = y;
         }
         cur
