@@ -30,10 +30,12 @@ echo "    so that the world model sees what the MPC's candidates do; --driver sc
     --driver mix --report --out "$OUT/data/cr"
 "$BIN/dropj" bag info "$OUT"/data/cr/*.mcap
 
-# The quick config's own budgets train a usable model in 7-8 minutes on 2 cores
-# (services/world-model/README.md); DEMO_MINUTES=M caps the whole training at M minutes.
-BUDGET=${DEMO_MINUTES:+$DEMO_MINUTES minutes}
-echo "== 3. train the quick world model on it (CPU; budget: ${BUDGET:-the quick config budgets})"
+# The quick config's step budgets (VAE up to 8000 steps or its plateau, MDN-RNN 12 000) train a
+# usable model in 7-8 minutes on a quiet 2-core VM, and the same model, only later, on a busy
+# one (services/world-model/README.md). DEMO_MINUTES=M caps the training at M minutes instead:
+# then a slower machine trains fewer steps, and the summary says which stage the time stopped.
+BUDGET=${DEMO_MINUTES:+a cap of $DEMO_MINUTES minutes}
+echo "== 3. train the quick world model on it (CPU; budget: ${BUDGET:-the quick config step budgets})"
 "$BIN/dropj" wm train --data "$OUT/data/cr" --out "$OUT/wm" ${DEMO_MINUTES:+--minutes "$DEMO_MINUTES"}
 
 echo "== 4. held-out figures and the reconstruction / 15-step dream sheets"

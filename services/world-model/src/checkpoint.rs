@@ -108,6 +108,33 @@ pub enum CheckpointError {
     Model(String),
 }
 
+/// Why a training stage ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StageStop {
+    /// It ran its step budget (`vae_max_steps`, `mdn_max_steps`): the same data, configuration
+    /// and seed give the same weights, however busy the machine, as long as the thread count
+    /// (cores, or `RAYON_NUM_THREADS`) is the same: it decides how the sums are split.
+    Steps,
+    /// Its validation error stopped improving at the lowest learning rate (early stop): as
+    /// reproducible as [`StageStop::Steps`].
+    Plateau,
+    /// Its wall-clock budget (`vae_max_secs`, `mdn_max_secs`, `--minutes`) ran out first: a
+    /// slower or busier machine stops it earlier and trains a different, weaker model.
+    Time,
+}
+
+impl StageStop {
+    /// How the training summary names it.
+    pub fn describe(self) -> &'static str {
+        match self {
+            StageStop::Steps => "its step budget",
+            StageStop::Plateau => "a plateau at the lowest learning rate",
+            StageStop::Time => "its TIME budget, before its step budget",
+        }
+    }
+}
+
 /// Training progress, so `train --resume` continues where it stopped.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct TrainProgress {
@@ -117,12 +144,19 @@ pub struct TrainProgress {
     pub vae_done: bool,
     /// Current VAE learning rate.
     pub vae_lr: f64,
+    /// Why the VAE stage ended (`None` while it runs, and in manifests written before this
+    /// field existed).
+    #[serde(default)]
+    pub vae_stop: Option<StageStop>,
     /// MDN-RNN optimiser steps done.
     pub mdn_steps: usize,
     /// Whether the MDN-RNN stage finished.
     pub mdn_done: bool,
     /// Current MDN-RNN learning rate.
     pub mdn_lr: f64,
+    /// Why the MDN-RNN stage ended.
+    #[serde(default)]
+    pub mdn_stop: Option<StageStop>,
     /// VAE validation curve: (step, mean squared error per pixel).
     pub vae_val_curve: Vec<(usize, f64)>,
     /// MDN-RNN validation curve: (step, next-latent mean squared error).

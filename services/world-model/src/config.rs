@@ -516,9 +516,13 @@ pub struct TrainConfig {
     pub vae_lr_min: f64,
     /// VAE optimiser steps between validations.
     pub vae_eval_every: usize,
-    /// Upper bound on VAE steps.
+    /// Step budget of the VAE stage, unless a plateau at `vae_lr_min` stops it first. The quick
+    /// defaults stop there at 5400–6000 steps on the 30-episode demo recordings.
     pub vae_max_steps: usize,
-    /// Wall-clock budget for the VAE stage in seconds.
+    /// Wall-clock guard of the VAE stage in seconds. The step budget decides what is trained,
+    /// so that a busy machine trains the same model, only later (the same thread count gives the
+    /// same weights); this guard stops a machine
+    /// far slower than expected (and says so: `StageStop::Time`).
     pub vae_max_secs: f64,
     /// MDN-RNN mini-batch size in sequences (paper: 32).
     pub mdn_batch: usize,
@@ -531,9 +535,10 @@ pub struct TrainConfig {
     /// MDN-RNN steps between validations (500: with ~8 ms steps on the CPU kernels, 100 let
     /// the noise of the validation error trigger the plateau schedule after a few hundred steps).
     pub mdn_eval_every: usize,
-    /// Upper bound on MDN-RNN steps.
+    /// Step budget of the MDN-RNN stage (12 000: what a quiet 2-core VM ran in the 150 s that
+    /// used to be its time budget).
     pub mdn_max_steps: usize,
-    /// Wall-clock budget for the MDN-RNN stage in seconds.
+    /// Wall-clock guard of the MDN-RNN stage in seconds (see `vae_max_secs`).
     pub mdn_max_secs: f64,
     /// Gradient value clip of the MDN-RNN (paper: 1.0).
     pub mdn_clip_value: f32,
@@ -559,15 +564,15 @@ impl Default for TrainConfig {
             vae_lr: 1e-3,
             vae_lr_min: 1e-5,
             vae_eval_every: 100,
-            vae_max_steps: 20_000,
-            vae_max_secs: 330.0,
+            vae_max_steps: 8_000,
+            vae_max_secs: 900.0,
             mdn_batch: 32,
             mdn_seq_len: 32,
             mdn_lr: 1e-3,
             mdn_lr_min: 1e-4,
             mdn_eval_every: 500,
-            mdn_max_steps: 20_000,
-            mdn_max_secs: 150.0,
+            mdn_max_steps: 12_000,
+            mdn_max_secs: 600.0,
             mdn_clip_value: 1.0,
             mdn_latents: MdnLatents::Mean,
             patience: 3,

@@ -80,7 +80,10 @@ struct TrainArgs {
     /// Continue from the checkpoint in --out (refused if its architecture differs).
     #[arg(long)]
     resume: bool,
-    /// Total wall-clock budget in minutes, split 70/30 between the VAE and the MDN-RNN.
+    /// A wall-clock cap in minutes, split 70/30 between the VAE and the MDN-RNN. Without it
+    /// the step budgets decide, so that a busy machine trains the same model, only later (the
+    /// default guards, 15 + 10 minutes, stop only a machine far slower than a 2-core VM). With
+    /// it, a slower machine trains fewer steps: the summary says which stage the time stopped.
     #[arg(long)]
     minutes: Option<f64>,
     /// Hide progress bars.
@@ -313,6 +316,14 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         "trained {} VAE steps and {} MDN-RNN steps in {:.1}s (this run; {:.1}s in all)",
         m.progress.vae_steps, m.progress.mdn_steps, out.secs, m.progress.train_secs
     );
+    for (name, stop) in [
+        ("VAE", m.progress.vae_stop),
+        ("MDN-RNN", m.progress.mdn_stop),
+    ] {
+        if let Some(stop) = stop {
+            println!("  {name} stopped at {}", stop.describe());
+        }
+    }
     for (k, v) in &m.metrics {
         println!("  {k}: {v:.6}");
     }

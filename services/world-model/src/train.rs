@@ -25,7 +25,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::checkpoint::{self, Manifest, TrainProgress};
+use crate::checkpoint::{self, Manifest, StageStop, TrainProgress};
 use crate::config::{ArchConfig, MdnLatents, TrainConfig};
 use crate::data::{
     EpisodeData, EpisodeSource, FramePool, HeldOut, PreparedEpisode, TrainData, frames_to_tensor,
@@ -282,9 +282,12 @@ impl<'a> Run<'a> {
         stage.begin(&mut self.rng)?;
         let (mut window_t, mut window_items) = (Instant::now(), 0usize);
         let mut steps = steps;
-        loop {
-            if steps >= budget.max_steps || started.elapsed().as_secs_f64() > budget.max_secs {
-                break;
+        let why = loop {
+            if steps >= budget.max_steps {
+                break StageStop::Steps;
+            }
+            if started.elapsed().as_secs_f64() > budget.max_secs {
+                break StageStop::Time;
             }
             let l = engine.step(stage.batch(&mut self.rng)?, plateau.lr)?;
             steps += 1;
@@ -317,10 +320,21 @@ impl<'a> Run<'a> {
                 pb.suspend(|| {
                     tracing::info!("{name}: plateau at the lowest learning rate, early stop")
                 });
-                break;
+                break StageStop::Plateau;
             }
-        }
+        };
         pb.finish_and_clear();
+        if why == StageStop::Time {
+            tracing::warn!(
+                "{name}: its time budget ({:.0} s) ran out at step {steps} of {}: this machine \
+                 was slower or busier than the budget expects, so the model is weaker than one \
+                 trained to its step budget (train again with a larger {} in --train-config, or a \
+                 larger --minutes)",
+                budget.max_secs,
+                budget.max_steps,
+                S::PART.secs_key()
+            );
+        }
         engine.store(S::net(&mut self.model))?;
         if plateau.best.is_finite() {
             *S::net(&mut self.model) = best;
@@ -331,6 +345,7 @@ impl<'a> Run<'a> {
             p.curve.push((steps, v.value));
         }
         *p.done = true;
+        *p.stop = Some(why);
         S::record(&mut self.metrics, &v);
         self.save()?;
         engine.save_state(&opts.out_dir)?;
@@ -350,6 +365,7 @@ struct Budget {
 struct StageProgress<'p> {
     steps: &'p mut usize,
     done: &'p mut bool,
+    stop: &'p mut Option<StageStop>,
     lr: &'p mut f64,
     curve: &'p mut Vec<(usize, f64)>,
 }
@@ -367,6 +383,14 @@ impl Part {
         match self {
             Part::Vae => ("VAE", "VAE"),
             Part::Mdn => ("MDN", "MDN-RNN"),
+        }
+    }
+
+    /// The `TrainConfig` key of its time budget.
+    fn secs_key(self) -> &'static str {
+        match self {
+            Part::Vae => "vae_max_secs",
+            Part::Mdn => "mdn_max_secs",
         }
     }
 
@@ -402,16 +426,18 @@ impl Part {
     }
 
     fn progress(self, p: &mut TrainProgress) -> StageProgress<'_> {
-        let (steps, done, lr, curve) = match self {
+        let (steps, done, stop, lr, curve) = match self {
             Part::Vae => (
                 &mut p.vae_steps,
                 &mut p.vae_done,
+                &mut p.vae_stop,
                 &mut p.vae_lr,
                 &mut p.vae_val_curve,
             ),
             Part::Mdn => (
                 &mut p.mdn_steps,
                 &mut p.mdn_done,
+                &mut p.mdn_stop,
                 &mut p.mdn_lr,
                 &mut p.mdn_val_curve,
             ),
@@ -419,6 +445,7 @@ impl Part {
         StageProgress {
             steps,
             done,
+            stop,
             lr,
             curve,
         }

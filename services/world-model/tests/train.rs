@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use burn::prelude::*;
-use dropj_world_model::checkpoint;
+use dropj_world_model::checkpoint::{self, StageStop};
 use dropj_world_model::config::{ArchConfig, TrainConfig};
 use dropj_world_model::data::synthetic_episodes;
 use dropj_world_model::engine::Engine;
@@ -35,13 +35,20 @@ fn small_schedule(steps: usize) -> TrainConfig {
 /// Trains into a fresh temporary directory, returned with the manifest (the directory is
 /// removed when the returned `TempDir` drops).
 fn run(engine: Engine, steps: usize) -> (tempfile::TempDir, PathBuf, checkpoint::Manifest) {
+    run_schedule(engine, small_schedule(steps))
+}
+
+fn run_schedule(
+    engine: Engine,
+    schedule: TrainConfig,
+) -> (tempfile::TempDir, PathBuf, checkpoint::Manifest) {
     let arch = ArchConfig::quick();
     let episodes = synthetic_episodes(4, 80, arch.vae.input_size_px, 3);
     let tmp_dir = tmp(&format!("{engine:?}"));
     let dir = tmp_dir.path().to_path_buf();
     let opts = TrainOptions {
         arch,
-        train: small_schedule(steps),
+        train: schedule,
         out_dir: dir.clone(),
         resume: false,
         progress: false,
@@ -67,6 +74,8 @@ fn kernels_training_lowers_both_validation_errors_and_writes_a_resumable_checkpo
     );
     assert_eq!(m.progress.vae_steps, 90);
     assert_eq!(m.progress.mdn_steps, 90);
+    assert_eq!(m.progress.vae_stop, Some(StageStop::Steps));
+    assert_eq!(m.progress.mdn_stop, Some(StageStop::Steps));
     let (_, loaded) =
         checkpoint::load(&dir, Some(&ArchConfig::quick()), &Device::flex()).expect("loads");
     assert_eq!(loaded.content_hash, m.content_hash);
@@ -74,6 +83,48 @@ fn kernels_training_lowers_both_validation_errors_and_writes_a_resumable_checkpo
         let len = std::fs::metadata(dir.join(f)).map(|m| m.len()).unwrap_or(0);
         assert!(len > 1000, "{f}: {len} bytes");
     }
+}
+
+/// What makes `make demo`'s world model the same on a busy machine: its step budgets decide,
+/// and a run of the same data, schedule and seed gives the same weights, bit for bit.
+#[test]
+fn two_runs_of_one_step_budget_train_the_same_weights() {
+    let (_a, _, first) = run(Engine::Kernels, 24);
+    let (_b, _, second) = run(Engine::Kernels, 24);
+    assert_eq!(first.content_hash, second.content_hash);
+    assert_eq!(first.progress.mdn_val_curve, second.progress.mdn_val_curve);
+    let (_c, _, longer) = run(Engine::Kernels, 27);
+    assert_ne!(
+        first.content_hash, longer.content_hash,
+        "3 more steps change the weights"
+    );
+}
+
+/// A time budget that runs out first is recorded as such: the stage that it stopped trained
+/// fewer steps than its step budget.
+#[test]
+fn a_stage_its_time_budget_stopped_says_so_in_the_manifest() {
+    let schedule = TrainConfig {
+        vae_max_secs: 0.0,
+        ..small_schedule(12)
+    };
+    let (_tmp, dir, m) = run_schedule(Engine::Kernels, schedule);
+    assert_eq!(m.progress.vae_stop, Some(StageStop::Time));
+    assert_eq!(m.progress.vae_steps, 0);
+    assert_eq!(m.progress.mdn_stop, Some(StageStop::Steps));
+    assert_eq!(m.progress.mdn_steps, 12);
+    let read = checkpoint::read_manifest(&dir).expect("manifest");
+    assert_eq!(read.progress.vae_stop, Some(StageStop::Time));
+    // a manifest written before the field existed still reads, with no stop recorded
+    let mut json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join(checkpoint::MANIFEST_FILE)).expect("read"),
+    )
+    .expect("json");
+    let p = json["progress"].as_object_mut().expect("progress");
+    p.remove("vae_stop");
+    p.remove("mdn_stop");
+    let old: checkpoint::Manifest = serde_json::from_value(json).expect("old manifest");
+    assert_eq!(old.progress.vae_stop, None);
 }
 
 #[test]
