@@ -1,7 +1,8 @@
 //! `cargo bench -p dropj-mpc-controller --bench planner`: one MPC replan (S = 15, H = 15, the
 //! preference ensemble of 3 on `[z | c | h | a]` = 547 values, the paper's `cr` world model)
 //! and the deployment compute per env step (encode the frame, advance (c, h), replan every 4
-//! steps), beside the original's PyTorch planner in the same run: one candidate at a time with
+//! steps; the median of blocks of 100 steps, as the PyTorch side's figure is made of medians,
+//! with the mean of all steps beside it), beside the original's PyTorch planner in the same run: one candidate at a time with
 //! batch 1 as `mpc.py` does it, and batched. The PyTorch side is the repository's
 //! `scripts/reference/torch_mpc.py`, run with `.venv-torch/bin/python` (`make bench-deps`, or
 //! `DROPJ_TORCH_PYTHON`); when it cannot run, its columns say "not measured" and the reason
@@ -248,9 +249,25 @@ fn main() {
         }
     };
     run_steps(&mut ctl, 20);
-    let t = Instant::now();
-    run_steps(&mut ctl, steps);
-    let per_step = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
+    // Timed in blocks of 100 steps (25 replans each), so that its figure is a median like the
+    // others': a burst of the host's other load moves a block, not the figure.
+    const BLOCK: usize = 100;
+    let steps = steps.div_ceil(BLOCK) * BLOCK;
+    let (mut blocks, mut t) = (Vec::new(), Instant::now());
+    let t_all = t;
+    for i in 0..steps {
+        if i % 1000 == 0 {
+            ctl.reset();
+        }
+        ctl.step(&frame).expect("step");
+        if (i + 1) % BLOCK == 0 {
+            blocks.push(t.elapsed().as_secs_f64() * 1e3 / BLOCK as f64);
+            t = Instant::now();
+        }
+    }
+    let mean_step = t_all.elapsed().as_secs_f64() * 1e3 / steps as f64;
+    let n_blocks = blocks.len();
+    let per_step = median(blocks);
 
     // CPU time of the same work on a one-thread pool, read from the thread's own scheduler
     // statistics: what a call costs whatever else the shared machine runs.
@@ -322,7 +339,8 @@ fn main() {
         ratio(tget("encode_frame"), encode)
     );
     println!(
-        "| deployment compute per env step (encode + (c, h) + replan / 4), mean of {steps} | {per_step:.2} ms = {:.0} steps/s | {cpu_step:.2} ms = {:.0} steps/s | {} | {} | {} | {} |",
+        "| deployment compute per env step (encode + (c, h) + replan / 4), median of {n_blocks} blocks of {BLOCK} steps (mean of all {steps}: {mean_step:.2} ms = {:.0} steps/s) | {per_step:.2} ms = {:.0} steps/s | {cpu_step:.2} ms = {:.0} steps/s | {} | {} | {} | {} |",
+        1e3 / mean_step,
         1e3 / per_step,
         1e3 / cpu_step,
         fmt_ms(t_dseq),
