@@ -2,8 +2,8 @@
 //! preference ensemble of 3 on `[z | c | h | a]` = 547 values, the paper's `cr` world model)
 //! and the deployment compute per env step (encode the frame, advance (c, h), replan every 4
 //! steps; the median of blocks of 100 steps, as the PyTorch side's figure is made of medians,
-//! with the mean of all steps beside it), beside the original's PyTorch planner in the same run: one candidate at a time with
-//! batch 1 as `mpc.py` does it, and batched. The PyTorch side is the repository's
+//! with the mean of all steps beside it), beside the original's PyTorch planner in the same
+//! run: one candidate at a time with batch 1 as `mpc.py` does it, and batched. The PyTorch side is the repository's
 //! `scripts/reference/torch_mpc.py`, run with `.venv-torch/bin/python` (`make bench-deps`, or
 //! `DROPJ_TORCH_PYTHON`); when it cannot run, its columns say "not measured" and the reason
 //! follows the table. Weights are freshly initialised (timings do not depend on their values).

@@ -520,9 +520,9 @@ pub struct TrainConfig {
     /// defaults stop there at 5400–6000 steps on the 30-episode demo recordings.
     pub vae_max_steps: usize,
     /// Wall-clock guard of the VAE stage in seconds. The step budget decides what is trained,
-    /// so that a busy machine trains the same model, only later (the same thread count gives the
-    /// same weights); this guard stops a machine
-    /// far slower than expected (and says so: `StageStop::Time`).
+    /// so that a busy machine trains the same model, only later (the same thread count gives
+    /// the same weights); this guard stops a machine far slower than expected, and says so
+    /// (`StageStop::Time`).
     pub vae_max_secs: f64,
     /// MDN-RNN mini-batch size in sequences (paper: 32).
     pub mdn_batch: usize,
