@@ -31,8 +31,8 @@ echo "    so that the world model sees what the MPC's candidates do; --driver sc
 "$BIN/dropj" bag info "$OUT"/data/cr/*.mcap
 
 # The quick config's step budgets (VAE up to 8000 steps or its plateau, MDN-RNN 12 000) train a
-# usable model in 7-8 minutes on a quiet 2-core VM, and the same model, only later, on a busy
-# one (services/world-model/README.md). DEMO_MINUTES=M caps the training at M minutes instead:
+# usable model in about 6 minutes on a quiet 2-core VM (346-362 s on 2026-12-24), and the same
+# model, only later, on a busy one (services/world-model/README.md). DEMO_MINUTES=M caps the training at M minutes instead:
 # then a slower machine trains fewer steps, and the summary says which stage the time stopped.
 BUDGET=${DEMO_MINUTES:+a cap of $DEMO_MINUTES minutes}
 echo "== 3. train the quick world model on it (CPU; budget: ${BUDGET:-the quick config step budgets})"
