@@ -240,31 +240,28 @@ fn main() {
     let cfg = ControllerConfig::default();
     let mut ctl = Controller::new(&wm, "bench", reward.clone(), &man, cfg.clone()).expect("ctl");
     let steps = (reps * 4).max(200);
-    let run_steps = |ctl: &mut Controller, n: usize| {
-        for i in 0..n {
+    // Steps `from .. from + n` of a run that resets its episode every 1000 steps.
+    let run_steps = |ctl: &mut Controller, from: usize, n: usize| {
+        for i in from..from + n {
             if i % 1000 == 0 {
                 ctl.reset();
             }
             ctl.step(&frame).expect("step");
         }
     };
-    run_steps(&mut ctl, 20);
+    run_steps(&mut ctl, 0, 20);
     // Timed in blocks of 100 steps (25 replans each), so that its figure is a median like the
     // others': a burst of the host's other load moves a block, not the figure.
     const BLOCK: usize = 100;
     let steps = steps.div_ceil(BLOCK) * BLOCK;
-    let (mut blocks, mut t) = (Vec::new(), Instant::now());
-    let t_all = t;
-    for i in 0..steps {
-        if i % 1000 == 0 {
-            ctl.reset();
-        }
-        ctl.step(&frame).expect("step");
-        if (i + 1) % BLOCK == 0 {
-            blocks.push(t.elapsed().as_secs_f64() * 1e3 / BLOCK as f64);
-            t = Instant::now();
-        }
-    }
+    let t_all = Instant::now();
+    let blocks: Vec<f64> = (0..steps / BLOCK)
+        .map(|b| {
+            let t = Instant::now();
+            run_steps(&mut ctl, b * BLOCK, BLOCK);
+            t.elapsed().as_secs_f64() * 1e3 / BLOCK as f64
+        })
+        .collect();
     let mean_step = t_all.elapsed().as_secs_f64() * 1e3 / steps as f64;
     let n_blocks = blocks.len();
     let per_step = median(blocks);
@@ -289,8 +286,8 @@ fn main() {
     });
     let mut ctl1 = Controller::new(&wm, "bench", reward, &man, cfg).expect("ctl");
     let cpu_step = one.install(|| {
-        run_steps(&mut ctl1, 20);
-        cpu_ms_per_call(1, || run_steps(&mut ctl1, steps)) / steps as f64
+        run_steps(&mut ctl1, 0, 20);
+        cpu_ms_per_call(1, || run_steps(&mut ctl1, 0, steps)) / steps as f64
     });
 
     let torch = torch_figures(threads);
