@@ -341,6 +341,7 @@ pub fn run_episode(
     let mut last_error_logged: Option<Instant> = None;
     let mut own_return = 0.0f64;
     let mut crash_steps = 0u64;
+    let mut braking_steps = 0u64;
     let end = loop {
         let o = Observation {
             frame: &obs.data,
@@ -367,6 +368,7 @@ pub fn run_episode(
         };
         let s = env.step(&action)?;
         step += 1;
+        braking_steps += u64::from(action.brake > 0.0);
         let cut = max_steps.is_some_and(|m| step >= m);
         if let Some(r) = recorder.as_deref_mut() {
             r.step(&action, &s, cut)?;
@@ -387,6 +389,11 @@ pub fn run_episode(
     r.safe_actions = safe;
     r.wall_secs = t0.elapsed().as_secs_f64();
     r.extras = policy.episode_extras();
+    // Every method's: a policy that crawls safely often does so by braking.
+    r.extras.push((
+        "braking".into(),
+        braking_steps as f64 / f64::from(step.max(1)),
+    ));
     let own_grass = crash_steps as f64 / f64::from(step.max(1));
     if (own_return - r.episode_return).abs() > 0.5 || (own_grass - r.grass_rate).abs() > 1e-3 {
         tracing::warn!(
@@ -409,35 +416,54 @@ fn log_policy_error(last: &mut Option<Instant>, count: u64, e: &PolicyError) {
 }
 
 /// The episodes of a recording `dropj collect` wrote (the scripted driver), from its episode
-/// END events, in order.
+/// END events, in order, with the share of its steps that braked (`braking`, as
+/// [`run_episode`] gives every other method), from the action each step's telemetry holds.
 pub fn driver_results(path: &Path) -> Result<Vec<EpisodeResult>, EvalError> {
     let mut bag = BagReader::open(path)?;
     let topics: Vec<String> = bag
         .channels()
         .iter()
-        .filter(|c| c.topic.ends_with("/episode"))
+        .filter(|c| c.topic.ends_with("/episode") || c.topic.ends_with("/telemetry"))
         .map(|c| c.topic.clone())
         .collect();
-    if topics.is_empty() {
+    if !topics.iter().any(|t| t.ends_with("/episode")) {
         return Err(EvalError::Recording {
             path: path.to_path_buf(),
             reason: "no episode topic".into(),
         });
     }
+    let bad = |what: &str, e: &dyn std::fmt::Display| EvalError::Recording {
+        path: path.to_path_buf(),
+        reason: format!("{what}: {e}"),
+    };
     let mut out = Vec::new();
+    let (mut actions, mut braking) = (0u64, 0u64);
     for m in bag.messages(&ReadFilter {
         topics: Some(topics),
         file_order: true,
         ..Default::default()
     })? {
         let m = m?;
+        if m.channel.topic.ends_with("/telemetry") {
+            let t: CarTelemetry =
+                dropj_protocol::decode(&m.data).map_err(|e| bad("telemetry", &e))?;
+            // Step 0's telemetry is the reset's: no action led to it.
+            if t.step > 0 {
+                actions += 1;
+                braking += u64::from(t.action.brake > 0.0);
+            }
+            continue;
+        }
         let e: EpisodeEvent =
-            dropj_protocol::decode(&m.data).map_err(|e| EvalError::Recording {
-                path: path.to_path_buf(),
-                reason: format!("episode event: {e}"),
-            })?;
+            dropj_protocol::decode(&m.data).map_err(|e| bad("episode event", &e))?;
         if e.event_kind() == Some(EpisodeEventKind::End) {
-            out.push(EpisodeResult::from_end_event(Method::Driver.name(), &e));
+            let mut r = EpisodeResult::from_end_event(Method::Driver.name(), &e);
+            if actions > 0 {
+                r.extras
+                    .push(("braking".into(), braking as f64 / actions as f64));
+            }
+            out.push(r);
+            (actions, braking) = (0, 0);
         }
     }
     Ok(out)
@@ -649,6 +675,7 @@ mod tests {
                 obs: image(self.step),
                 telemetry: CarTelemetry {
                     step: self.step,
+                    action: *a,
                     ..Default::default()
                 },
                 episode: EpisodeEvent {
@@ -695,7 +722,7 @@ mod tests {
             Ok(CarAction {
                 steer: if o.step % 2 == 0 { -1.0 } else { 0.0 },
                 gas: 0.2,
-                brake: 0.0,
+                brake: if o.step == 7 { 0.3 } else { 0.0 },
             })
         }
         fn episode_extras(&self) -> Vec<(String, f64)> {
@@ -721,7 +748,8 @@ mod tests {
             "{}",
             r.episode_return
         );
-        assert_eq!(r.extras, vec![("fidelity".to_string(), 0.5)]);
+        assert_eq!(r.extras[0], ("fidelity".to_string(), 0.5));
+        assert_eq!(r.extras[1].0, "braking");
         assert_eq!(r.end_reason, "time_limit");
         let rec2 = rec;
         let again = run_episode(&mut env, &mut Constant, 43, Some(3), None).expect("cut");
@@ -735,6 +763,11 @@ mod tests {
         let ends = driver_results(&path).expect("read back");
         assert_eq!(ends.len(), 1);
         assert!((ends[0].episode_return - 46.0).abs() < 1e-6);
+        // The share of braking steps, from the telemetry, as run_episode counts it.
+        let braked = |r: &EpisodeResult| r.extras.iter().find(|(k, _)| k == "braking").map(|x| x.1);
+        // Step 7 brakes, and so does the safe action of step 4.
+        assert_eq!(braked(&r), Some(0.2));
+        assert_eq!(braked(&ends[0]), braked(&r));
     }
 
     fn result(method: &str, seed: u64, ret: f64) -> EpisodeResult {

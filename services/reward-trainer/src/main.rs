@@ -93,7 +93,9 @@ enum Cmd {
         /// Preference ensembles: train on rows standardised by their mean and standard
         /// deviation over the training labels (beyond the paper, whose rows are raw: c reaches
         /// |9| while z stays near 1); the transform is folded into the first layer, so the
-        /// checkpoint takes raw rows like any other.
+        /// checkpoint takes raw rows like any other. A value that never varies over the
+        /// training rows (the brake, when D's player never brakes) is ignored: the model could
+        /// not learn from it, and would score its other values by its random initialisation.
         #[arg(long)]
         standardize: bool,
         /// Preference ensembles: the number of members, 1 to 64 (beyond the paper, which trains
@@ -490,9 +492,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             // into raw ones (`saved`), and the standardised weights ride in the progress file
             // for --resume.
             let st = standardize.then(|| Standardizer::of(&train));
+            let ignored = st.as_ref().map(Standardizer::ignored).unwrap_or_default();
             if let Some(st) = &st {
                 st.apply(&mut train);
                 st.apply(&mut held);
+            }
+            if !ignored.is_empty() {
+                tracing::info!(
+                    "{} input value(s) never vary over the training rows and are ignored \
+                     (row indices {ignored:?}; of [z | c | h | a], the last 3 are the action)",
+                    ignored.len()
+                );
             }
             let saved = |model: &PrefEnsemble| -> anyhow::Result<PrefEnsemble> {
                 Ok(match &st {
@@ -512,6 +522,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 m.metrics
                     .insert("labels_refused".into(), read.refused.len() as f64);
                 m.metrics.insert("heldout_pairs".into(), held.len() as f64);
+                if standardize {
+                    m.metrics
+                        .insert("inputs_ignored".into(), ignored.len() as f64);
+                }
                 m.inputs.push(labels_file.clone());
                 Ok(m)
             };

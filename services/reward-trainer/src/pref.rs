@@ -125,15 +125,23 @@ pub struct PrefEnsemble {
 /// Input standardisation, beyond the paper (the reference's list of improvements: "normalise
 /// inputs (c can reach |9|)"): each value of a row is shifted by its mean and divided by its
 /// standard deviation over the training rows (at least [`Standardizer::MIN_STD`], so a value
-/// that is constant in the labels is not blown up where it varies). The ensemble trains on
-/// standardised rows; [`PrefEnsemble::folded`] then moves the transform into the first layer's
-/// weights and biases, so the saved model takes raw rows like any other and every consumer
-/// (MPC, the sheet, serve) is unchanged.
+/// that barely varies in the labels is not blown up where it varies more). The ensemble trains
+/// on standardised rows; [`PrefEnsemble::folded`] then moves the transform into the first
+/// layer's weights and biases, so the saved model takes raw rows like any other and every
+/// consumer (MPC, the sheet, serve) is unchanged.
+///
+/// A value that never varies over the training rows (the brake of a D whose player never
+/// brakes) is *ignored*: its standard deviation is infinite, so it standardises to 0 whatever it
+/// is and its folded weights are 0. Its standardised value is 0 on every training row, so its
+/// first-layer weights get no gradient and keep their random initialisation; kept, they would
+/// score a value the labels never showed (the planner's braking candidates) by that draw of the
+/// seed alone. Ignored, the model gives the training rows the same rewards and scores such a
+/// value as the labels' one.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Standardizer {
     /// Per value of a row.
     pub mean: Vec<f32>,
-    /// Per value of a row, ≥ `MIN_STD`.
+    /// Per value of a row, ≥ `MIN_STD`; infinite for a value the rows never vary (ignored).
     pub std: Vec<f32>,
 }
 
@@ -141,17 +149,22 @@ impl Standardizer {
     /// The smallest standard deviation divided by.
     pub const MIN_STD: f32 = 0.05;
 
-    /// Mean and standard deviation of every value over both sides' rows of `labels` (f64 sums).
+    /// Mean and standard deviation of every value over both sides' rows of `labels` (f64 sums);
+    /// a value equal on every row gets an infinite one (ignored).
     pub fn of(labels: &PrefLabels) -> Standardizer {
         let d = labels.dim();
         let mut sum = vec![0f64; d];
         let mut sq = vec![0f64; d];
+        let mut lo = vec![f32::INFINITY; d];
+        let mut hi = vec![f32::NEG_INFINITY; d];
         let mut n = 0usize;
         for side in labels.rows() {
             for r in side.chunks_exact(d.max(1)) {
                 for (i, &x) in r.iter().enumerate() {
                     sum[i] += f64::from(x);
                     sq[i] += f64::from(x) * f64::from(x);
+                    lo[i] = lo[i].min(x);
+                    hi[i] = hi[i].max(x);
                 }
                 n += 1;
             }
@@ -161,12 +174,26 @@ impl Standardizer {
         let std = sq
             .iter()
             .zip(&mean)
-            .map(|(q, m)| ((q / n - m * m).max(0.0).sqrt() as f32).max(Self::MIN_STD))
+            .zip(lo.iter().zip(&hi))
+            .map(|((q, m), (l, h))| {
+                if l == h {
+                    f32::INFINITY
+                } else {
+                    ((q / n - m * m).max(0.0).sqrt() as f32).max(Self::MIN_STD)
+                }
+            })
             .collect();
         Standardizer {
             mean: mean.iter().map(|&m| m as f32).collect(),
             std,
         }
+    }
+
+    /// The values that are ignored (equal on every training row), by index in a row.
+    pub fn ignored(&self) -> Vec<usize> {
+        (0..self.std.len())
+            .filter(|&i| self.std[i].is_infinite())
+            .collect()
     }
 
     /// Standardises every row of `labels` in place.

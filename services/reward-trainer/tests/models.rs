@@ -575,3 +575,52 @@ fn a_standardised_ensemble_folded_into_raw_rows_gives_the_same_rewards() {
     };
     assert!(e.folded(&other).is_err());
 }
+
+#[test]
+fn a_value_constant_over_the_labels_is_ignored_by_the_folded_ensemble() {
+    // Value 4 is the brake of a D whose player never brakes: −1 on every row.
+    let (dim, k, brake) = (6, 4, 4);
+    let mut labels = random_labels(dim, k, 40, 3);
+    labels.map_rows(|r| r[brake] = -1.0);
+    let st = Standardizer::of(&labels);
+    assert_eq!(st.ignored(), vec![brake]);
+    assert!(st.std[brake].is_infinite());
+    assert!(st.std.iter().all(|&s| s >= Standardizer::MIN_STD));
+    let mut standardized = labels.clone();
+    st.apply(&mut standardized);
+    assert!(
+        standardized.rows()[0]
+            .iter()
+            .skip(brake)
+            .step_by(dim)
+            .all(|&x| x == 0.0)
+    );
+    let mut e = PrefEnsemble::new(dim, 9);
+    let cfg = PrefTrainConfig {
+        epochs: 3,
+        batch: 8,
+        ..PrefTrainConfig::default()
+    };
+    e.train(&standardized, &cfg, |_, _| {}).expect("train");
+    let folded = e.folded(&st).expect("fold");
+    assert!(folded.params().iter().all(|p| p.is_finite()));
+    // The training rows get the trained model's rewards ...
+    let raw: Vec<f32> = labels.rows()[0].to_vec();
+    let want = e.reward(standardized.rows()[0]).expect("reward");
+    let got = folded.reward(&raw).expect("reward");
+    for (w, g) in want.iter().zip(&got) {
+        assert!((w - g).abs() < 1e-4, "{w} vs {g}");
+    }
+    // ... and a brake the labels never showed changes nothing.
+    let mut braking = raw.clone();
+    for r in braking.chunks_exact_mut(dim) {
+        r[brake] = -0.6;
+    }
+    assert_eq!(folded.reward(&braking).expect("reward"), got);
+    // A value that varies, however little, is not ignored.
+    let mut labels = random_labels(dim, k, 40, 3);
+    labels.map_rows(|r| r[brake] = -1.0 + 1e-3 * r[0]);
+    let st = Standardizer::of(&labels);
+    assert!(st.ignored().is_empty());
+    assert_eq!(st.std[brake], Standardizer::MIN_STD);
+}
