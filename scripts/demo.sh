@@ -106,16 +106,15 @@ echo "== 9. MPC through the world model and the learned reward drives ${DEMO_EVA
 # Horizon 25 (the paper's for DROS and ReQueST; 15 for DROPJ, DEMO_HORIZON=15): at 15 steps
 # (0.3 s) the car sees a bend too late, even with the simulator itself as the model (27.6 % grass).
 # Beyond the paper too: a plan on every step (DEMO_REPLAN_EVERY; the paper replans every 4), ties
-# within 0.05 of the best to the first candidate, straight on at gas 0.2 (DEMO_TIE_TOLERANCE: the
-# labels never pay for progress, so a reward that scores a slower plan a little higher has learnt
-# nothing from them that says so) and ensemble pessimism 0.5 (DEMO_PESSIMISM: each step scores
-# the members' mean − 0.5 sd). With them all five reward seeds on one run's labels met issue 14's
-# bar on tracks 0-9 (1221-1753, 0-4.4 % grass; 0.01: four of five, 0.1: three of five;
-# services/mpc-controller/README.md, 2026-12-24 sixth session).
+# within 0.01 of the best to the first candidate, straight on at gas 0.2 (DEMO_TIE_TOLERANCE) and
+# ensemble pessimism 0.5 (DEMO_PESSIMISM: each step scores the members' mean − 0.5 sd). Over
+# tracks 0-19, four of five reward seeds on one run's labels met issue 14's bar with these flags;
+# a tolerance of 0.05 drove faster and met it with one (services/mpc-controller/README.md,
+# 2026-12-24 sixth session).
 echo "   (planning horizon ${DEMO_HORIZON:-25} steps, beyond the paper's 15 for DROPJ; a plan every"
-echo "    ${DEMO_REPLAN_EVERY:-1} step(s), tie tolerance ${DEMO_TIE_TOLERANCE:-0.05}, pessimism ${DEMO_PESSIMISM:-0.5})"
+echo "    ${DEMO_REPLAN_EVERY:-1} step(s), tie tolerance ${DEMO_TIE_TOLERANCE:-0.01}, pessimism ${DEMO_PESSIMISM:-0.5})"
 "$BIN/dropj" eval --wm "$OUT/wm" --reward "$OUT/reward" --env cr --seeds "0..$(( ${DEMO_EVAL_TRACKS:-5} - 1 ))" \
     --horizon "${DEMO_HORIZON:-25}" --replan-every "${DEMO_REPLAN_EVERY:-1}" \
-    --tie-tolerance "${DEMO_TIE_TOLERANCE:-0.05}" --pessimism "${DEMO_PESSIMISM:-0.5}" ${DEMO_EVAL_FLAGS:-} \
+    --tie-tolerance "${DEMO_TIE_TOLERANCE:-0.01}" --pessimism "${DEMO_PESSIMISM:-0.5}" ${DEMO_EVAL_FLAGS:-} \
     --out "$OUT/eval"
 echo "== demo done: sheets in $OUT/wm, dataset D in $OUT/dream, labels in $OUT/labels.jsonl, reward model in $OUT/reward; the table is $OUT/eval/table.md (CSV: $OUT/eval/episodes.csv), the box plots $OUT/eval/box-*.png"
