@@ -513,6 +513,40 @@ fn the_sparse_soft_reward_and_its_input_gradient_match_f64_and_finite_difference
     );
 }
 
+/// An ensemble of `seed` trained for 3 epochs on `standardized`, and it folded by `st`.
+fn fit_and_fold(
+    standardized: &PrefLabels,
+    st: &Standardizer,
+    seed: u64,
+) -> (PrefEnsemble, PrefEnsemble) {
+    let mut e = PrefEnsemble::new(standardized.dim(), seed);
+    let cfg = PrefTrainConfig {
+        epochs: 3,
+        batch: 8,
+        ..PrefTrainConfig::default()
+    };
+    e.train(standardized, &cfg, |_, _| {}).expect("train");
+    let folded = e.folded(st).expect("fold");
+    (e, folded)
+}
+
+/// Checks that `folded` gives the first sides' raw rows of `labels` the rewards `e` gives their
+/// standardised rows; returns those raw rows and the rewards.
+fn same_rewards_on_raw_rows(
+    e: &PrefEnsemble,
+    folded: &PrefEnsemble,
+    labels: &PrefLabels,
+    standardized: &PrefLabels,
+) -> (Vec<f32>, Vec<f32>) {
+    let raw: Vec<f32> = labels.rows()[0].to_vec();
+    let want = e.reward(standardized.rows()[0]).expect("reward");
+    let got = folded.reward(&raw).expect("reward");
+    for (w, g) in want.iter().zip(&got) {
+        assert!((w - g).abs() < 1e-4, "{w} vs {g}");
+    }
+    (raw, got)
+}
+
 #[test]
 fn a_standardised_ensemble_folded_into_raw_rows_gives_the_same_rewards() {
     // Rows with very different scales per value, as [z | c | h | a] has.
@@ -551,20 +585,8 @@ fn a_standardised_ensemble_folded_into_raw_rows_gives_the_same_rewards() {
             "value {i}: mean {m}, var {v}"
         );
     }
-    let mut e = PrefEnsemble::new(dim, 5);
-    let cfg = PrefTrainConfig {
-        epochs: 3,
-        batch: 8,
-        ..PrefTrainConfig::default()
-    };
-    e.train(&standardized, &cfg, |_, _| {}).expect("train");
-    let folded = e.folded(&st).expect("fold");
-    let raw: Vec<f32> = labels.rows()[0].to_vec();
-    let want = e.reward(standardized.rows()[0]).expect("reward");
-    let got = folded.reward(&raw).expect("reward");
-    for (w, g) in want.iter().zip(&got) {
-        assert!((w - g).abs() < 1e-4, "{w} vs {g}");
-    }
+    let (e, folded) = fit_and_fold(&standardized, &st, 5);
+    let (raw, got) = same_rewards_on_raw_rows(&e, &folded, &labels, &standardized);
     // And it is a different function of raw rows than the unfolded one (the fold did work).
     let unfolded = e.reward(&raw).expect("reward");
     assert!(unfolded.iter().zip(&got).any(|(u, g)| (u - g).abs() > 1e-3));
@@ -595,22 +617,10 @@ fn a_value_constant_over_the_labels_is_ignored_by_the_folded_ensemble() {
             .step_by(dim)
             .all(|&x| x == 0.0)
     );
-    let mut e = PrefEnsemble::new(dim, 9);
-    let cfg = PrefTrainConfig {
-        epochs: 3,
-        batch: 8,
-        ..PrefTrainConfig::default()
-    };
-    e.train(&standardized, &cfg, |_, _| {}).expect("train");
-    let folded = e.folded(&st).expect("fold");
+    let (e, folded) = fit_and_fold(&standardized, &st, 9);
     assert!(folded.params().iter().all(|p| p.is_finite()));
     // The training rows get the trained model's rewards ...
-    let raw: Vec<f32> = labels.rows()[0].to_vec();
-    let want = e.reward(standardized.rows()[0]).expect("reward");
-    let got = folded.reward(&raw).expect("reward");
-    for (w, g) in want.iter().zip(&got) {
-        assert!((w - g).abs() < 1e-4, "{w} vs {g}");
-    }
+    let (raw, got) = same_rewards_on_raw_rows(&e, &folded, &labels, &standardized);
     // ... and a brake the labels never showed changes nothing.
     let mut braking = raw.clone();
     for r in braking.chunks_exact_mut(dim) {
