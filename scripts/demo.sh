@@ -20,13 +20,13 @@ sleep 3
 kill -TERM $UP; wait $UP || true
 trap - EXIT
 
-echo "== 2. collect a small Car Racing dataset with the driver mix (MCAP, ROS 2 profile) and print its coverage"
+echo "== 2. collect a small Car Racing dataset with the driver mix on tracks ${DEMO_COLLECT_SEED:-2000}-$(( ${DEMO_COLLECT_SEED:-2000} + ${DEMO_EPISODES:-30} - 1 )) (MCAP, ROS 2 profile) and print its coverage"
 echo "   (the scripted driver with held hard steering, braking, coasting, weaving and grass excursions,"
 echo "    so that the world model sees what the MPC's candidates do; --driver scripted records the plain driver)"
-# DEMO_COLLECT_SEED: the first track of the collection (episode k drives track seed + k); the
-# default 0 records tracks 0-29, which include the tracks the MPC is evaluated on, and 1000 keeps
-# them out of the world model's data.
-"$BIN/dropj" collect --env cr --episodes "${DEMO_EPISODES:-30}" --seed "${DEMO_COLLECT_SEED:-0}" \
+# DEMO_COLLECT_SEED: the first track of the collection (episode k drives track seed + k). The
+# default 2000 records tracks 2000-2029, so the world model, D, the labels and the reward never
+# see the tracks 0-4 (or 0-19) the MPC is evaluated on; 0 records tracks 0-29, which hold them.
+"$BIN/dropj" collect --env cr --episodes "${DEMO_EPISODES:-30}" --seed "${DEMO_COLLECT_SEED:-2000}" \
     --driver mix --report --out "$OUT/data/cr"
 "$BIN/dropj" bag info "$OUT"/data/cr/*.mcap
 
@@ -108,7 +108,7 @@ echo "== 9. MPC through the world model and the learned reward drives ${DEMO_EVA
 # Beyond the paper too: a plan on every step (DEMO_REPLAN_EVERY; the paper replans every 4), ties
 # within 0.01 of the best to the first candidate, straight on at gas 0.2 (DEMO_TIE_TOLERANCE) and
 # ensemble pessimism 0.5 (DEMO_PESSIMISM: each step scores the members' mean − 0.5 sd). Over
-# tracks 0-19, four of five reward seeds on one run's labels met issue 14's bar with these flags;
+# tracks 0-19, four of five reward seeds on the labels of a tracks-0-29 collection met issue 14's bar;
 # a tolerance of 0.05 drove faster and met it with one (services/mpc-controller/README.md,
 # 2026-12-24 sixth session).
 echo "   (planning horizon ${DEMO_HORIZON:-25} steps, beyond the paper's 15 for DROPJ; a plan every"
