@@ -63,6 +63,10 @@ pub struct ControllerConfig {
     /// the first (0, the paper: exact ties only).
     #[serde(default)]
     pub tie_tolerance: f32,
+    /// Beyond the paper: the winner must beat the first candidate in every reward member's own
+    /// score, else the first candidate is taken (false, the paper: the mean decides).
+    #[serde(default)]
+    pub tie_agreement: bool,
     /// Beyond the paper: at a reset of (c, h), the LSTM is run from zero over the last this
     /// many observed (μ, a) of the episode, so that the reset state already carries the car's
     /// motion (0, the paper: (c, h) = 0).
@@ -83,6 +87,7 @@ impl Default for ControllerConfig {
             mode: PlanMode::Paper,
             pessimism: 0.0,
             tie_tolerance: 0.0,
+            tie_agreement: false,
             warm_start: 0,
         }
     }
@@ -240,6 +245,7 @@ impl Controller {
             PlannerConfig {
                 tau: cfg.tau,
                 tie_tolerance: cfg.tie_tolerance,
+                tie_agreement: cfg.tie_agreement,
             },
         );
         Ok(Controller {

@@ -80,6 +80,15 @@ struct Models {
     /// unless the reward sees it as clearly worse. In units of the summed reward.
     #[arg(long, default_value_t = 0.0)]
     tie_tolerance: f32,
+    /// Agreement tie rule (beyond the paper): the winner must also beat the first candidate, the
+    /// constant [0, 0.2, 0], in each reward member's own summed score; where one member scores
+    /// the first candidate at least as high, the members disagree that leaving it is better,
+    /// and the first candidate is taken. Unlike --tie-tolerance it needs no unit: members whose
+    /// seeds put their rewards on different scales still agree or not. Preference ensembles
+    /// only (a sparse classifier has no members). Measured on one demo's labels it drove
+    /// faster and left the road more, like a larger --tie-tolerance (the crate README).
+    #[arg(long)]
+    tie_agreement: bool,
     /// Reset the world model's (c, h) every this many steps (the paper: 50). The MDN-RNN was
     /// trained on sequences that start from the zero state; a reset keeps it near them.
     #[arg(long, default_value_t = dropj_mpc_controller::candidates::RESET_EVERY)]
@@ -128,6 +137,7 @@ impl Models {
             cem,
             pessimism: self.pessimism,
             tie_tolerance: self.tie_tolerance,
+            tie_agreement: self.tie_agreement,
             reset_every: self.reset_every,
             warm_start: self.warm_start,
         })
@@ -458,6 +468,9 @@ fn metadata(a: &EvalArgs, method: Method, seeds: &[u64]) -> BTreeMap<String, Str
     }
     if a.models.tie_tolerance != 0.0 {
         meta.insert("tie_tolerance".into(), a.models.tie_tolerance.to_string());
+    }
+    if a.models.tie_agreement {
+        meta.insert("tie_agreement".into(), "true".into());
     }
     if let Some(h) = a.models.horizon {
         meta.insert("horizon".into(), h.to_string());

@@ -47,6 +47,18 @@ pub trait Scorer: Sync {
 
     /// A name for logs and errors.
     fn name(&self) -> &str;
+
+    /// Beyond the paper, for the agreement tie rule ([`PlannerConfig::tie_agreement`]): the
+    /// rewards and, beside them, each member's own rewards of the same rows, `k · n` values
+    /// member-major, with k. A scorer without members (the default) gives k = 0.
+    fn rewards_by_member(
+        &self,
+        states: &[f32],
+        state_dim: usize,
+        actions: &[CarAction],
+    ) -> Result<(Vec<f32>, Vec<f32>, usize), MpcError> {
+        Ok((self.rewards(states, state_dim, actions)?, Vec::new(), 0))
+    }
 }
 
 /// The paper's scorer: the learned reward model. Preference ensemble: the members' mean r̂ of
@@ -89,13 +101,16 @@ impl RewardScorer {
     }
 }
 
-impl Scorer for RewardScorer {
-    fn rewards(
+impl RewardScorer {
+    /// The rewards of the rows and, when `keep` is set, each preference member's own rewards
+    /// (member-major) with their count.
+    fn score(
         &self,
         states: &[f32],
         state_dim: usize,
         actions: &[CarAction],
-    ) -> Result<Vec<f32>, MpcError> {
+        keep: bool,
+    ) -> Result<(Vec<f32>, Vec<f32>, usize), MpcError> {
         let n = actions.len();
         let width = state_dim + ACTION_DIM;
         if states.len() != n * state_dim || self.model.input() != width {
@@ -120,6 +135,7 @@ impl Scorer for RewardScorer {
                 let k = self.members.len() as f32;
                 let mut out = vec![0f32; n];
                 let mut sq = vec![0f32; if self.pessimism != 0.0 { n } else { 0 }];
+                let mut kept = Vec::with_capacity(if keep { self.members.len() * n } else { 0 });
                 for member in &self.members {
                     let r = member.forward(&rows, n);
                     for (o, v) in out.iter_mut().zip(&r) {
@@ -128,16 +144,42 @@ impl Scorer for RewardScorer {
                     for (q, v) in sq.iter_mut().zip(&r) {
                         *q += v * v / k;
                     }
+                    if keep {
+                        kept.extend_from_slice(&r);
+                    }
                 }
                 for (o, q) in out.iter_mut().zip(&sq) {
                     *o -= self.pessimism * (q - *o * *o).max(0.0).sqrt();
                 }
-                Ok(out)
+                let k = if keep { self.members.len() } else { 0 };
+                Ok((out, kept, k))
             }
             RewardModel::Sparse(m) => m
                 .class_reward(&rows)
+                .map(|r| (r, Vec::new(), 0))
                 .map_err(|e| MpcError::Reward(e.to_string())),
         }
+    }
+}
+
+impl Scorer for RewardScorer {
+    fn rewards(
+        &self,
+        states: &[f32],
+        state_dim: usize,
+        actions: &[CarAction],
+    ) -> Result<Vec<f32>, MpcError> {
+        self.score(states, state_dim, actions, false)
+            .map(|(r, _, _)| r)
+    }
+
+    fn rewards_by_member(
+        &self,
+        states: &[f32],
+        state_dim: usize,
+        actions: &[CarAction],
+    ) -> Result<(Vec<f32>, Vec<f32>, usize), MpcError> {
+        self.score(states, state_dim, actions, true)
     }
 
     fn name(&self) -> &str {
@@ -156,6 +198,11 @@ pub struct PlannerConfig {
     /// Beyond the paper: a candidate within this much of the best score counts as tied, and
     /// ties go to the first candidate (0: exact ties only, the paper's rule).
     pub tie_tolerance: f32,
+    /// Beyond the paper: the winner must also beat the first candidate in each ensemble
+    /// member's own score; where a member scores the first candidate at least as high, the
+    /// members disagree that the winner is better, and the first candidate is taken (false,
+    /// the paper: the mean decides alone). Scorers without members are unaffected.
+    pub tie_agreement: bool,
 }
 
 impl Default for PlannerConfig {
@@ -163,6 +210,7 @@ impl Default for PlannerConfig {
         PlannerConfig {
             tau: 0.1,
             tie_tolerance: 0.0,
+            tie_agreement: false,
         }
     }
 }
@@ -204,6 +252,17 @@ pub fn pick(scores: &[f32], tolerance: f32) -> usize {
         .unwrap_or(0)
 }
 
+/// The winner under the agreement rule: [`pick`]'s winner if every member's own score
+/// (`members[m][candidate]`) puts it above the first candidate, else the first candidate.
+/// With no members it is [`pick`]'s.
+pub fn pick_agreed(scores: &[f32], tolerance: f32, members: &[Vec<f32>]) -> usize {
+    let best = pick(scores, tolerance);
+    let agreed = members
+        .iter()
+        .all(|m| matches!((m.get(best), m.first()), (Some(b), Some(f)) if b > f));
+    if agreed { best } else { 0 }
+}
+
 /// The outcome of one replan.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
@@ -211,6 +270,9 @@ pub struct Plan {
     pub best: usize,
     /// Every candidate's score, in candidate order.
     pub scores: Vec<f32>,
+    /// With the agreement rule, each member's own score of every candidate
+    /// (`member_scores[m][candidate]`); empty otherwise.
+    pub member_scores: Vec<Vec<f32>>,
     /// The winner's H raw actions.
     pub actions: Vec<CarAction>,
     /// The winner's predicted latents z_0 (the real μ) … z_H.
@@ -340,27 +402,59 @@ impl Planner {
             }
         }
         let sd = net.state_dim();
-        let rewarded: Vec<Result<Vec<f32>, MpcError>> = jobs
+        let by_member = self.cfg.tie_agreement;
+        let rewarded: Vec<Result<Scored, MpcError>> = jobs
             .par_iter()
             .map(|&(p, lo, hi)| {
                 let r = &rolled[p];
-                score_rows(scorer, &r.states[lo * sd..hi * sd], sd, &r.actions[lo..hi])
+                score_rows(
+                    scorer,
+                    &r.states[lo * sd..hi * sd],
+                    sd,
+                    &r.actions[lo..hi],
+                    by_member,
+                )
             })
             .collect();
         let mut rewards: Vec<Vec<f32>> = rolled
             .iter()
             .map(|r| Vec::with_capacity(r.actions.len()))
             .collect();
+        // Per part, per member: its rewards of the part's rows (agreement rule only).
+        let mut member_rewards: Vec<Vec<Vec<f32>>> = vec![Vec::new(); rolled.len()];
         for (&(p, _, _), r) in jobs.iter().zip(rewarded) {
-            rewards[p].extend(r?);
+            let scored = r?;
+            let n = scored.rewards.len();
+            rewards[p].extend(scored.rewards);
+            if scored.k > 0 && n > 0 {
+                let mine = &mut member_rewards[p];
+                mine.resize(scored.k, Vec::new());
+                for (m, chunk) in scored.members.chunks_exact(n).enumerate() {
+                    mine[m].extend_from_slice(chunk);
+                }
+            }
         }
+        let rolled_n = rolled.len();
         let done = rolled
             .into_iter()
-            .zip(&rewards)
-            .map(|(r, rw)| r.into_part(rw, sd, net.z_dim()));
+            .zip(rewards.iter().zip(&member_rewards))
+            .map(|(r, (rw, mr))| r.into_part(rw, mr, sd, net.z_dim()));
         let mut scores = vec![0f32; s_n];
         let mut latents: Vec<Vec<Vec<f32>>> = vec![Vec::new(); s_n];
         let mut last: Vec<Vec<f32>> = vec![Vec::new(); s_n];
+        let k = member_rewards.first().map_or(0, Vec::len);
+        let whole = |p: usize| {
+            member_rewards[p]
+                .iter()
+                .all(|m| m.len() == rewards[p].len())
+        };
+        if member_rewards.iter().any(|m| m.len() != k) || !(0..rolled_n).all(whole) {
+            return Err(MpcError::Scorer {
+                name: scorer.name().into(),
+                why: "a different number of members for different rows".into(),
+            });
+        }
+        let mut member_scores = vec![vec![0f32; s_n]; k];
         let (mut rows, mut stepped) = (0, 1);
         for mut part in done {
             rows += part.rows;
@@ -369,9 +463,12 @@ impl Planner {
                 scores[i] = part.scores[j];
                 latents[i] = std::mem::take(&mut part.latents[j]);
                 last[i] = std::mem::take(&mut part.last[j]);
+                for (all, mine) in member_scores.iter_mut().zip(&part.member_scores) {
+                    all[i] = mine[j];
+                }
             }
         }
-        let best = pick(&scores, self.cfg.tie_tolerance);
+        let best = pick_agreed(&scores, self.cfg.tie_tolerance, &member_scores);
         // The winner's z_H: one more step from its last scored row (never scored itself).
         let (d, m) = (self.net.z_dim(), self.net.hidden());
         let row = &last[best];
@@ -394,6 +491,7 @@ impl Planner {
         Ok(Plan {
             best,
             scores,
+            member_scores,
             actions: cands.seqs[best].clone(),
             latents: best_latents,
             rows,
@@ -521,6 +619,8 @@ struct Rollout {
 struct Part {
     members: Vec<usize>,
     scores: Vec<f32>,
+    /// Per ensemble member m: the candidates' scores in its own rewards (agreement rule only).
+    member_scores: Vec<Vec<f32>>,
     /// Per member: its z_0 … z_{H−1}.
     latents: Vec<Vec<Vec<f32>>>,
     /// Per member: its last scored row's state s_{H−1}.
@@ -529,38 +629,66 @@ struct Part {
     stepped: usize,
 }
 
-/// The scorer's rewards of `actions.len()` rows, checked for count and finiteness.
+/// What a scorer gave for some rows: their rewards and, for the agreement rule, its `k`
+/// members' own (member-major).
+struct Scored {
+    rewards: Vec<f32>,
+    members: Vec<f32>,
+    k: usize,
+}
+
+/// The scorer's rewards of `actions.len()` rows (with its members' when `by_member`), checked
+/// for count and finiteness.
 fn score_rows(
     scorer: &dyn Scorer,
     states: &[f32],
     sd: usize,
     actions: &[CarAction],
-) -> Result<Vec<f32>, MpcError> {
-    let r = scorer.rewards(states, sd, actions)?;
-    if r.len() != actions.len() {
+    by_member: bool,
+) -> Result<Scored, MpcError> {
+    let (rewards, members, k) = if by_member {
+        scorer.rewards_by_member(states, sd, actions)?
+    } else {
+        (scorer.rewards(states, sd, actions)?, Vec::new(), 0)
+    };
+    let n = actions.len();
+    if rewards.len() != n || members.len() != k * n {
         return Err(MpcError::Scorer {
             name: scorer.name().into(),
-            why: format!("{} rewards for {} rows", r.len(), actions.len()),
+            why: format!(
+                "{} rewards and {} member rewards ({k} members) for {n} rows",
+                rewards.len(),
+                members.len()
+            ),
         });
     }
-    check_finite(&format!("rewards of {}", scorer.name()), &r)?;
-    Ok(r)
+    check_finite(&format!("rewards of {}", scorer.name()), &rewards)?;
+    check_finite(&format!("member rewards of {}", scorer.name()), &members)?;
+    Ok(Scored {
+        rewards,
+        members,
+        k,
+    })
 }
 
 impl Rollout {
     /// The members' scores (Σ_t r̂ of their rows, in f64), latents and last states, given
-    /// the rewards `r` of every row.
-    fn into_part(self, r: &[f32], sd: usize, d: usize) -> Part {
+    /// the rewards `r` of every row (and each ensemble member's, `by_member[m]`, if any).
+    fn into_part(self, r: &[f32], by_member: &[Vec<f32>], sd: usize, d: usize) -> Part {
         let h_n = self.horizon;
         let s_n = self.members.len();
-        let scores = (0..s_n)
-            .map(|j| {
-                self.index[j * h_n..(j + 1) * h_n]
-                    .iter()
-                    .map(|&row| f64::from(r[row]))
-                    .sum::<f64>() as f32
-            })
-            .collect();
+        let sums = |r: &[f32]| -> Vec<f32> {
+            (0..s_n)
+                .map(|j| {
+                    self.index[j * h_n..(j + 1) * h_n]
+                        .iter()
+                        .map(|&row| f64::from(r[row]))
+                        .sum::<f64>() as f32
+                })
+                .collect()
+        };
+        let scores = sums(r);
+        let member_scores = by_member.iter().map(|m| sums(m)).collect();
         let latents = (0..s_n)
             .map(|j| {
                 self.index[j * h_n..(j + 1) * h_n]
@@ -578,6 +706,7 @@ impl Rollout {
         Part {
             members: self.members,
             scores,
+            member_scores,
             latents,
             last,
             rows: self.actions.len(),
@@ -683,7 +812,36 @@ fn rollout(
 
 #[cfg(test)]
 mod tests {
-    use super::pick;
+    use super::{pick, pick_agreed};
+
+    #[test]
+    fn the_winner_must_beat_the_first_candidate_in_every_member() {
+        let scores = [1.0, 3.0, 2.0];
+        let agree = vec![vec![0.0, 2.0, 1.0], vec![1.0, 5.0, 0.0]];
+        assert_eq!(
+            pick_agreed(&scores, 0.0, &agree),
+            1,
+            "both members rank it higher"
+        );
+        let split = vec![vec![0.0, 2.0, 1.0], vec![5.0, 5.0, 0.0]];
+        assert_eq!(
+            pick_agreed(&scores, 0.0, &split),
+            0,
+            "one member scores the first as high: not agreed"
+        );
+        assert_eq!(
+            pick_agreed(&scores, 0.0, &[]),
+            1,
+            "no members: the mean decides"
+        );
+        assert_eq!(
+            pick_agreed(&scores, 2.5, &agree),
+            0,
+            "the tolerance still ties first"
+        );
+        let nan = vec![vec![0.0, f32::NAN, 1.0]];
+        assert_eq!(pick_agreed(&scores, 0.0, &nan), 0, "a NaN never agrees");
+    }
 
     #[test]
     fn the_first_candidate_within_the_tolerance_wins() {

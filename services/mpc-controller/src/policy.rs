@@ -164,6 +164,8 @@ pub struct PlannerOptions {
     pub pessimism: f32,
     /// Scores within this much of the best count as tied, ties to the first (0: the paper).
     pub tie_tolerance: f32,
+    /// The winner must beat the first candidate in every reward member's own score.
+    pub tie_agreement: bool,
     /// (c, h) reset every this many steps (the paper: 50).
     pub reset_every: usize,
     /// Replay the last this many (μ, a) into a reset (c, h) (0: the paper's zero state).
@@ -180,6 +182,7 @@ impl Default for PlannerOptions {
             cem: false,
             pessimism: 0.0,
             tie_tolerance: 0.0,
+            tie_agreement: false,
             reset_every: crate::candidates::RESET_EVERY,
             warm_start: 0,
         }
@@ -199,6 +202,7 @@ fn controller_config(
         horizon: opts.horizon,
         pessimism: opts.pessimism,
         tie_tolerance: opts.tie_tolerance,
+        tie_agreement: opts.tie_agreement,
         reset_every: opts.reset_every,
         warm_start: opts.warm_start,
         mode: if opts.cem {

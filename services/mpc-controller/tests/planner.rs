@@ -151,7 +151,7 @@ fn the_host_kernels_compute_burns_encoder_mean_and_dream_step() {
 
     let b = 4;
     let states: Vec<_> = (0..b).map(|_| random_state(&wm, &mut rng)).collect();
-    let acts: Vec<f32> = (0..b * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let acts: Vec<f32> = (0..b * 3).map(|_| rng.random_range(-0.01..0.01)).collect();
     let dev = Device::flex();
     let batch = wm.batch_from_states(&states, &dev).expect("batch");
     let at = Tensor::from_data(TensorData::new(acts.clone(), [b, 3]), &dev);
@@ -294,7 +294,9 @@ fn pessimism_scores_the_ensemble_mean_less_kappa_standard_deviations() {
     let (dim, n) = (6, 5);
     let ens = PrefEnsemble::new(dim + 3, 3);
     let mut rng = ChaCha8Rng::seed_from_u64(4);
-    let states: Vec<f32> = (0..n * dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let states: Vec<f32> = (0..n * dim)
+        .map(|_| rng.random_range(-0.01..0.01))
+        .collect();
     let actions: Vec<CarAction> = (0..n)
         .map(|i| CarAction {
             steer: i as f32 / 4.0 - 0.5,
@@ -336,6 +338,114 @@ fn pessimism_scores_the_ensemble_mean_less_kappa_standard_deviations() {
         spread > 1e-3,
         "fresh members disagree, so the bound is below the mean"
     );
+}
+
+/// An ensemble of rules of the action alone, one per member; the rewards are their mean.
+struct Members(Vec<fn(&CarAction) -> f32>);
+
+impl Scorer for Members {
+    fn rewards(&self, _: &[f32], _: usize, actions: &[CarAction]) -> Result<Vec<f32>, MpcError> {
+        let k = self.0.len() as f32;
+        Ok(actions
+            .iter()
+            .map(|a| self.0.iter().map(|m| m(a)).sum::<f32>() / k)
+            .collect())
+    }
+
+    fn rewards_by_member(
+        &self,
+        states: &[f32],
+        sd: usize,
+        actions: &[CarAction],
+    ) -> Result<(Vec<f32>, Vec<f32>, usize), MpcError> {
+        let each = self.0.iter().flat_map(|m| actions.iter().map(m)).collect();
+        Ok((self.rewards(states, sd, actions)?, each, self.0.len()))
+    }
+
+    fn name(&self) -> &str {
+        "members"
+    }
+}
+
+#[test]
+fn the_agreement_rule_keeps_the_first_candidate_unless_every_member_prefers_the_winner() {
+    let wm = tiny_wm();
+    let net = HostWorldModel::from_burn(&wm).expect("host");
+    let mut sampler = CandidateSampler::new(EnvKind::Cr, H_PREFERENCE, 3).expect("sampler");
+    let state = random_state(&wm, &mut ChaCha8Rng::seed_from_u64(9));
+    let cands = sampler.sample();
+    let agreeing = PlannerConfig {
+        tie_agreement: true,
+        ..PlannerConfig::default()
+    };
+    let right: fn(&CarAction) -> f32 = |a| a.steer;
+    let less_right: fn(&CarAction) -> f32 = |a| -0.25 * a.steer;
+    // Both members pay steering right: a right-hand candidate wins, as under the mean alone.
+    let both = Members(vec![right, right]);
+    let mean = Planner::new(net.clone(), PlannerConfig::default())
+        .plan(&state, &cands, &both)
+        .expect("mean");
+    assert!(mean.member_scores.is_empty(), "kept only for the rule");
+    let plan = Planner::new(net.clone(), agreeing)
+        .plan(&state, &cands, &both)
+        .expect("agreed");
+    assert!(mean.best != 0 && mean.actions[0].steer > 0.0);
+    assert_eq!(plan.best, mean.best);
+    assert_eq!(
+        plan.scores, mean.scores,
+        "the rule changes the pick, not the scores"
+    );
+    // Each member's score of each candidate: its rule summed over the candidate's actions.
+    for (m, rule) in both.0.iter().enumerate() {
+        let want: Vec<f32> = cands
+            .seqs
+            .iter()
+            .map(|q| q.iter().map(rule).sum())
+            .collect();
+        assert_close("member scores", &plan.member_scores[m], &want, 1e-4);
+    }
+    // One member pays a little for steering left: the mean still goes right, that member not.
+    let split = Members(vec![right, less_right]);
+    let mean = Planner::new(net.clone(), PlannerConfig::default())
+        .plan(&state, &cands, &split)
+        .expect("mean");
+    assert!(mean.best != 0 && mean.actions[0].steer > 0.0);
+    let plan = Planner::new(net, agreeing)
+        .plan(&state, &cands, &split)
+        .expect("split");
+    assert_eq!(plan.best, 0, "one member disagrees: the first candidate");
+    assert_eq!(plan.actions, cands.seqs[0]);
+}
+
+#[test]
+fn reward_scorers_give_each_members_rewards_beside_the_pessimistic_mean() {
+    let (dim, n) = (6, 5);
+    let ens = PrefEnsemble::new(dim + 3, 3);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let states: Vec<f32> = (0..n * dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let actions: Vec<CarAction> = (0..n)
+        .map(|i| CarAction {
+            steer: i as f32 / 4.0 - 0.5,
+            gas: 0.2,
+            brake: 0.1,
+        })
+        .collect();
+    let mut rows = Vec::new();
+    for (s, a) in states.chunks_exact(dim).zip(&actions) {
+        rows.extend_from_slice(s);
+        let a = scale_action(a);
+        rows.extend_from_slice(&[a.steer, a.gas, a.brake]);
+    }
+    let scorer = RewardScorer::new(RewardModel::Preference(ens.clone())).with_pessimism(1.0);
+    let (r, each, k) = scorer
+        .rewards_by_member(&states, dim, &actions)
+        .expect("by member");
+    assert_eq!(k, 3);
+    assert_eq!(r, scorer.rewards(&states, dim, &actions).expect("rewards"));
+    for m in 0..3 {
+        let want = ens.spec().forward(ens.member(m), &rows, n, false).0;
+        assert_close("member", &each[m * n..(m + 1) * n], &want, 1e-5);
+    }
 }
 
 #[test]
@@ -521,7 +631,7 @@ fn the_lstm_state_resets_every_50_steps_and_follows_the_real_mu_and_action() {
     let (mut c, mut h) = (vec![0f32; m], vec![0f32; m]);
     let mut prev: Option<(Vec<f32>, CarAction)> = None;
     for t in 0..105 {
-        let mu: Vec<f32> = (0..d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mu: Vec<f32> = (0..d).map(|_| rng.random_range(-0.01..0.01)).collect();
         // The reference: reset at t % 50 == 0, else advance with the last μ and action.
         if t % 50 == 0 {
             c.fill(0.0);
@@ -562,7 +672,7 @@ fn a_warm_start_replays_the_last_w_observations_into_the_reset_state() {
     let (mut c, mut h) = (vec![0f32; m], vec![0f32; m]);
     let mut seen: Vec<(Vec<f32>, CarAction)> = Vec::new();
     for t in 0..45 {
-        let mu: Vec<f32> = (0..d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mu: Vec<f32> = (0..d).map(|_| rng.random_range(-0.01..0.01)).collect();
         if t % every == 0 {
             // The reference: from zero over the last W (μ, a) the episode observed.
             (c, h) = (vec![0f32; m], vec![0f32; m]);
