@@ -342,6 +342,7 @@ pub fn run_episode(
     let mut own_return = 0.0f64;
     let mut crash_steps = 0u64;
     let mut braking_steps = 0u64;
+    let mut grass_run = GrassRun::default();
     let end = loop {
         let o = Observation {
             frame: &obs.data,
@@ -375,6 +376,7 @@ pub fn run_episode(
         }
         own_return += f64::from(s.reward);
         crash_steps += u64::from(s.crash);
+        grass_run.step(s.crash);
         if s.done || cut {
             break s;
         }
@@ -394,6 +396,10 @@ pub fn run_episode(
         "braking".into(),
         braking_steps as f64 / f64::from(step.max(1)),
     ));
+    // Every method's: one long stretch on the grass (a car that lost the road and did not
+    // find it again) reads as the same grass rate as many short excursions.
+    r.extras
+        .push(("grass_run".into(), grass_run.longest as f64));
     let own_grass = crash_steps as f64 / f64::from(step.max(1));
     if (own_return - r.episode_return).abs() > 0.5 || (own_grass - r.grass_rate).abs() > 1e-3 {
         tracing::warn!(
@@ -408,6 +414,20 @@ pub fn run_episode(
     Ok(r)
 }
 
+/// The longest run of consecutive steps on the grass (off-road or out of the playfield).
+#[derive(Debug, Default, Clone, Copy)]
+struct GrassRun {
+    current: u64,
+    longest: u64,
+}
+
+impl GrassRun {
+    fn step(&mut self, on_grass: bool) {
+        self.current = if on_grass { self.current + 1 } else { 0 };
+        self.longest = self.longest.max(self.current);
+    }
+}
+
 fn log_policy_error(last: &mut Option<Instant>, count: u64, e: &PolicyError) {
     if last.is_none_or(|t| t.elapsed() > Duration::from_secs(2)) {
         tracing::warn!(count, "safe action instead: {e}");
@@ -416,8 +436,9 @@ fn log_policy_error(last: &mut Option<Instant>, count: u64, e: &PolicyError) {
 }
 
 /// The episodes of a recording `dropj collect` wrote (the scripted driver), from its episode
-/// END events, in order, with the share of its steps that braked (`braking`, as
-/// [`run_episode`] gives every other method), from the action each step's telemetry holds.
+/// END events, in order, with the share of its steps that braked (`braking`) and its longest
+/// stretch on the grass in steps (`grass_run`), as [`run_episode`] gives every other method,
+/// from the action and the off-road flag each step's telemetry holds.
 pub fn driver_results(path: &Path) -> Result<Vec<EpisodeResult>, EvalError> {
     let mut bag = BagReader::open(path)?;
     let topics: Vec<String> = bag
@@ -438,6 +459,7 @@ pub fn driver_results(path: &Path) -> Result<Vec<EpisodeResult>, EvalError> {
     };
     let mut out = Vec::new();
     let (mut actions, mut braking) = (0u64, 0u64);
+    let mut grass_run = GrassRun::default();
     for m in bag.messages(&ReadFilter {
         topics: Some(topics),
         file_order: true,
@@ -451,6 +473,7 @@ pub fn driver_results(path: &Path) -> Result<Vec<EpisodeResult>, EvalError> {
             if t.step > 0 {
                 actions += 1;
                 braking += u64::from(t.action.brake > 0.0);
+                grass_run.step(t.off_road);
             }
             continue;
         }
@@ -461,9 +484,11 @@ pub fn driver_results(path: &Path) -> Result<Vec<EpisodeResult>, EvalError> {
             if actions > 0 {
                 r.extras
                     .push(("braking".into(), braking as f64 / actions as f64));
+                r.extras
+                    .push(("grass_run".into(), grass_run.longest as f64));
             }
             out.push(r);
-            (actions, braking) = (0, 0);
+            (actions, braking, grass_run) = (0, 0, GrassRun::default());
         }
     }
     Ok(out)
@@ -676,6 +701,7 @@ mod tests {
                 telemetry: CarTelemetry {
                     step: self.step,
                     action: *a,
+                    off_road: crash,
                     ..Default::default()
                 },
                 episode: EpisodeEvent {
@@ -768,6 +794,41 @@ mod tests {
         // Step 7 brakes, and so does the safe action of step 4.
         assert_eq!(braked(&r), Some(0.2));
         assert_eq!(braked(&ends[0]), braked(&r));
+        // No two crashes in a row: the longest stretch on the grass is one step.
+        let run = |r: &EpisodeResult| r.extras.iter().find(|(k, _)| k == "grass_run").map(|x| x.1);
+        assert_eq!(run(&r), Some(1.0));
+        assert_eq!(run(&ends[0]), run(&r));
+    }
+
+    /// Steers left (onto the Fake's grass) on steps 2–5 and 8.
+    struct Lost;
+    impl Policy for Lost {
+        fn name(&self) -> String {
+            "lost".into()
+        }
+        fn reset(&mut self, _seed: u64) {}
+        fn act(&mut self, o: &Observation<'_>) -> Result<CarAction, PolicyError> {
+            let left = (2..=5).contains(&o.step) || o.step == 8;
+            Ok(CarAction {
+                steer: if left { -1.0 } else { 0.0 },
+                gas: 0.2,
+                brake: 0.0,
+            })
+        }
+    }
+
+    #[test]
+    fn the_longest_stretch_on_the_grass_is_counted_apart_from_the_grass_rate() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("lost.mcap");
+        let mut rec = EpisodeRecorder::create(&path, "lost", BTreeMap::new()).expect("create");
+        let r = run_episode(&mut Fake::new(), &mut Lost, 1, None, Some(&mut rec)).expect("run");
+        rec.finish().expect("finish");
+        assert!((r.grass_rate - 0.5).abs() < 1e-6, "{}", r.grass_rate);
+        let run = |r: &EpisodeResult| r.extras.iter().find(|(k, _)| k == "grass_run").map(|x| x.1);
+        assert_eq!(run(&r), Some(4.0), "steps 2-5, not the one at 8");
+        let back = driver_results(&path).expect("read back");
+        assert_eq!(run(&back[0]), Some(4.0), "the same from the telemetry");
     }
 
     fn result(method: &str, seed: u64, ret: f64) -> EpisodeResult {
