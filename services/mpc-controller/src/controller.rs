@@ -67,6 +67,10 @@ pub struct ControllerConfig {
     /// score, else the first candidate is taken (false, the paper: the mean decides).
     #[serde(default)]
     pub tie_agreement: bool,
+    /// Beyond the paper: a braking winner must beat the best non-braking candidate by more
+    /// than this (0, the paper: no margin).
+    #[serde(default)]
+    pub brake_margin: f32,
     /// Beyond the paper: at a reset of (c, h), the LSTM is run from zero over the last this
     /// many observed (μ, a) of the episode, so that the reset state already carries the car's
     /// motion (0, the paper: (c, h) = 0).
@@ -88,6 +92,7 @@ impl Default for ControllerConfig {
             pessimism: 0.0,
             tie_tolerance: 0.0,
             tie_agreement: false,
+            brake_margin: 0.0,
             warm_start: 0,
         }
     }
@@ -246,6 +251,7 @@ impl Controller {
                 tau: cfg.tau,
                 tie_tolerance: cfg.tie_tolerance,
                 tie_agreement: cfg.tie_agreement,
+                brake_margin: cfg.brake_margin,
             },
         );
         Ok(Controller {

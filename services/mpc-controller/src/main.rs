@@ -89,6 +89,14 @@ struct Models {
     /// faster and left the road more, like a larger --tie-tolerance (the crate README).
     #[arg(long)]
     tie_agreement: bool,
+    /// Brake margin (beyond the paper): a winner whose first action brakes must beat the best
+    /// candidate whose first action does not by more than this, else that one is taken. D's
+    /// synthetic player never brakes, so what a reward learnt from it makes of the slower
+    /// states a brake leads to is extrapolation, and a safety-only reward tends to like them:
+    /// the car crawls. In units of the summed reward, like --tie-tolerance; 0 (the paper): no
+    /// margin.
+    #[arg(long, default_value_t = 0.0)]
+    brake_margin: f32,
     /// Reset the world model's (c, h) every this many steps (the paper: 50). The MDN-RNN was
     /// trained on sequences that start from the zero state; a reset keeps it near them.
     #[arg(long, default_value_t = dropj_mpc_controller::candidates::RESET_EVERY)]
@@ -126,6 +134,12 @@ impl Models {
                 self.tie_tolerance
             ));
         }
+        if !(self.brake_margin.is_finite() && self.brake_margin >= 0.0) {
+            return Err(format!(
+                "--brake-margin {}: a score difference, 0 or more",
+                self.brake_margin
+            ));
+        }
         if self.reset_every == 0 {
             return Err("--reset-every 0: at least 1".into());
         }
@@ -138,6 +152,7 @@ impl Models {
             pessimism: self.pessimism,
             tie_tolerance: self.tie_tolerance,
             tie_agreement: self.tie_agreement,
+            brake_margin: self.brake_margin,
             reset_every: self.reset_every,
             warm_start: self.warm_start,
         })
@@ -471,6 +486,9 @@ fn metadata(a: &EvalArgs, method: Method, seeds: &[u64]) -> BTreeMap<String, Str
     }
     if a.models.tie_agreement {
         meta.insert("tie_agreement".into(), "true".into());
+    }
+    if a.models.brake_margin != 0.0 {
+        meta.insert("brake_margin".into(), a.models.brake_margin.to_string());
     }
     if let Some(h) = a.models.horizon {
         meta.insert("horizon".into(), h.to_string());

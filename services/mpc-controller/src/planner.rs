@@ -203,6 +203,11 @@ pub struct PlannerConfig {
     /// members disagree that the winner is better, and the first candidate is taken (false,
     /// the paper: the mean decides alone). Scorers without members are unaffected.
     pub tie_agreement: bool,
+    /// Beyond the paper: a winner whose first action brakes must beat the best candidate whose
+    /// first action does not by more than this, else that candidate is taken (0, the paper:
+    /// no margin). For rewards learnt from a D whose player never braked: what they make of the
+    /// slower states a brake leads to is extrapolation.
+    pub brake_margin: f32,
 }
 
 impl Default for PlannerConfig {
@@ -211,6 +216,7 @@ impl Default for PlannerConfig {
             tau: 0.1,
             tie_tolerance: 0.0,
             tie_agreement: false,
+            brake_margin: 0.0,
         }
     }
 }
@@ -261,6 +267,38 @@ pub fn pick_agreed(scores: &[f32], tolerance: f32, members: &[Vec<f32>]) -> usiz
         .iter()
         .all(|m| matches!((m.get(best), m.first()), (Some(b), Some(f)) if b > f));
     if agreed { best } else { 0 }
+}
+
+/// `best`, unless its first action brakes and it beats the best candidate whose first action
+/// does not (the first of the highest) by `margin` or less: then that one. A margin of 0, or a
+/// set where every candidate brakes first, leaves `best`.
+pub fn unless_brake_wins_clearly(
+    scores: &[f32],
+    best: usize,
+    cands: &CandidateSet,
+    margin: f32,
+) -> usize {
+    let brakes = |i: usize| {
+        cands
+            .seqs
+            .get(i)
+            .and_then(|q| q.first())
+            .is_some_and(|a| a.brake > 0.0)
+    };
+    if margin <= 0.0 || !brakes(best) {
+        return best;
+    }
+    let rolling = (0..scores.len())
+        .filter(|&i| !brakes(i))
+        .fold(None, |top: Option<usize>, i| match top {
+            Some(t) if scores[t] >= scores[i] => Some(t),
+            _ if scores[i].is_nan() => top,
+            _ => Some(i),
+        });
+    match rolling {
+        Some(r) if scores[best] - scores[r] <= margin => r,
+        _ => best,
+    }
 }
 
 /// The outcome of one replan.
@@ -469,6 +507,7 @@ impl Planner {
             }
         }
         let best = pick_agreed(&scores, self.cfg.tie_tolerance, &member_scores);
+        let best = unless_brake_wins_clearly(&scores, best, cands, self.cfg.brake_margin);
         // The winner's z_H: one more step from its last scored row (never scored itself).
         let (d, m) = (self.net.z_dim(), self.net.hidden());
         let row = &last[best];
@@ -812,7 +851,61 @@ fn rollout(
 
 #[cfg(test)]
 mod tests {
-    use super::{pick, pick_agreed};
+    use super::{CandidateSet, CarAction, pick, pick_agreed, unless_brake_wins_clearly};
+
+    #[test]
+    fn a_braking_winner_must_beat_the_best_rolling_candidate_by_the_margin() {
+        let act = |gas: f32, brake: f32| CarAction {
+            steer: 0.0,
+            gas,
+            brake,
+        };
+        let cands = CandidateSet {
+            horizon: 1,
+            seqs: vec![
+                vec![act(0.2, 0.0)],
+                vec![act(0.1, 0.2)],
+                vec![act(0.1, 0.0)],
+                vec![act(0.1, 0.2)],
+            ],
+        };
+        let scores = [1.0, 1.5, 1.2, 1.1];
+        assert_eq!(
+            unless_brake_wins_clearly(&scores, 1, &cands, 0.0),
+            1,
+            "no margin"
+        );
+        assert_eq!(
+            unless_brake_wins_clearly(&scores, 1, &cands, 0.2),
+            1,
+            "beats the best rolling one (1.2) by 0.3"
+        );
+        assert_eq!(
+            unless_brake_wins_clearly(&scores, 1, &cands, 0.3),
+            2,
+            "by 0.3 only: the best rolling candidate"
+        );
+        assert_eq!(
+            unless_brake_wins_clearly(&scores, 2, &cands, 1.0),
+            2,
+            "a rolling winner stands"
+        );
+        let tied = [1.2, 1.5, 1.2, 1.1];
+        assert_eq!(
+            unless_brake_wins_clearly(&tied, 1, &cands, 0.5),
+            0,
+            "the first of the best rolling ones"
+        );
+        let all = CandidateSet {
+            horizon: 1,
+            seqs: vec![vec![act(0.1, 0.2)], vec![act(0.0, 0.5)]],
+        };
+        assert_eq!(
+            unless_brake_wins_clearly(&[1.0, 2.0], 1, &all, 5.0),
+            1,
+            "nothing else"
+        );
+    }
 
     #[test]
     fn the_winner_must_beat_the_first_candidate_in_every_member() {

@@ -166,6 +166,8 @@ pub struct PlannerOptions {
     pub tie_tolerance: f32,
     /// The winner must beat the first candidate in every reward member's own score.
     pub tie_agreement: bool,
+    /// A braking winner must beat the best non-braking candidate by more than this.
+    pub brake_margin: f32,
     /// (c, h) reset every this many steps (the paper: 50).
     pub reset_every: usize,
     /// Replay the last this many (μ, a) into a reset (c, h) (0: the paper's zero state).
@@ -183,6 +185,7 @@ impl Default for PlannerOptions {
             pessimism: 0.0,
             tie_tolerance: 0.0,
             tie_agreement: false,
+            brake_margin: 0.0,
             reset_every: crate::candidates::RESET_EVERY,
             warm_start: 0,
         }
@@ -203,6 +206,7 @@ fn controller_config(
         pessimism: opts.pessimism,
         tie_tolerance: opts.tie_tolerance,
         tie_agreement: opts.tie_agreement,
+        brake_margin: opts.brake_margin,
         reset_every: opts.reset_every,
         warm_start: opts.warm_start,
         mode: if opts.cem {

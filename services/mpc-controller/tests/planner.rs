@@ -418,6 +418,40 @@ fn the_agreement_rule_keeps_the_first_candidate_unless_every_member_prefers_the_
 }
 
 #[test]
+fn a_brake_margin_keeps_the_car_rolling_unless_braking_clearly_scores_higher() {
+    let wm = tiny_wm();
+    let net = HostWorldModel::from_burn(&wm).expect("host");
+    let mut sampler = CandidateSampler::new(EnvKind::Cr, H_PREFERENCE, 5).expect("sampler");
+    let state = random_state(&wm, &mut ChaCha8Rng::seed_from_u64(2));
+    let cands = sampler.sample();
+    // Braking pays 0.01 a step (0.15 over the horizon at most): a crawl by small margins.
+    let likes_brakes = Members(vec![|a| 0.01 * f32::from(a.brake > 0.0)]);
+    let plan = |margin: f32| {
+        let cfg = PlannerConfig {
+            brake_margin: margin,
+            ..PlannerConfig::default()
+        };
+        Planner::new(net.clone(), cfg)
+            .plan(&state, &cands, &likes_brakes)
+            .expect("plan")
+    };
+    assert!(
+        plan(0.0).actions[0].brake > 0.0,
+        "no margin: the braking candidate"
+    );
+    let rolling = plan(0.5);
+    assert_eq!(
+        rolling.actions[0].brake, 0.0,
+        "within the margin: one that does not brake"
+    );
+    assert_eq!(rolling.best, 0, "the first of the best that do not brake");
+    assert!(
+        plan(0.001).actions[0].brake > 0.0,
+        "beyond a small margin, braking wins"
+    );
+}
+
+#[test]
 fn reward_scorers_give_each_members_rewards_beside_the_pessimistic_mean() {
     let (dim, n) = (6, 5);
     let ens = PrefEnsemble::new(dim + 3, 3);
