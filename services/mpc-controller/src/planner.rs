@@ -869,33 +869,39 @@ mod tests {
                 vec![act(0.1, 0.2)],
             ],
         };
-        let scores = [1.0, 1.5, 1.2, 1.1];
-        assert_eq!(
-            unless_brake_wins_clearly(&scores, 1, &cands, 0.0),
-            1,
-            "no margin"
-        );
-        assert_eq!(
-            unless_brake_wins_clearly(&scores, 1, &cands, 0.2),
-            1,
-            "beats the best rolling one (1.2) by 0.3"
-        );
-        assert_eq!(
-            unless_brake_wins_clearly(&scores, 1, &cands, 0.3),
-            2,
-            "by 0.3 only: the best rolling candidate"
-        );
-        assert_eq!(
-            unless_brake_wins_clearly(&scores, 2, &cands, 1.0),
-            2,
-            "a rolling winner stands"
-        );
-        let tied = [1.2, 1.5, 1.2, 1.1];
-        assert_eq!(
-            unless_brake_wins_clearly(&tied, 1, &cands, 0.5),
-            0,
-            "the first of the best rolling ones"
-        );
+        // (scores, winner, margin, expected, why)
+        let cases: [([f32; 4], usize, f32, usize, &str); 5] = [
+            ([1.0, 1.5, 1.2, 1.1], 1, 0.0, 1, "no margin"),
+            (
+                [1.0, 1.5, 1.2, 1.1],
+                1,
+                0.2,
+                1,
+                "beats the best rolling one (1.2) by 0.3",
+            ),
+            (
+                [1.0, 1.5, 1.2, 1.1],
+                1,
+                0.3,
+                2,
+                "by 0.3 only: the best rolling candidate",
+            ),
+            ([1.0, 1.5, 1.2, 1.1], 2, 1.0, 2, "a rolling winner stands"),
+            (
+                [1.2, 1.5, 1.2, 1.1],
+                1,
+                0.5,
+                0,
+                "the first of the best rolling ones",
+            ),
+        ];
+        for (scores, best, margin, want, why) in cases {
+            assert_eq!(
+                unless_brake_wins_clearly(&scores, best, &cands, margin),
+                want,
+                "{why}"
+            );
+        }
         let all = CandidateSet {
             horizon: 1,
             seqs: vec![vec![act(0.1, 0.2)], vec![act(0.0, 0.5)]],

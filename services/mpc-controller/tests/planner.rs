@@ -289,19 +289,24 @@ fn the_host_models_multiply_adds_follow_its_shapes() {
     );
 }
 
-#[test]
-fn pessimism_scores_the_ensemble_mean_less_kappa_standard_deviations() {
-    let (dim, n) = (6, 5);
-    let ens = PrefEnsemble::new(dim + 3, 3);
-    let mut rng = ChaCha8Rng::seed_from_u64(4);
+/// `n` random states of `dim` values in ±`spread` (seeded), actions steering from −0.5 to 0.5
+/// at gas 0.2 and `brake`, and the reward rows `[s, scale(a)]` a scorer makes of them.
+fn scorer_rows(
+    dim: usize,
+    n: usize,
+    seed: u64,
+    spread: f32,
+    brake: f32,
+) -> (Vec<f32>, Vec<CarAction>, Vec<f32>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let states: Vec<f32> = (0..n * dim)
-        .map(|_| rng.random_range(-0.01..0.01))
+        .map(|_| rng.random_range(-spread..spread))
         .collect();
     let actions: Vec<CarAction> = (0..n)
         .map(|i| CarAction {
-            steer: i as f32 / 4.0 - 0.5,
+            steer: i as f32 / (n - 1).max(1) as f32 - 0.5,
             gas: 0.2,
-            brake: 0.0,
+            brake,
         })
         .collect();
     let mut rows = Vec::new();
@@ -310,6 +315,14 @@ fn pessimism_scores_the_ensemble_mean_less_kappa_standard_deviations() {
         let a = scale_action(a);
         rows.extend_from_slice(&[a.steer, a.gas, a.brake]);
     }
+    (states, actions, rows)
+}
+
+#[test]
+fn pessimism_scores_the_ensemble_mean_less_kappa_standard_deviations() {
+    let (dim, n) = (6, 5);
+    let ens = PrefEnsemble::new(dim + 3, 3);
+    let (states, actions, rows) = scorer_rows(dim, n, 4, 0.01, 0.0);
     let members: Vec<Vec<f32>> = (0..3)
         .map(|i| ens.spec().forward(ens.member(i), &rows, n, false).0)
         .collect();
@@ -455,21 +468,7 @@ fn a_brake_margin_keeps_the_car_rolling_unless_braking_clearly_scores_higher() {
 fn reward_scorers_give_each_members_rewards_beside_the_pessimistic_mean() {
     let (dim, n) = (6, 5);
     let ens = PrefEnsemble::new(dim + 3, 3);
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let states: Vec<f32> = (0..n * dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let actions: Vec<CarAction> = (0..n)
-        .map(|i| CarAction {
-            steer: i as f32 / 4.0 - 0.5,
-            gas: 0.2,
-            brake: 0.1,
-        })
-        .collect();
-    let mut rows = Vec::new();
-    for (s, a) in states.chunks_exact(dim).zip(&actions) {
-        rows.extend_from_slice(s);
-        let a = scale_action(a);
-        rows.extend_from_slice(&[a.steer, a.gas, a.brake]);
-    }
+    let (states, actions, rows) = scorer_rows(dim, n, 5, 1.0, 0.1);
     let scorer = RewardScorer::new(RewardModel::Preference(ens.clone())).with_pessimism(1.0);
     let (r, each, k) = scorer
         .rewards_by_member(&states, dim, &actions)
