@@ -110,16 +110,11 @@ echo "== 9. MPC through the world model and the learned reward drives ${DEMO_EVA
 # ensemble pessimism 0.5 (DEMO_PESSIMISM: each step scores the members' mean − 0.5 sd). Over
 # tracks 0-19, four of five reward seeds on the labels of a tracks-0-29 collection met issue 14's bar;
 # a tolerance of 0.05 drove faster and met it with one (services/mpc-controller/README.md,
-# 2026-12-24 sixth session). A braking winner must beat the best candidate that does not brake
-# by more than 0.1 (DEMO_BRAKE_MARGIN; 0 is the paper's): D's player never brakes, so the
-# reward's liking for the slower states a brake leads to is extrapolation, and without the margin
-# the car crawled on two of four world models (the same README, seventh session).
+# 2026-12-24 sixth session).
 echo "   (planning horizon ${DEMO_HORIZON:-25} steps, beyond the paper's 15 for DROPJ; a plan every"
-echo "    ${DEMO_REPLAN_EVERY:-1} step(s), tie tolerance ${DEMO_TIE_TOLERANCE:-0.01}, pessimism ${DEMO_PESSIMISM:-0.5},"
-echo "    brake margin ${DEMO_BRAKE_MARGIN:-0.1})"
+echo "    ${DEMO_REPLAN_EVERY:-1} step(s), tie tolerance ${DEMO_TIE_TOLERANCE:-0.01}, pessimism ${DEMO_PESSIMISM:-0.5})"
 "$BIN/dropj" eval --wm "$OUT/wm" --reward "$OUT/reward" --env cr --seeds "0..$(( ${DEMO_EVAL_TRACKS:-5} - 1 ))" \
     --horizon "${DEMO_HORIZON:-25}" --replan-every "${DEMO_REPLAN_EVERY:-1}" \
-    --tie-tolerance "${DEMO_TIE_TOLERANCE:-0.01}" --pessimism "${DEMO_PESSIMISM:-0.5}" \
-    --brake-margin "${DEMO_BRAKE_MARGIN:-0.1}" ${DEMO_EVAL_FLAGS:-} \
+    --tie-tolerance "${DEMO_TIE_TOLERANCE:-0.01}" --pessimism "${DEMO_PESSIMISM:-0.5}" ${DEMO_EVAL_FLAGS:-} \
     --out "$OUT/eval"
 echo "== demo done: sheets in $OUT/wm, dataset D in $OUT/dream, labels in $OUT/labels.jsonl, reward model in $OUT/reward; the table is $OUT/eval/table.md (CSV: $OUT/eval/episodes.csv), the box plots $OUT/eval/box-*.png"
