@@ -95,8 +95,8 @@ struct Models {
     /// states a brake leads to is extrapolation, and a safety-only reward tends to like them:
     /// the car crawls. In units of the summed reward, like --tie-tolerance; 0 (the paper): no
     /// margin. Measured on four demo world models with three reward seeds each, 0.1 met issue
-    /// 14's bar over 20 tracks in 8 cases of 12 (0: 6, 0.2: 3; the crate README); `make demo`
-    /// uses 0.1.
+    /// 14's bar over 20 tracks in 8 cases of 12 (0: 6, 0.2: 3), but on a fifth world model
+    /// it left the road on 25 % of the steps, against 5.9 % without (the crate README).
     #[arg(long, default_value_t = 0.0)]
     brake_margin: f32,
     /// Reset the world model's (c, h) every this many steps (the paper: 50). The MDN-RNN was
