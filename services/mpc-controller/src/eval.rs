@@ -341,8 +341,7 @@ pub fn run_episode(
     let mut last_error_logged: Option<Instant> = None;
     let mut own_return = 0.0f64;
     let mut crash_steps = 0u64;
-    let mut braking_steps = 0u64;
-    let mut grass_run = GrassRun::default();
+    let mut tally = StepTally::default();
     let end = loop {
         let o = Observation {
             frame: &obs.data,
@@ -369,14 +368,13 @@ pub fn run_episode(
         };
         let s = env.step(&action)?;
         step += 1;
-        braking_steps += u64::from(action.brake > 0.0);
         let cut = max_steps.is_some_and(|m| step >= m);
         if let Some(r) = recorder.as_deref_mut() {
             r.step(&action, &s, cut)?;
         }
         own_return += f64::from(s.reward);
         crash_steps += u64::from(s.crash);
-        grass_run.step(s.crash);
+        tally.step(&action, s.crash);
         if s.done || cut {
             break s;
         }
@@ -391,15 +389,7 @@ pub fn run_episode(
     r.safe_actions = safe;
     r.wall_secs = t0.elapsed().as_secs_f64();
     r.extras = policy.episode_extras();
-    // Every method's: a policy that crawls safely often does so by braking.
-    r.extras.push((
-        "braking".into(),
-        braking_steps as f64 / f64::from(step.max(1)),
-    ));
-    // Every method's: one long stretch on the grass (a car that lost the road and did not
-    // find it again) reads as the same grass rate as many short excursions.
-    r.extras
-        .push(("grass_run".into(), grass_run.longest as f64));
+    r.extras.extend(tally.extras());
     let own_grass = crash_steps as f64 / f64::from(step.max(1));
     if (own_return - r.episode_return).abs() > 0.5 || (own_grass - r.grass_rate).abs() > 1e-3 {
         tracing::warn!(
@@ -414,17 +404,37 @@ pub fn run_episode(
     Ok(r)
 }
 
-/// The longest run of consecutive steps on the grass (off-road or out of the playfield).
+/// What every method's episode gets beside the simulator's figures, counted per applied
+/// action: `braking`, the share of steps that braked (a policy that crawls safely often does
+/// so by braking), and `grass_run`, the longest run of consecutive steps on the grass (a car
+/// that lost the road and did not find it again reads as the same grass rate as many short
+/// excursions).
 #[derive(Debug, Default, Clone, Copy)]
-struct GrassRun {
-    current: u64,
-    longest: u64,
+struct StepTally {
+    steps: u64,
+    braking: u64,
+    run: u64,
+    longest_run: u64,
 }
 
-impl GrassRun {
-    fn step(&mut self, on_grass: bool) {
-        self.current = if on_grass { self.current + 1 } else { 0 };
-        self.longest = self.longest.max(self.current);
+impl StepTally {
+    /// One applied `action`, after which the car is on the grass or not.
+    fn step(&mut self, action: &CarAction, on_grass: bool) {
+        self.steps += 1;
+        self.braking += u64::from(action.brake > 0.0);
+        self.run = if on_grass { self.run + 1 } else { 0 };
+        self.longest_run = self.longest_run.max(self.run);
+    }
+
+    /// The extra columns; none before the first step.
+    fn extras(&self) -> Vec<(String, f64)> {
+        if self.steps == 0 {
+            return Vec::new();
+        }
+        vec![
+            ("braking".into(), self.braking as f64 / self.steps as f64),
+            ("grass_run".into(), self.longest_run as f64),
+        ]
     }
 }
 
@@ -458,8 +468,7 @@ pub fn driver_results(path: &Path) -> Result<Vec<EpisodeResult>, EvalError> {
         reason: format!("{what}: {e}"),
     };
     let mut out = Vec::new();
-    let (mut actions, mut braking) = (0u64, 0u64);
-    let mut grass_run = GrassRun::default();
+    let mut tally = StepTally::default();
     for m in bag.messages(&ReadFilter {
         topics: Some(topics),
         file_order: true,
@@ -471,9 +480,7 @@ pub fn driver_results(path: &Path) -> Result<Vec<EpisodeResult>, EvalError> {
                 dropj_protocol::decode(&m.data).map_err(|e| bad("telemetry", &e))?;
             // Step 0's telemetry is the reset's: no action led to it.
             if t.step > 0 {
-                actions += 1;
-                braking += u64::from(t.action.brake > 0.0);
-                grass_run.step(t.off_road);
+                tally.step(&t.action, t.off_road);
             }
             continue;
         }
@@ -481,14 +488,9 @@ pub fn driver_results(path: &Path) -> Result<Vec<EpisodeResult>, EvalError> {
             dropj_protocol::decode(&m.data).map_err(|e| bad("episode event", &e))?;
         if e.event_kind() == Some(EpisodeEventKind::End) {
             let mut r = EpisodeResult::from_end_event(Method::Driver.name(), &e);
-            if actions > 0 {
-                r.extras
-                    .push(("braking".into(), braking as f64 / actions as f64));
-                r.extras
-                    .push(("grass_run".into(), grass_run.longest as f64));
-            }
+            r.extras = tally.extras();
             out.push(r);
-            (actions, braking, grass_run) = (0, 0, GrassRun::default());
+            tally = StepTally::default();
         }
     }
     Ok(out)
