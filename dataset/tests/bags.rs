@@ -25,7 +25,7 @@ fn action(seed: u64, k: u32) -> CarAction {
     CarAction {
         steer: (k % 3) as f32 - 1.0,
         gas: (seed % 2) as f32,
-        brake: if k % 5 == 0 { 0.8 } else { 0.0 },
+        brake: if k.is_multiple_of(5) { 0.8 } else { 0.0 },
     }
 }
 

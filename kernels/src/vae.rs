@@ -394,7 +394,7 @@ impl VaeNet {
                 self.n_params
             )));
         }
-        if x.is_empty() || x.len() % img != 0 {
+        if x.is_empty() || !x.len().is_multiple_of(img) {
             return Err(KernelError::Shape(format!(
                 "frames: {} values is not a whole number of 3×{px}×{px} frames",
                 x.len(),

@@ -433,7 +433,7 @@ mod tests {
                 let yy = y + 1000 - shift;
                 let p = if road.contains(&x) {
                     ROAD
-                } else if ((x / 11) + (yy / 13)) % 2 == 0 {
+                } else if ((x / 11) + (yy / 13)).is_multiple_of(2) {
                     CHECK
                 } else {
                     GRASS

@@ -154,7 +154,7 @@ impl SynthPlayer {
                 self.returning = Some(0);
             }
         }
-        if self.steps % 10 == 0 {
+        if self.steps.is_multiple_of(10) {
             self.pedal =
                 if self.cfg.brake_prob > 0.0 && self.rng.random::<f64>() < self.cfg.brake_prob {
                     Pedal::Brake

@@ -216,7 +216,7 @@ pub(crate) mod tests {
                 let yy = y + 10_000 - scroll;
                 let p = if road.contains(&x) {
                     ROAD
-                } else if ((x / 11) + (yy / 17)) % 2 == 0 {
+                } else if ((x / 11) + (yy / 17)).is_multiple_of(2) {
                     CHECK
                 } else {
                     GRASS

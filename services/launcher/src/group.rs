@@ -271,10 +271,10 @@ fn process_blocks(text: &str) -> Vec<std::ops::Range<usize>> {
             if is_header && let Some(start) = open.take() {
                 blocks.push(start..i);
             }
-        } else if l.starts_with("[[process]]") {
-            if let Some(start) = open.replace(i) {
-                blocks.push(start..i);
-            }
+        } else if l.starts_with("[[process]]")
+            && let Some(start) = open.replace(i)
+        {
+            blocks.push(start..i);
         }
     }
     if let Some(start) = open {

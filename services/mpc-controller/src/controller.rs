@@ -359,7 +359,7 @@ impl Controller {
             self.refuse();
             return Err(e);
         }
-        if self.t % self.cfg.reset_every == 0 {
+        if self.t.is_multiple_of(self.cfg.reset_every) {
             self.c.fill(0.0);
             self.h.fill(0.0);
             self.stats.resets += 1;
@@ -378,7 +378,7 @@ impl Controller {
             c: self.c.clone(),
             h: self.h.clone(),
         };
-        if self.t % self.cfg.replan_every == 0 || self.queue.is_empty() {
+        if self.t.is_multiple_of(self.cfg.replan_every) || self.queue.is_empty() {
             let started = Instant::now();
             let plan = match self.cfg.mode {
                 PlanMode::Paper => {

@@ -358,7 +358,7 @@ impl Policy for Oracle {
         self.plan_secs = 0.0;
     }
     fn act(&mut self, _obs: &Observation<'_>) -> Result<CarAction, PolicyError> {
-        if self.t % self.spec.replan_every == 0 || self.queue.is_empty() {
+        if self.t.is_multiple_of(self.spec.replan_every) || self.queue.is_empty() {
             let t0 = Instant::now();
             let snap = {
                 let s = lock(&self.shadow);
@@ -791,7 +791,7 @@ impl Policy for DiagnosedMpc {
             self.replans += 1;
             let t0 = Instant::now();
             let rec = match &snap {
-                Some(snap) if k % self.every as u64 == 0 => {
+                Some(snap) if k.is_multiple_of(self.every as u64) => {
                     Some(self.diagnose(snap, obs.frame, &cands))
                 }
                 _ => None,

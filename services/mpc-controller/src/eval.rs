@@ -687,7 +687,7 @@ mod tests {
             let crash = a.steer < 0.0;
             let reward = if crash {
                 -1.0
-            } else if self.step % 2 == 0 {
+            } else if self.step.is_multiple_of(2) {
                 10.0
             } else {
                 0.0
@@ -748,7 +748,7 @@ mod tests {
                 return Err(PolicyError::BadObservation("NaN in z".into()));
             }
             Ok(CarAction {
-                steer: if o.step % 2 == 0 { -1.0 } else { 0.0 },
+                steer: if o.step.is_multiple_of(2) { -1.0 } else { 0.0 },
                 gas: 0.2,
                 brake: if o.step == 7 { 0.3 } else { 0.0 },
             })

@@ -23,7 +23,7 @@ fn cr_frame(step: u32) -> Vec<u8> {
     for y in 0..h {
         for x in 0..w {
             let i = (y * w + x) * 3;
-            let stripe = ((x + y + step as usize) / 6) % 2 == 0;
+            let stripe = ((x + y + step as usize) / 6).is_multiple_of(2);
             let mut c = if stripe {
                 [102, 204, 102]
             } else {
@@ -79,8 +79,8 @@ fn telemetry(step: u32) -> CarTelemetry {
             gas: 1.0,
             brake: 0.0,
         },
-        reward: if step % 7 == 0 { 10.0 } else { -1.0 },
-        off_road: step % 11 == 0,
+        reward: if step.is_multiple_of(7) { 10.0 } else { -1.0 },
+        off_road: step.is_multiple_of(11),
         tiles_visited: step / 4,
         tiles_total: 290,
     }

@@ -90,7 +90,7 @@ pub enum RewardError {
 /// Refuses rows whose length is not a multiple of `dim` (or is zero) or that hold a
 /// non-finite value; returns the row count.
 pub fn check_rows(what: &str, rows: &[f32], dim: usize) -> Result<usize, RewardError> {
-    if rows.is_empty() || rows.len() % dim != 0 {
+    if rows.is_empty() || !rows.len().is_multiple_of(dim) {
         return Err(RewardError::RowSize {
             what: what.into(),
             expected: dim,

@@ -18,7 +18,7 @@ fn action(i: usize) -> CarAction {
     CarAction {
         steer: ((i as f32) * 0.05).sin() * 0.6,
         gas: if i % 9 < 6 { 0.8 } else { 0.0 },
-        brake: if i % 50 == 0 { 0.8 } else { 0.0 },
+        brake: if i.is_multiple_of(50) { 0.8 } else { 0.0 },
     }
 }
 

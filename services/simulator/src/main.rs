@@ -408,7 +408,8 @@ async fn serve_realtime(bus: &Bus, cfg: SimConfig, seed: u64) -> anyhow::Result<
             let mut r = rt.lock().await;
             let out = r.tick(seed)?;
             // The large view for people at 10 Hz.
-            let big = (tick_no % 5 == 0)
+            let big = tick_no
+                .is_multiple_of(5)
                 .then(|| r.env().render_view(512))
                 .flatten();
             (out, big)

@@ -396,7 +396,7 @@ fn create_track(
                     break;
                 }
                 dest_i += 1;
-                if dest_i % CHECKPOINTS == 0 {
+                if dest_i.is_multiple_of(CHECKPOINTS) {
                     break;
                 }
             }

@@ -73,7 +73,7 @@ pub struct Detail {
 impl Detail {
     /// Checks the window and the weight.
     pub fn validate(&self, side: usize) -> Result<(), String> {
-        if self.kernel % 2 == 0 || self.kernel >= side {
+        if self.kernel.is_multiple_of(2) || self.kernel >= side {
             return Err(format!(
                 "vae.detail.kernel {} must be odd and below the frame's {side} px",
                 self.kernel

@@ -49,8 +49,16 @@ pub fn checkpoint_of(dir: &Path, arch: ArchConfig) -> String {
 /// brake {0, 0.8}, as dream play records them.
 pub fn action(e: usize, k: usize) -> [f32; 3] {
     let steer = [-1.0, 0.0, 1.0][(k + e) % 3];
-    let gas = if (k / 2 + e) % 2 == 0 { 1.0 } else { 0.0 };
-    let brake = if (k + 2 * e) % 5 == 0 { 0.8 } else { 0.0 };
+    let gas = if (k / 2 + e).is_multiple_of(2) {
+        1.0
+    } else {
+        0.0
+    };
+    let brake = if (k + 2 * e).is_multiple_of(5) {
+        0.8
+    } else {
+        0.0
+    };
     [steer, gas, brake]
 }
 
