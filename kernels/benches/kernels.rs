@@ -3,7 +3,8 @@
 //! gradient at the world model's sizes (B = 32, T = 32, d = 32, K = 5; LSTM 256 and 128) on
 //! the whole rayon pool and on one thread, and an Adam step over the CR VAE's 3.34 M
 //! parameters. Each row is the median (and the fastest) of timed calls after warm-ups, on
-//! random weights and data. `KERNELS_BENCH_REPS` sets the timed calls (default 15).
+//! random weights and data. `KERNELS_BENCH_REPS` sets the timed calls (default 15);
+//! `KERNELS_BENCH_PACKED_ONLY=1` times the packed inference products alone.
 //! The side-by-side comparison with burn and PyTorch is the world model's bench (`wm`).
 //! A second table times the inference products of the MPC (the CR world model's rollout
 //! step, a reward member's layers, the encoder's last convolutions) on `gemm` and on weights
@@ -153,6 +154,10 @@ fn main() -> Result<(), KernelError> {
     let row = |name: &str, threads: usize, (med, min): (f64, f64)| {
         println!("| {name} | {threads} | {med:.2} | {min:.2} |");
     };
+    if std::env::var_os("KERNELS_BENCH_PACKED_ONLY").is_some() {
+        packed_table(reps.max(15) * 20);
+        return Ok(());
+    }
     row(
         "CR VAE loss+grad, batch 32 (84×84, 3.34 M params)",
         threads,

@@ -7,11 +7,15 @@
 //! gate matrix took 70–103 µs on `gemm` and 39–69 µs here; the kernels bench has the table).
 //! Here the weights are packed once, when the model is loaded, into panels of [`NR`] output
 //! columns laid out k-major, so a product streams each panel once per block of [`MR`] rows and
-//! keeps the block's accumulators in registers. The inner loops are plain Rust, compiled by
-//! `multiversion` for AVX2 + FMA (or NEON) where the CPU has them (detected at run time) and for
-//! the baseline otherwise. Every multiply-add is a fused `mul_add`, so the numbers are the same
-//! on both paths; on an x86 CPU without FMA (none since 2013) the baseline's software `fmaf` is
-//! slow but exact.
+//! keeps the block's accumulators in registers. Where the CPU has AVX-512 (detected at run
+//! time) a kernel written with its intrinsics runs 6-row blocks over 4 panels (24 of its 32
+//! vector registers); elsewhere the inner loops are plain Rust, compiled by `multiversion` for
+//! AVX2 + FMA (or NEON) where the CPU has them and for the baseline otherwise. Every
+//! multiply-add is fused, in order of k, so the numbers are the same, bit for bit, on every
+//! path (a test checks it); on an x86 CPU without FMA (none since 2013) the baseline's software
+//! `fmaf` is slow but exact. On a 2-core AMD EPYC with AVX-512 the AVX-512 kernel ran the
+//! reward members' 86-row layers at 182–188 GFLOP/s on one thread, against 62–85 for the AVX2
+//! build (the kernels bench, `KERNELS_BENCH_PACKED_ONLY=1`).
 
 use rayon::prelude::*;
 
@@ -155,10 +159,29 @@ fn panels(m: usize, x: &[f32], b: &Packed, p0: usize, p1: usize, c: &mut [f32]) 
 }
 
 /// Panels `p0..p1` of `B` into `c`, whose rows are `ldc` wide and start at column `j0` of the
-/// product.
+/// product: on [`wide`]'s AVX-512 kernel where the CPU has it, else on the portable one.
+#[allow(clippy::too_many_arguments)]
+fn panels_into(
+    m: usize,
+    x: &[f32],
+    b: &Packed,
+    p0: usize,
+    p1: usize,
+    c: &mut [f32],
+    ldc: usize,
+    j0: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if wide::panels_into(m, x, b, p0, p1, c, ldc, j0) {
+        return;
+    }
+    panels_portable(m, x, b, p0, p1, c, ldc, j0);
+}
+
+/// [`panels_into`] in plain Rust, compiled for AVX2 + FMA, NEON and the baseline.
 #[allow(clippy::too_many_arguments)]
 #[multiversion::multiversion(targets("x86_64+avx2+fma", "aarch64+neon"))]
-fn panels_into(
+fn panels_portable(
     m: usize,
     x: &[f32],
     b: &Packed,
@@ -267,11 +290,187 @@ fn block<const R: usize>(k: usize, xs: &[f32], panel: &[f32], acc: &mut [[f32; N
     acc[..R].copy_from_slice(&a);
 }
 
+/// The AVX-512 kernel. A panel's [`NR`] columns are one zmm vector, and AVX-512 has 32 of
+/// them: a block is up to [`MR`] rows over [`wide::PANELS`] panels, 24 accumulators, where the
+/// portable kernel's AVX2 build holds 12 in its 16 registers. Written with intrinsics because
+/// the compiler's vectorisation of the portable loops at that width spilled the accumulators
+/// (5–6 GFLOP/s against 60–70). Each output is the same chain of fused multiply-adds in order of
+/// k as the portable kernel's, so both give the same sums, bit for bit.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod wide {
+    use super::{MR, NR, Packed};
+    use std::arch::x86_64::{
+        __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps,
+        _mm512_storeu_ps,
+    };
+
+    /// Panels per block.
+    pub(super) const PANELS: usize = 4;
+
+    /// [`super::panels_into`] on AVX-512; false (nothing done) where the CPU lacks it.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn panels_into(
+        m: usize,
+        x: &[f32],
+        b: &Packed,
+        p0: usize,
+        p1: usize,
+        c: &mut [f32],
+        ldc: usize,
+        j0: usize,
+    ) -> bool {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return false;
+        }
+        // SAFETY: the CPU has AVX-512F, checked just above.
+        unsafe { run(m, x, b, p0, p1, c, ldc, j0) };
+        true
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f")]
+    fn run(
+        m: usize,
+        x: &[f32],
+        b: &Packed,
+        p0: usize,
+        p1: usize,
+        c: &mut [f32],
+        ldc: usize,
+        j0: usize,
+    ) {
+        if b.k == 0 {
+            return;
+        }
+        let mut p = p0;
+        while p < p1 {
+            let np = (p1 - p).min(PANELS);
+            match np {
+                4 => strip::<4>(m, x, b, p, c, ldc, j0),
+                3 => strip::<3>(m, x, b, p, c, ldc, j0),
+                2 => strip::<2>(m, x, b, p, c, ldc, j0),
+                _ => strip::<1>(m, x, b, p, c, ldc, j0),
+            }
+            p += np;
+        }
+    }
+
+    /// All `m` rows over panels `p..p + P`, in blocks of up to [`MR`] rows.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn strip<const P: usize>(
+        m: usize,
+        x: &[f32],
+        b: &Packed,
+        p: usize,
+        c: &mut [f32],
+        ldc: usize,
+        j0: usize,
+    ) {
+        let k = b.k;
+        let (ws, _) = b.panels[p * k * NR..(p + P) * k * NR].as_chunks::<NR>();
+        let jp = p * NR;
+        let width = (P * NR).min(b.n - jp);
+        let mut r = 0;
+        while r < m {
+            let rows = MR.min(m - r);
+            let xs = &x[r * k..(r + rows) * k];
+            let mut acc = [[[0f32; NR]; P]; MR];
+            match rows {
+                6 => tile::<6, P>(k, xs, ws, &mut acc),
+                5 => tile::<5, P>(k, xs, ws, &mut acc),
+                4 => tile::<4, P>(k, xs, ws, &mut acc),
+                3 => tile::<3, P>(k, xs, ws, &mut acc),
+                2 => tile::<2, P>(k, xs, ws, &mut acc),
+                _ => tile::<1, P>(k, xs, ws, &mut acc),
+            }
+            for (i, a) in acc.iter().take(rows).enumerate() {
+                let off = (r + i) * ldc + jp - j0;
+                for (o, v) in c[off..off + width].iter_mut().zip(a.as_flattened()) {
+                    *o += v;
+                }
+            }
+            r += rows;
+        }
+    }
+
+    /// `acc[i][q][j] = Σ_kk xs[i·k + kk] · ws[q·k + kk][j]` for `R` rows over `P` panels.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn tile<const R: usize, const P: usize>(
+        k: usize,
+        xs: &[f32],
+        ws: &[[f32; NR]],
+        acc: &mut [[[f32; NR]; P]; MR],
+    ) {
+        assert!(xs.len() >= R * k && ws.len() >= P * k);
+        let mut a: [[__m512; P]; R] = [[_mm512_setzero_ps(); P]; R];
+        for kk in 0..k {
+            let mut w: [__m512; P] = [_mm512_setzero_ps(); P];
+            for (q, wq) in w.iter_mut().enumerate() {
+                // SAFETY: a `&[f32; NR]` is NR readable floats, one zmm vector.
+                *wq = unsafe { _mm512_loadu_ps(ws[q * k + kk].as_ptr()) };
+            }
+            for (i, ai) in a.iter_mut().enumerate() {
+                let xv = _mm512_set1_ps(xs[i * k + kk]);
+                for (aiq, wq) in ai.iter_mut().zip(&w) {
+                    *aiq = _mm512_fmadd_ps(xv, *wq, *aiq);
+                }
+            }
+        }
+        for (dst, src) in acc.iter_mut().zip(&a) {
+            for (d, s) in dst.iter_mut().zip(src) {
+                // SAFETY: a `&mut [f32; NR]` is NR writable floats, one zmm vector.
+                unsafe { _mm512_storeu_ps(d.as_mut_ptr(), *s) };
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::linalg::{Op, matmul};
     use crate::testutil::{assert_close, rand_vec};
+
+    /// Every output of either kernel is one chain of fused multiply-adds over k in order,
+    /// from zero, then added to C: the same bits as this scalar loop, whichever kernel the CPU
+    /// runs (and so the same plans on an AVX2 and an AVX-512 machine).
+    #[test]
+    fn both_kernels_give_the_sums_of_one_fused_chain_bit_for_bit() {
+        for (m, k, n) in [
+            (1, 291, 1024),
+            (7, 37, 21),
+            (13, 5, 100),
+            (173, 291, 256),
+            (2, 3, 70),
+        ] {
+            let x = rand_vec(m * k, 1.0, 4);
+            let w = rand_vec(k * n, 1.0, 5);
+            let c0 = rand_vec(m * n, 1.0, 6);
+            let mut want = c0.clone();
+            for i in 0..m {
+                for j in 0..n {
+                    let s = (0..k).fold(0f32, |s, kk| x[i * k + kk].mul_add(w[kk * n + j], s));
+                    want[i * n + j] += s;
+                }
+            }
+            let b = Packed::from_kn(&w, k, n);
+            let mut got = c0.clone();
+            matmul_packed(m, &x, &b, &mut got);
+            assert_eq!(got, want, "{m}×{k}×{n}, dispatched");
+            let mut portable = c0.clone();
+            panels_portable(m, &x, &b, 0, b.panel_count(), &mut portable, n, 0);
+            assert_eq!(portable, want, "{m}×{k}×{n}, portable");
+            for parts in [2, 3] {
+                let mut got = c0.clone();
+                matmul_packed_par(m, &x, &b, &mut got, parts);
+                assert_eq!(got, want, "{m}×{k}×{n} in {parts}");
+            }
+        }
+    }
 
     #[test]
     fn packed_products_equal_gemm_for_every_row_count_and_ragged_widths() {
