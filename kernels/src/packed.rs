@@ -14,7 +14,7 @@
 //! multiply-add is fused, in order of k, so the numbers are the same, bit for bit, on every
 //! path (a test checks it); on an x86 CPU without FMA (none since 2013) the baseline's software
 //! `fmaf` is slow but exact. On a 2-core AMD EPYC with AVX-512 the AVX-512 kernel ran the
-//! reward members' 86-row layers at 182–188 GFLOP/s on one thread, against 62–85 for the AVX2
+//! reward members' 86-row layers at 182–188 GFLOP/s on one thread, against 69–85 for the AVX2
 //! build (the kernels bench, `KERNELS_BENCH_PACKED_ONLY=1`).
 
 use rayon::prelude::*;
