@@ -436,46 +436,15 @@ mod tests {
     use crate::testutil::{assert_close, rand_vec};
 
     /// Every output of either kernel is one chain of fused multiply-adds over k in order,
-    /// from zero, then added to C: the same bits as this scalar loop, whichever kernel the CPU
-    /// runs (and so the same plans on an AVX2 and an AVX-512 machine).
+    /// from zero, then added to C: the same bits as a scalar loop, whichever kernel the CPU
+    /// runs (so the plans are the same on an AVX2 and an AVX-512 machine), and close to gemm.
     #[test]
-    fn both_kernels_give_the_sums_of_one_fused_chain_bit_for_bit() {
+    fn packed_products_equal_one_fused_chain_bit_for_bit_for_every_row_count_and_ragged_widths() {
         for (m, k, n) in [
-            (1, 291, 1024),
-            (7, 37, 21),
+            (1, 1, 1),
             (13, 5, 100),
             (173, 291, 256),
             (2, 3, 70),
-        ] {
-            let x = rand_vec(m * k, 1.0, 4);
-            let w = rand_vec(k * n, 1.0, 5);
-            let c0 = rand_vec(m * n, 1.0, 6);
-            let mut want = c0.clone();
-            for i in 0..m {
-                for j in 0..n {
-                    let s = (0..k).fold(0f32, |s, kk| x[i * k + kk].mul_add(w[kk * n + j], s));
-                    want[i * n + j] += s;
-                }
-            }
-            let b = Packed::from_kn(&w, k, n);
-            let mut got = c0.clone();
-            matmul_packed(m, &x, &b, &mut got);
-            assert_eq!(got, want, "{m}×{k}×{n}, dispatched");
-            let mut portable = c0.clone();
-            panels_portable(m, &x, &b, 0, b.panel_count(), &mut portable, n, 0);
-            assert_eq!(portable, want, "{m}×{k}×{n}, portable");
-            for parts in [2, 3] {
-                let mut got = c0.clone();
-                matmul_packed_par(m, &x, &b, &mut got, parts);
-                assert_eq!(got, want, "{m}×{k}×{n} in {parts}");
-            }
-        }
-    }
-
-    #[test]
-    fn packed_products_equal_gemm_for_every_row_count_and_ragged_widths() {
-        for (m, k, n) in [
-            (1, 1, 1),
             (6, 291, 1024),
             (7, 37, 21),
             (13, 5, 16),
@@ -489,17 +458,29 @@ mod tests {
             let x = rand_vec(m * k, 1.0, 1);
             let w = rand_vec(k * n, 1.0, 2);
             let c0 = rand_vec(m * n, 1.0, 3);
+            let mut gemm = c0.clone();
+            matmul(m, n, k, &x, Op::N, &w, Op::N, &mut gemm, true);
             let mut want = c0.clone();
-            matmul(m, n, k, &x, Op::N, &w, Op::N, &mut want, true);
+            for i in 0..m {
+                for j in 0..n {
+                    let s = (0..k).fold(0f32, |s, kk| x[i * k + kk].mul_add(w[kk * n + j], s));
+                    want[i * n + j] += s;
+                }
+            }
+            assert_close(&format!("{m}×{k}×{n} chain"), &want, &gemm, 1e-4);
+            let b = Packed::from_kn(&w, k, n);
             let mut got = c0.clone();
-            matmul_packed(m, &x, &Packed::from_kn(&w, k, n), &mut got);
-            assert_close(&format!("{m}×{k}×{n}"), &got, &want, 1e-4);
+            matmul_packed(m, &x, &b, &mut got);
+            assert_eq!(got, want, "{m}×{k}×{n}, dispatched");
+            let mut portable = c0.clone();
+            panels_portable(m, &x, &b, 0, b.panel_count(), &mut portable, n, 0);
+            assert_eq!(portable, want, "{m}×{k}×{n}, portable");
             // The same product with the weights stored transposed, [n, k].
             let wt: Vec<f32> = (0..n * k).map(|i| w[(i % k) * n + i / k]).collect();
             for parts in [1, 2, 3] {
                 let mut got = c0.clone();
                 matmul_packed_par(m, &x, &Packed::from_nk(&wt, n, k), &mut got, parts);
-                assert_close(&format!("{m}×{k}×{n} in {parts}"), &got, &want, 1e-4);
+                assert_eq!(got, want, "{m}×{k}×{n} in {parts}");
             }
         }
     }
