@@ -202,6 +202,19 @@ impl CandidateSampler {
         }
         CandidateSet { horizon: h, seqs }
     }
+
+    /// Restarts the stream from `seed` (an episode's [`episode_stream_seed`]).
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+    }
+}
+
+/// The seed of one episode's candidate stream: a function of the policy seed and the track's
+/// seed alone, so that an episode's plans do not depend on which episodes ran before it in the
+/// same run (`--seeds 1` drives track 1 as `--seeds 0..4` does). Track 0 keeps the policy
+/// seed itself.
+pub fn episode_stream_seed(policy_seed: u64, track_seed: u64) -> u64 {
+    policy_seed ^ track_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
 }
 
 #[cfg(test)]

@@ -22,10 +22,14 @@ use dropj_world_model::{WorldModel, WorldModelState};
 use crate::MpcError;
 use crate::candidates::{
     CandidateSampler, EnvKind, H_PREFERENCE, H_SPARSE, REPLAN_EVERY, RESET_EVERY,
+    episode_stream_seed,
 };
 use crate::error::check_finite;
 use crate::hostnet::{HostWorldModel, StepScratch};
 use crate::planner::{CemConfig, Plan, Planner, PlannerConfig, RewardScorer, Scorer};
+
+/// Mixed into the candidate seed for CEM's sampling stream, so the two streams differ.
+const CEM_SEED_MIX: u64 = 0x9e37_79b9_7f4a_7c15;
 
 /// Which planner the controller runs.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -270,7 +274,7 @@ impl Controller {
             last_state: None,
             stats: ControllerStats::default(),
             scratch: StepScratch::default(),
-            cem_seed: cfg.seed ^ 0x9e37_79b9_7f4a_7c15,
+            cem_seed: cfg.seed ^ CEM_SEED_MIX,
             cfg,
         })
     }
@@ -294,7 +298,18 @@ impl Controller {
         self.scorer = scorer;
     }
 
-    /// Starts a new episode: step 0, (c, h) = 0, no queued actions.
+    /// Starts a new episode on the track of `track_seed`: [`Controller::reset`], and the
+    /// candidate stream (and CEM's) restarted from [`episode_stream_seed`] of the policy seed
+    /// and the track's, so that the episode's plans are the same whichever episodes ran before.
+    pub fn reset_episode(&mut self, track_seed: u64) {
+        self.reset();
+        let seed = episode_stream_seed(self.cfg.seed, track_seed);
+        self.sampler.reseed(seed);
+        self.cem_seed = seed ^ CEM_SEED_MIX;
+    }
+
+    /// Starts a new episode: step 0, (c, h) = 0, no queued actions. The candidate stream goes
+    /// on (real-time deployment, which knows no track seed); see [`Controller::reset_episode`].
     pub fn reset(&mut self) {
         self.t = 0;
         self.c.fill(0.0);

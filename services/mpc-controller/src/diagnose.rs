@@ -40,7 +40,7 @@ use dropj_reward_trainer::checkpoint as reward_ckpt;
 use dropj_simulator::{CarEnv, SimConfig, Snapshot};
 use rayon::prelude::*;
 
-use crate::candidates::{CandidateSampler, CandidateSet};
+use crate::candidates::{CandidateSampler, CandidateSet, episode_stream_seed};
 use crate::eval::{EnvClient, EpisodeResult, EvalError, ResetOut, StepOut};
 use crate::hostnet::StepScratch;
 use crate::planner::{RewardScorer, Scorer};
@@ -350,7 +350,9 @@ impl Policy for Oracle {
     fn name(&self) -> String {
         "oracle".into()
     }
-    fn reset(&mut self, _seed: u64) {
+    fn reset(&mut self, seed: u64) {
+        self.sampler
+            .reseed(episode_stream_seed(self.spec.seed, seed));
         self.queue.clear();
         self.t = 0;
         self.replans = 0;
@@ -764,6 +766,11 @@ impl Policy for DiagnosedMpc {
     }
     fn reset(&mut self, seed: u64) {
         self.mpc.reset(seed);
+        // The same stream as the controller's, so the diagnosis sees its candidates.
+        self.sampler.reseed(episode_stream_seed(
+            self.mpc.controller().config().seed,
+            seed,
+        ));
         self.replans = 0;
         self.t = 0;
         self.sink

@@ -55,7 +55,9 @@ struct Models {
     /// content hash). For experiments only.
     #[arg(long)]
     allow_wm_mismatch: bool,
-    /// Seed of the planner's candidate sampling and of the random policy.
+    /// Seed of the planner's candidate sampling and of the random policy. Each episode's
+    /// stream derives from it and the track's seed, so a track is driven the same whichever
+    /// tracks run with it (`--seeds 1` and `--seeds 0..4` give track 1 the same episode).
     #[arg(long, default_value_t = 0)]
     policy_seed: u64,
     /// Replan every R steps (the paper: 4; 1 plans on every step, an option beyond the paper).

@@ -296,8 +296,8 @@ impl Policy for Mpc {
     fn name(&self) -> String {
         self.name.into()
     }
-    fn reset(&mut self, _seed: u64) {
-        self.ctl.reset();
+    fn reset(&mut self, seed: u64) {
+        self.ctl.reset_episode(seed);
         self.at_reset = self.ctl.stats().clone();
     }
     fn act(&mut self, obs: &Observation<'_>) -> Result<CarAction, PolicyError> {

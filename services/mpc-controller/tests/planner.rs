@@ -3,7 +3,8 @@
 //! model; every candidate's score equals the original's loop (one candidate at a time, batch 1,
 //! through burn's `step_mean` and the reward model's own `reward`); ties go to candidate 0;
 //! s_H is never scored and s_0 is; (c, h) reset every 50 steps and otherwise follow the real
-//! μ and the executed action; misfit models and bad observations are refused.
+//! μ and the executed action; an episode's candidates depend on its track seed alone; misfit
+//! models and bad observations are refused.
 
 use burn::prelude::*;
 use dropj_env::keyboard::scale_action;
@@ -801,6 +802,47 @@ fn executed_actions_come_from_the_plan_r_at_a_time_or_every_step() {
     let a = cem.step_mu(&mu).expect("cem step");
     assert!((-1.0..=1.0).contains(&a.steer) && (0.0..=1.0).contains(&a.gas));
     assert_eq!(cem.last_plan().expect("plan").actions.len(), H_PREFERENCE);
+}
+
+/// The plans of 12 steps on track `track` after `reset_episode`: every replan's scores and
+/// executed action.
+fn episode_plans(ctl: &mut Controller, track: u64, mu: &[f32]) -> Vec<(Vec<f32>, CarAction)> {
+    ctl.reset_episode(track);
+    (0..12)
+        .map(|_| {
+            let a = ctl.step_mu(mu).expect("step");
+            (ctl.last_plan().expect("plan").scores.clone(), a)
+        })
+        .collect()
+}
+
+#[test]
+fn an_episodes_plans_depend_on_its_track_and_not_on_the_episodes_before_it() {
+    let wm = tiny_wm();
+    let mu = vec![0.1; wm.z_dim()];
+    for mode in [PlanMode::Paper, PlanMode::Cem(CemConfig::default())] {
+        let cfg = ControllerConfig {
+            replan_every: 1,
+            mode,
+            ..ControllerConfig::default()
+        };
+        let mut after_others = controller(&wm, cfg.clone());
+        episode_plans(&mut after_others, 0, &mu);
+        episode_plans(&mut after_others, 3, &mu);
+        let seven_after = episode_plans(&mut after_others, 7, &mu);
+        let mut alone = controller(&wm, cfg.clone());
+        let seven_alone = episode_plans(&mut alone, 7, &mu);
+        assert_eq!(
+            seven_after, seven_alone,
+            "{mode:?}: track 7 after 0 and 3, and alone"
+        );
+        let mut other = controller(&wm, cfg);
+        let eight = episode_plans(&mut other, 8, &mu);
+        assert_ne!(
+            eight, seven_alone,
+            "{mode:?}: track 8 draws other candidates"
+        );
+    }
 }
 
 #[test]
