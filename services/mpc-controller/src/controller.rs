@@ -309,7 +309,7 @@ impl Controller {
     }
 
     /// Starts a new episode: step 0, (c, h) = 0, no queued actions. The candidate stream goes
-    /// on (real-time deployment, which knows no track seed); see [`Controller::reset_episode`].
+    /// on from where it was; [`Controller::reset_episode`] restarts it for a track.
     pub fn reset(&mut self) {
         self.t = 0;
         self.c.fill(0.0);
