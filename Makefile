@@ -12,8 +12,9 @@ build: ## build every binary (release)
 	$(CARGO) build --release --workspace --bins
 
 demo: ## set up and run the main job on embedded defaults (no router, nothing to install)
-	# The dev profile compiles dependencies at opt-level 3 and shares `make test`'s build.
-	$(CARGO) build --workspace --all-targets
+	# Only what the demo runs: the default members' binaries (no tests, benches or ROS 2 bridge),
+	# on the dev profile, whose dependencies are at opt-level 3.
+	$(CARGO) build --bins
 	bash scripts/demo.sh
 
 test: test-deps fmt-check clippy test-only ## installs the test tools, fmt check, clippy -D warnings, and every test
@@ -31,9 +32,10 @@ clippy:
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
 
 test-only:
-	# --all-targets: the same feature set as `cargo test` (building only --bins would resolve
-	# features without dev-dependencies and compile zenoh, tokio and friends a second time).
-	$(CARGO) build --workspace --all-targets
+	# The binaries the cross-process tests start, then the tests (benches are built by
+	# `make bench` and checked by clippy, not built here). --timings writes the build's long
+	# poles to target/cargo-timings/.
+	$(CARGO) build --workspace --bins --timings
 	$(CARGO) test --workspace
 	# Tests end what they start: nothing run from target/ may outlive them.
 	bash scripts/no-strays.sh

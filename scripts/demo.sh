@@ -79,11 +79,11 @@ echo "   broker at $URL"
 # Spearman rho -0.02 against the env's return on this model's frames, `dropj label measure`), and a
 # person who cannot see it answers "equally", as the paper's users did on 48 % of their both-safe
 # pairs. Coin-flip preferences made the reward, and the MPC, slower and less safe
-# (services/mpc-controller/README.md, 2026-12-23 third session).
+# (docs/notebook/mpc-controller.md, 2026-12-23 third session).
 # It also calls heading for the grass unsafe (DEMO_SIGHT_AHEAD: world units ahead of the wheels
 # its grass strips reach): a clip whose straight path meets the road's edge within 6 units is
 # unsafe before a wheel is off, which teaches the reward to anticipate the bends that the quick
-# model's dream shows late (services/mpc-controller/README.md, 2026-12-24 second session).
+# model's dream shows late (docs/notebook/mpc-controller.md, 2026-12-24 second session).
 echo "   (between two safe clips the labeller answers \"equal\": these frames do not show progress;"
 echo "    heading for the grass within ${DEMO_SIGHT_AHEAD:-6} units ahead counts as unsafe)"
 "$BIN/dropj" label run --url "$URL" --labeller synth-0 --retry-secs 60 --quiet \
@@ -109,11 +109,11 @@ echo "== 9. MPC through the world model and the learned reward drives ${DEMO_EVA
 # within 0.01 of the best to the first candidate, straight on at gas 0.2 (DEMO_TIE_TOLERANCE) and
 # ensemble pessimism 0.5 (DEMO_PESSIMISM: each step scores the members' mean − 0.5 sd). Over
 # tracks 0-19, four of five reward seeds on the labels of a tracks-0-29 collection met issue 14's bar;
-# a tolerance of 0.05 drove faster and met it with one (services/mpc-controller/README.md,
+# a tolerance of 0.05 drove faster and met it with one (docs/notebook/mpc-controller.md,
 # 2026-12-24 sixth session).
 echo "   (planning horizon ${DEMO_HORIZON:-25} steps, beyond the paper's 15 for DROPJ; a plan every"
 echo "    ${DEMO_REPLAN_EVERY:-1} step(s), tie tolerance ${DEMO_TIE_TOLERANCE:-0.01}, pessimism ${DEMO_PESSIMISM:-0.5})"
-"$BIN/dropj" eval --wm "$OUT/wm" --reward "$OUT/reward" --env cr --seeds "0..$(( ${DEMO_EVAL_TRACKS:-5} - 1 ))" \
+"$BIN/dropj" eval --name dropj --wm "$OUT/wm" --reward "$OUT/reward" --env cr --seeds "0..$(( ${DEMO_EVAL_TRACKS:-5} - 1 ))" \
     --horizon "${DEMO_HORIZON:-25}" --replan-every "${DEMO_REPLAN_EVERY:-1}" \
     --tie-tolerance "${DEMO_TIE_TOLERANCE:-0.01}" --pessimism "${DEMO_PESSIMISM:-0.5}" ${DEMO_EVAL_FLAGS:-} \
     --out "$OUT/eval"

@@ -5,7 +5,7 @@ Both protocols of DROPJ: single justification (both clips judged safe) and multi
 justifications (the "default" justification, which the synthetic labeller gives exactly when
 it judged both clips safe; a person may give it otherwise).
 
-A diagnostic of the MPC's README (issue 14): with D written from real recordings by
+A diagnostic of the MPC (issue 14; docs/notebook/mpc-controller.md): with D written from real recordings by
 `dropj dream real`, every segment of a query is a stretch of a real episode, so the env's
 return over it is known. This keeps every safety answer of the labeller and replaces the
 preference of each pair judged both safe by mu = 0.75 / 0.25 / 0.5 as the env's return over

@@ -472,17 +472,37 @@ impl VaeNet {
         want_grad: bool,
         b: &mut ThreadBufs,
     ) -> [f64; 3] {
+        let ns = eps.len() / self.spec.z_dim;
+        b.enc_acts.resize_with(self.enc.len() + 1, Vec::new);
+        b.enc_cols.resize_with(self.enc.len(), Vec::new);
+        b.dec_acts.resize_with(self.dec.len() + 1, Vec::new);
+
+        self.encode(p, x, ns, b);
+        let kl_i = self.sample_latent(p, eps, ns, b);
+        self.decode(p, ns, b);
+        let sse_i = self.reconstruction_error(x, ns, inv_n, want_grad, b);
+        let sums = self.loss_sums(&sse_i, &kl_i);
+        if !want_grad {
+            return sums;
+        }
+
+        // ---- backward. Every buffer has one size for the life of the scratch (one per layer),
+        // so after the first step nothing is allocated or zero-filled needlessly.
+        // A confident black pixel has d(loss)/d(pre-sigmoid) ∝ y² ≈ 0: flush what would be
+        // subnormal before it enters the products (see `crate::flush_tiny`).
+        crate::flush_tiny(&mut b.da);
+        reuse(&mut b.grad, self.n_params);
+        self.decoder_backward(p, ns, b);
+        self.latent_backward(p, eps, ns, inv_n, &kl_i, b);
+        self.encoder_backward(p, ns, b);
+        sums
+    }
+
+    /// Encoder forward: the input NCHW → CNHW into `enc_acts[0]`, then each convolution
+    /// (ReLU) from `enc_acts[l]` into `enc_acts[l + 1]`, its columns kept in `enc_cols[l]`.
+    fn encode(&self, p: &[f32], x: &[f32], ns: usize, b: &mut ThreadBufs) {
         let side = self.spec.input_size_px;
         let hw = side * side;
-        let d = self.spec.z_dim;
-        let ns = eps.len() / d;
-        let ne = self.enc.len();
-        let nd = self.dec.len();
-        b.enc_acts.resize_with(ne + 1, Vec::new);
-        b.enc_cols.resize_with(ne, Vec::new);
-        b.dec_acts.resize_with(nd + 1, Vec::new);
-
-        // ---- encoder (input NCHW → CNHW)
         reuse(&mut b.enc_acts[0], 3 * ns * hw);
         for s in 0..ns {
             for c in 0..3 {
@@ -517,11 +537,16 @@ impl VaeNet {
             );
             b.enc_acts[l + 1] = out;
         }
-        // ---- flatten CNHW [C, ns, P] → [ns, C·P]
-        let last = &self.enc[ne - 1];
+    }
+
+    /// The encoder output flattened CNHW `[C, ns, P]` → `[ns, C·P]` into `flat`, the μ and
+    /// log σ² heads, and z = μ + exp(½ log σ²)·ε; returns each sample's KL (before the floor).
+    fn sample_latent(&self, p: &[f32], eps: &[f32], ns: usize, b: &mut ThreadBufs) -> Vec<f32> {
+        let d = self.spec.z_dim;
+        let last = &self.enc[self.enc.len() - 1];
         let (fc, fp) = (last.c_out, last.out_pos);
         reuse(&mut b.flat, ns * fc * fp);
-        cnhw_to_rows(&b.enc_acts[ne], fc, ns, fp, &mut b.flat);
+        cnhw_to_rows(&b.enc_acts[self.enc.len()], fc, ns, fp, &mut b.flat);
         dense_fwd(&self.fc_mu, p, &b.flat, ns, &mut b.mu);
         dense_fwd(&self.fc_lv, p, &b.flat, ns, &mut b.lv);
         reuse(&mut b.z, ns * d);
@@ -535,7 +560,13 @@ impl VaeNet {
             }
             kl_i[s] = -0.5 * kl;
         }
-        // ---- decoder
+        kl_i
+    }
+
+    /// Decoder forward: the linear layer from z, reshaped to CNHW into `dec_acts[0]`, then
+    /// each transposed convolution (ReLU, the last a sigmoid) into `dec_acts[l + 1]`.
+    fn decode(&self, p: &[f32], ns: usize, b: &mut ThreadBufs) {
+        let nd = self.dec.len();
         dense_fwd(&self.dec_fc, p, &b.z, ns, &mut b.dec_in);
         let [dc, dh, dw] = self.spec.decoder_input_chw;
         reuse(&mut b.dec_acts[0], ns * dc * dh * dw);
@@ -570,10 +601,23 @@ impl VaeNet {
             );
             b.dec_acts[l + 1] = out;
         }
-        // ---- loss; d(loss)/d(pre-sigmoid) into da
-        let floor = self.spec.kl_floor_nats;
+    }
+
+    /// Each sample's reconstruction error (weighted squared error, plus the detail term when
+    /// the spec has one) of the decoder output against `x`; with `want_grad` also
+    /// d(loss)/d(pre-sigmoid) into `da`.
+    fn reconstruction_error(
+        &self,
+        x: &[f32],
+        ns: usize,
+        inv_n: f32,
+        want_grad: bool,
+        b: &mut ThreadBufs,
+    ) -> Vec<f64> {
+        let side = self.spec.input_size_px;
+        let hw = side * side;
         let mut sse_i = vec![0f64; ns];
-        let y = &b.dec_acts[nd];
+        let y = &b.dec_acts[self.dec.len()];
         if want_grad {
             reuse(&mut b.da, y.len());
         }
@@ -623,22 +667,25 @@ impl VaeNet {
                 *sse += acc;
             }
         }
+        sse_i
+    }
+
+    /// The slice's sums of (SSE + floored KL, SSE, KL).
+    fn loss_sums(&self, sse_i: &[f64], kl_i: &[f32]) -> [f64; 3] {
+        let floor = self.spec.kl_floor_nats;
         let mut sums = [0f64; 3];
-        for (&sse, &kl) in sse_i.iter().zip(&kl_i) {
+        for (&sse, &kl) in sse_i.iter().zip(kl_i) {
             sums[0] += sse + kl.max(floor) as f64;
             sums[1] += sse;
             sums[2] += kl as f64;
         }
-        if !want_grad {
-            return sums;
-        }
+        sums
+    }
 
-        // ---- backward. Every buffer has one size for the life of the scratch (one per layer),
-        // so after the first step nothing is allocated or zero-filled needlessly.
-        // A confident black pixel has d(loss)/d(pre-sigmoid) ∝ y² ≈ 0: flush what would be
-        // subnormal before it enters the products (see `crate::flush_tiny`).
-        crate::flush_tiny(&mut b.da);
-        reuse(&mut b.grad, self.n_params);
+    /// Decoder backward, from `da` (d(loss)/d(pre-sigmoid)) down to `dec_d[0]`, d(dec_fc
+    /// output) in CNHW; the decoder's weight and bias gradients into `grad`.
+    fn decoder_backward(&self, p: &[f32], ns: usize, b: &mut ThreadBufs) {
+        let nd = self.dec.len();
         let grad = &mut b.grad;
         // dec_d[i]: d(pre-activation) of dec_acts[i]; dec_d[nd] came from the loss (da).
         b.dec_d.resize_with(nd + 1, Vec::new);
@@ -688,6 +735,25 @@ impl VaeNet {
             crate::flush_tiny(dx);
         }
         std::mem::swap(&mut b.dec_d[nd], &mut b.da);
+    }
+
+    /// Backward through the latent: `dec_d[0]` → rows, the decoder's linear layer (dz), the
+    /// reparameterisation and the floored KL (dμ, d log σ²), then the two heads into `dflat`.
+    fn latent_backward(
+        &self,
+        p: &[f32],
+        eps: &[f32],
+        ns: usize,
+        inv_n: f32,
+        kl_i: &[f32],
+        b: &mut ThreadBufs,
+    ) {
+        let d = self.spec.z_dim;
+        let floor = self.spec.kl_floor_nats;
+        let [dc, dh, dw] = self.spec.decoder_input_chw;
+        let last = &self.enc[self.enc.len() - 1];
+        let (fc, fp) = (last.c_out, last.out_pos);
+        let grad = &mut b.grad;
         // dec_d[0] = d(dec_fc output) in CNHW → rows
         reuse(&mut b.small, ns * dc * dh * dw);
         cnhw_to_rows(&b.dec_d[0], dc, ns, dh * dw, &mut b.small);
@@ -730,6 +796,15 @@ impl VaeNet {
             &mut b.dflat,
             true,
         );
+    }
+
+    /// Encoder backward, from `dflat` (back to CNHW, through the last ReLU) down to the first
+    /// layer; the encoder's weight and bias gradients into `grad`.
+    fn encoder_backward(&self, p: &[f32], ns: usize, b: &mut ThreadBufs) {
+        let ne = self.enc.len();
+        let last = &self.enc[ne - 1];
+        let (fc, fp) = (last.c_out, last.out_pos);
+        let grad = &mut b.grad;
         // enc_d[i]: d(pre-activation) of enc_acts[i] (i ≥ 1).
         b.enc_d.resize_with(ne + 1, Vec::new);
         b.enc_dcols.resize_with(ne, Vec::new);
@@ -774,7 +849,6 @@ impl VaeNet {
             col2im(g, ns, cols, dx);
             relu_mask(dx, &b.enc_acts[l]);
         }
-        sums
     }
 }
 

@@ -112,10 +112,17 @@ pub struct Report {
     title: String,
     metrics: Vec<Metric>,
     methods: Vec<Method>,
+    /// What each method's rows were made with, where known (e.g. the reward checkpoint's
+    /// content hash): rows of one name made with two different models are never pooled.
+    models: std::collections::BTreeMap<String, String>,
 }
 
+/// The episodes CSV's optional third column, after `method,seed`: [`Method::model`].
+pub const MODEL_COLUMN: &str = "model";
+
 fn valid_key(key: &str) -> bool {
-    !key.is_empty()
+    key != MODEL_COLUMN
+        && !key.is_empty()
         && key
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
@@ -129,6 +136,7 @@ impl Report {
             title: "Evaluation".into(),
             metrics: Vec::with_capacity(metrics.len()),
             methods: Vec::new(),
+            models: Default::default(),
         };
         for m in metrics {
             r.add_metric(m)?;
@@ -169,6 +177,26 @@ impl Report {
         }
         self.metrics.push(metric);
         Ok(())
+    }
+
+    /// Says what `method`'s rows are made with (e.g. a reward checkpoint's content hash);
+    /// refused when the method already has rows of another model: two models under one name
+    /// would pool into one sample. Give them different method names instead.
+    pub fn set_model(&mut self, method: &str, model: &str) -> Result<(), StatsError> {
+        if method.trim().is_empty() {
+            return Err(StatsError::Report("a method needs a name".into()));
+        }
+        match self.models.get(method) {
+            Some(old) if old != model => Err(StatsError::Report(format!(
+                "method {method}: its rows so far are of model {old}, these of {model}; two \
+                 models under one name would be pooled into one sample (name them apart, e.g. \
+                 `dropj eval --name`)"
+            ))),
+            _ => {
+                self.models.insert(method.to_string(), model.to_string());
+                Ok(())
+            }
+        }
     }
 
     /// Records one episode of `method`: one finite value per metric, in metric order.
@@ -226,21 +254,35 @@ impl Report {
                 header.join(",")
             )));
         }
-        let mut r = Report::new(header[2..].iter().map(|k| Metric::from_key(k)).collect())?;
+        let first_metric = if header[2] == MODEL_COLUMN { 3 } else { 2 };
+        let mut r = Report::new(
+            header[first_metric..]
+                .iter()
+                .map(|k| Metric::from_key(k))
+                .collect(),
+        )?;
         r.push_episodes_csv(text)?;
         Ok(r)
     }
 
     /// Adds the rows of [`Report::episodes_csv`] text whose header names this report's metrics
     /// in the same order; returns the number of episodes added. A bad row is refused with its
-    /// line number, and then nothing of the text is added.
+    /// line number, and then nothing of the text is added; so is a method whose `model`
+    /// differs from the one its rows already have ([`Report::set_model`]).
     pub fn push_episodes_csv(&mut self, text: &str) -> Result<usize, StatsError> {
         let rows = crate::csv_read::records(text)?;
         let Some((header, body)) = rows.split_first() else {
             return Err(StatsError::Report("episodes CSV: empty".into()));
         };
-        let want: Vec<&str> = ["method", "seed"]
-            .into_iter()
+        let with_model = header.get(2).map(String::as_str) == Some(MODEL_COLUMN);
+        let lead: &[&str] = if with_model {
+            &["method", "seed", MODEL_COLUMN]
+        } else {
+            &["method", "seed"]
+        };
+        let want: Vec<&str> = lead
+            .iter()
+            .copied()
             .chain(self.metrics.iter().map(|m| m.key.as_str()))
             .collect();
         if *header != want {
@@ -266,8 +308,14 @@ impl Report {
                     row[1]
                 ))
             })?;
-            let mut values = Vec::with_capacity(row.len() - 2);
-            for (key, field) in want[2..].iter().zip(&row[2..]) {
+            if with_model && !row[2].trim().is_empty() {
+                staged
+                    .set_model(&row[0], row[2].trim())
+                    .map_err(|e| StatsError::Report(format!("episodes CSV row {line}: {e}")))?;
+            }
+            let n = lead.len();
+            let mut values = Vec::with_capacity(row.len() - n);
+            for (key, field) in want[n..].iter().zip(&row[n..]) {
                 let v: f64 = field.trim().parse().map_err(|_| {
                     StatsError::Report(format!(
                         "episodes CSV row {line}: {key} {field:?} is no number"
@@ -281,6 +329,11 @@ impl Report {
         }
         *self = staged;
         Ok(body.len())
+    }
+
+    /// What `method`'s rows were made with, if said ([`Report::set_model`]).
+    pub fn model(&self, method: &str) -> Option<&str> {
+        self.models.get(method).map(String::as_str)
     }
 
     pub fn metrics(&self) -> &[Metric] {
@@ -466,9 +519,14 @@ impl Report {
         s
     }
 
-    /// One row per episode: `method,seed,<metric keys…>`.
+    /// One row per episode: `method,seed,<metric keys…>`, with a `model` column after `seed`
+    /// when any method says what it was made with ([`Report::set_model`]).
     pub fn episodes_csv(&self) -> String {
+        let with_model = !self.models.is_empty();
         let mut s = String::from("method,seed");
+        if with_model {
+            let _ = write!(s, ",{MODEL_COLUMN}");
+        }
         for m in &self.metrics {
             let _ = write!(s, ",{}", csv(&m.key));
         }
@@ -476,6 +534,13 @@ impl Report {
         for method in &self.methods {
             for e in &method.episodes {
                 let _ = write!(s, "{},{}", csv(&method.name), e.seed);
+                if with_model {
+                    let _ = write!(
+                        s,
+                        ",{}",
+                        csv(self.models.get(&method.name).map_or("", String::as_str))
+                    );
+                }
                 for v in &e.values {
                     let _ = write!(s, ",{v}");
                 }

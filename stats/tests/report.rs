@@ -310,6 +310,42 @@ fn episodes_csv_reads_back_and_merges() {
 }
 
 #[test]
+fn two_models_under_one_name_are_never_pooled() {
+    let mut a = report(&[("mpc", 1500.0, 0.01)]);
+    a.set_model("mpc", "reward-aaaa").expect("first model");
+    assert_eq!(a.model("mpc"), Some("reward-aaaa"));
+    let text = a.episodes_csv();
+    assert!(text.starts_with("method,seed,model,"), "{text}");
+    let back = Report::from_episodes_csv(&text).expect("its own CSV");
+    assert_eq!(back.model("mpc"), Some("reward-aaaa"));
+    assert_eq!(back.methods(), a.methods());
+    // the same model again merges
+    let mut merged = back.clone();
+    assert_eq!(merged.push_episodes_csv(&text), Ok(10));
+    // another model under the same name is refused, naming both, and nothing is added
+    let mut b = report(&[("mpc", 900.0, 0.2)]);
+    b.set_model("mpc", "reward-bbbb").expect("first model");
+    let mut refused = back.clone();
+    let err = refused
+        .push_episodes_csv(&b.episodes_csv())
+        .expect_err("two models under one name");
+    assert!(
+        err.to_string().contains("reward-aaaa") && err.to_string().contains("reward-bbbb"),
+        "{err}"
+    );
+    assert_eq!(refused, back, "a refused file adds nothing");
+    assert!(a.set_model("mpc", "reward-bbbb").is_err());
+    // named apart, both stay
+    let mut c = report(&[("drope", 900.0, 0.2)]);
+    c.set_model("drope", "reward-bbbb").expect("first model");
+    let mut apart = back.clone();
+    assert_eq!(apart.push_episodes_csv(&c.episodes_csv()), Ok(10));
+    assert_eq!(apart.methods().len(), 2);
+    // "model" is the column's, never a metric's key
+    assert!(Report::from_episodes_csv("method,seed,model\nA,0,x\n").is_err());
+}
+
+#[test]
 fn the_binary_merges_files_into_one_report() {
     let dir = tempfile::tempdir().expect("a temporary directory");
     let a = dir.path().join("a.csv");

@@ -3,6 +3,7 @@
 //! multicast, and end every process they start. This library only holds their shared helpers.
 
 pub mod browser;
+pub mod fixtures;
 pub mod torch;
 
 use std::path::PathBuf;

@@ -9,8 +9,13 @@
 //!   declares (the bus module `src/serve.rs`, the CLI `src/cli.rs`) and `lib.rs` does not.
 //! - A service's library (every other file under `src/`) mentions neither `zenoh` nor
 //!   `dropj_bus` (the launcher's library may use `dropj_bus`, never `zenoh`).
-//! - A service crate depends on another service's crate only to embed a model (the crates in
-//!   [`MODEL_CRATES`]); the launcher links none.
+//! - No service crate depends on another service crate (a model is linked from its model
+//!   crate under `models/`); only tests may link a trainer, to train a tiny model
+//!   (dev-dependencies). The consumers of a model link no trainer, no autodiff, no optimiser
+//!   and no progress bars (checked on `cargo tree`).
+//! - No module imports from a module that imports it back, within each crate.
+//! - A binary's `main.rs` holds at most [`MAIN_MAX_LINES`] lines: its arguments and calls
+//!   into the library.
 //! - Every workspace member is in ARCHITECTURE.md's codemap, every `services/*` folder is a member.
 //! - No `#[ignore]`d tests; a test that can skip for a missing tool fails under `CI=true`;
 //!   temporary files come from `tempfile` (removed when the test ends), not hand-named paths
@@ -20,14 +25,26 @@
 use dropj_tests::workspace_root;
 use std::path::{Path, PathBuf};
 
-/// Service crates whose library other services may link: they embed a model in-process where
-/// latency demands it (the simulator's library is the oracle's model in `dropj eval
-/// --diagnose`: the true dynamics, stepped from snapshots). Nothing else of one service is
-/// another's business.
-const MODEL_CRATES: &[&str] = &[
+/// The most lines a binary's `main.rs` may have (ARCHITECTURE.md: a main is its clap arguments
+/// and a call into the library).
+const MAIN_MAX_LINES: usize = 300;
+
+/// The crates that use a trained model and must not link what trains one.
+const MODEL_CONSUMERS: &[&str] = &[
+    "dropj-mpc-controller",
+    "dropj-dream-play",
+    "dropj-labeller",
+    "dropj-feedback-broker",
+];
+
+/// What a model's consumer never links: the trainers, burn's autodiff and optimisers, and
+/// progress bars (the model crates show none).
+const TRAINER_CRATES: &[&str] = &[
     "dropj-world-model",
     "dropj-reward-trainer",
-    "dropj-simulator",
+    "burn-autodiff",
+    "burn-optim",
+    "indicatif",
 ];
 
 /// Top-level folders a doc path may start with.
@@ -40,6 +57,11 @@ const REPO_DIRS: &[&str] = &[
     "dataset",
     "kernels",
     "preprocess",
+    "models",
+    "eval",
+    "stats",
+    "vision",
+    "docs",
     "services",
     "deploy",
     "scripts",
@@ -269,8 +291,22 @@ fn dropj_deps(manifest: &toml::Table) -> Vec<String> {
     out
 }
 
+/// The `dropj-*` normal dependencies of a manifest.
+fn normal_dropj_deps(manifest: &toml::Table) -> Vec<String> {
+    manifest
+        .get("dependencies")
+        .and_then(|t| t.as_table())
+        .map(|t| {
+            t.keys()
+                .filter(|k| k.starts_with("dropj-"))
+                .cloned()
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 #[test]
-fn services_link_other_services_only_to_embed_a_model() {
+fn no_service_crate_depends_on_another_service_crate() {
     let mut service_crates = Vec::new();
     for dir in service_dirs() {
         let m = manifest(&dir.join("Cargo.toml"));
@@ -280,21 +316,19 @@ fn services_link_other_services_only_to_embed_a_model() {
     for dir in service_dirs() {
         let m = manifest(&dir.join("Cargo.toml"));
         let name = m["package"]["name"].as_str().expect("name");
-        for dep in dropj_deps(&m) {
-            let is_service = service_crates.contains(&dep);
-            let embeds_model = MODEL_CRATES.contains(&dep.as_str());
-            if is_service && (!embeds_model || name == "dropj-launcher") {
+        for dep in normal_dropj_deps(&m) {
+            if service_crates.contains(&dep) {
                 bad.push(format!("{name} depends on {dep}"));
             }
         }
     }
-    // The workspace's shared dependency table invites links; it lists only the model crates.
+    // The workspace's shared dependency table invites links; it lists no service crate.
     let root = manifest(&workspace_root().join("Cargo.toml"));
     let shared = root["workspace"]["dependencies"]
         .as_table()
         .expect("workspace.dependencies");
     for dep in shared.keys() {
-        if service_crates.contains(dep) && !MODEL_CRATES.contains(&dep.as_str()) {
+        if service_crates.contains(dep) {
             bad.push(format!(
                 "[workspace.dependencies] lists the service crate {dep}"
             ));
@@ -302,8 +336,250 @@ fn services_link_other_services_only_to_embed_a_model() {
     }
     assert!(
         bad.is_empty(),
-        "a service links another service's crate (only {MODEL_CRATES:?} may be linked, to \
-         embed a model): {bad:#?}"
+        "a service links another service's crate (link the model crate under models/ \
+         instead): {bad:#?}"
+    );
+}
+
+/// The packages in `cargo tree -p <package> -e normal`, leaving out the workspace-hack crate
+/// (which unifies features on purpose, so that `-p` builds reuse the workspace build).
+fn normal_tree(package: &str) -> Vec<String> {
+    let out = std::process::Command::new(env!("CARGO"))
+        .current_dir(workspace_root())
+        .args([
+            "tree",
+            "--offline",
+            "--locked",
+            "-p",
+            package,
+            "-e",
+            "normal",
+        ])
+        .args([
+            "--prune",
+            "dropj-workspace-hack",
+            "--prefix",
+            "none",
+            "-f",
+            "{p}",
+        ])
+        .output()
+        .expect("run cargo tree");
+    assert!(
+        out.status.success(),
+        "cargo tree -p {package}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .map(str::to_string)
+        .collect()
+}
+
+/// The directory of the workspace member named `package`.
+fn member_dir(package: &str) -> PathBuf {
+    let root = workspace_root();
+    members()
+        .into_iter()
+        .map(|m| root.join(m))
+        .find(|d| manifest(&d.join("Cargo.toml"))["package"]["name"].as_str() == Some(package))
+        .unwrap_or_else(|| panic!("no member {package}"))
+}
+
+#[test]
+fn a_models_consumers_link_no_trainer() {
+    // The check reads what it should: the trainer itself links autodiff and progress bars.
+    let trainer = normal_tree("dropj-world-model");
+    for t in ["burn-autodiff", "indicatif"] {
+        assert!(
+            trainer.iter().any(|p| p == t),
+            "the trainer's tree lacks {t}: {trainer:?}"
+        );
+    }
+    let mut bad = Vec::new();
+    // The model crates: no trainer, no autodiff or optimiser, no CLI, no progress bars, no bus.
+    for model in ["dropj-model-wm", "dropj-model-reward"] {
+        let tree = normal_tree(model);
+        for t in TRAINER_CRATES
+            .iter()
+            .chain(&["clap", "dropj-bus", "zenoh", "tokio"])
+        {
+            if tree.iter().any(|p| p == t) {
+                bad.push(format!("{model} links {t}"));
+            }
+        }
+    }
+    for consumer in MODEL_CONSUMERS {
+        let tree = normal_tree(consumer);
+        assert!(
+            tree.iter().any(|p| p == "dropj-model-wm"),
+            "{consumer}: cargo tree does not list dropj-model-wm; is the check reading it?"
+        );
+        // A consumer may show progress bars of its own work (it lists indicatif itself), never
+        // get them through what it links.
+        let own = manifest(&member_dir(consumer).join("Cargo.toml"));
+        let own_bars = own
+            .get("dependencies")
+            .and_then(|d| d.as_table())
+            .is_some_and(|d| d.contains_key("indicatif"));
+        for t in TRAINER_CRATES {
+            if *t == "indicatif" && own_bars {
+                continue;
+            }
+            if tree.iter().any(|p| p == t) {
+                bad.push(format!("{consumer} links {t}"));
+            }
+        }
+    }
+    // Deployment drives no simulator in-process: the oracle and the diagnosis are dropj-eval's.
+    let mpc = normal_tree("dropj-mpc-controller");
+    for sim in ["dropj-simulator", "rapier2d"] {
+        if mpc.iter().any(|p| p == sim) {
+            bad.push(format!("dropj-mpc-controller links {sim}"));
+        }
+    }
+    assert!(
+        bad.is_empty(),
+        "a consumer of a trained model links what trains one (use the model crates), or the \
+         controller links the simulator: {bad:#?}"
+    );
+}
+
+/// The module a source file is, as a path from its crate's root (`src/a/b.rs` and
+/// `src/a/b/mod.rs` are `a::b`; `lib.rs` and `main.rs` are the root, ``).
+fn module_of(src: &Path, file: &Path) -> String {
+    let rel = file.strip_prefix(src).expect("under src");
+    let mut parts: Vec<String> = rel
+        .iter()
+        .map(|c| c.to_string_lossy().trim_end_matches(".rs").to_string())
+        .collect();
+    if matches!(
+        parts.last().map(String::as_str),
+        Some("mod" | "lib" | "main")
+    ) {
+        parts.pop();
+    }
+    parts.join("::")
+}
+
+/// The modules of `modules` that `text` (the file of module `me`) names through `crate::…`
+/// paths, each resolved to the longest module that exists; itself left out.
+fn imports(text: &str, me: &str, modules: &[String]) -> Vec<String> {
+    let mut out = Vec::new();
+    for (_, line) in code_lines(text) {
+        let mut rest = line;
+        while let Some(i) = rest.find("crate::") {
+            let tail = &rest[i + "crate::".len()..];
+            let path: String = tail
+                .chars()
+                .take_while(|c| c.is_ascii_alphanumeric() || *c == '_' || *c == ':')
+                .collect();
+            let segs: Vec<&str> = path.split("::").filter(|s| !s.is_empty()).collect();
+            for n in (1..=segs.len()).rev() {
+                let m = segs[..n].join("::");
+                if modules.contains(&m) {
+                    if m != me && !me.starts_with(&format!("{m}::")) && !out.contains(&m) {
+                        out.push(m);
+                    }
+                    break;
+                }
+            }
+            rest = &tail[path.len().min(tail.len())..];
+            if path.is_empty() {
+                break;
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn no_module_imports_from_a_module_that_imports_it_back() {
+    let root = workspace_root();
+    let mut bad = Vec::new();
+    for member in members() {
+        let src = root.join(&member).join("src");
+        if !src.is_dir() {
+            continue;
+        }
+        let files: Vec<PathBuf> = files(&src, "rs")
+            .into_iter()
+            .filter(|f| !f.starts_with(src.join("bin")))
+            .collect();
+        let modules: Vec<String> = files.iter().map(|f| module_of(&src, f)).collect();
+        let edges: Vec<(String, Vec<String>)> = files
+            .iter()
+            .zip(&modules)
+            .map(|(f, m)| (m.clone(), imports(&read(f), m, &modules)))
+            .collect();
+        let deps = |m: &str| -> &[String] {
+            edges
+                .iter()
+                .find(|(n, _)| n == m)
+                .map_or(&[], |(_, d)| d.as_slice())
+        };
+        // A cycle through `m`: a path of imports from one of m's imports back to m.
+        for (m, direct) in &edges {
+            let mut seen: Vec<String> = Vec::new();
+            let mut stack: Vec<Vec<String>> = direct.iter().map(|d| vec![d.clone()]).collect();
+            while let Some(path) = stack.pop() {
+                let last = path.last().expect("non-empty").clone();
+                if &last == m {
+                    let cycle = std::iter::once(m.clone()).chain(path).collect::<Vec<_>>();
+                    bad.push(format!("{member}: {}", cycle.join(" → ")));
+                    break;
+                }
+                if seen.contains(&last) {
+                    continue;
+                }
+                seen.push(last.clone());
+                for d in deps(&last) {
+                    let mut p = path.clone();
+                    p.push(d.clone());
+                    stack.push(p);
+                }
+            }
+        }
+    }
+    assert!(
+        bad.is_empty(),
+        "import cycles between modules (move what both need into a module of its own): \
+         {bad:#?}"
+    );
+}
+
+#[test]
+fn import_cycle_detection_reads_crate_paths() {
+    let modules: Vec<String> = ["a", "b", "b::c"].iter().map(|s| s.to_string()).collect();
+    let text = "use crate::b::c::Thing;\nfn f() { crate::a::g(); }\n// crate::b in a comment\n";
+    assert_eq!(imports(text, "x", &modules), vec!["b::c", "a"]);
+    assert_eq!(
+        imports("use crate::b::{X, Y};", "b::c", &modules),
+        Vec::<String>::new()
+    );
+    assert_eq!(module_of(Path::new("src"), Path::new("src/b/c.rs")), "b::c");
+    assert_eq!(module_of(Path::new("src"), Path::new("src/b/mod.rs")), "b");
+    assert_eq!(module_of(Path::new("src"), Path::new("src/lib.rs")), "");
+}
+
+#[test]
+fn every_main_is_its_arguments_and_a_call_into_the_library() {
+    let root = workspace_root();
+    let mut bad = Vec::new();
+    for member in members() {
+        let main = root.join(&member).join("src/main.rs");
+        if main.is_file() {
+            let n = read(&main).lines().count();
+            if n > MAIN_MAX_LINES {
+                bad.push(format!("{}: {n} lines", rel(&main)));
+            }
+        }
+    }
+    assert!(
+        bad.is_empty(),
+        "main.rs over {MAIN_MAX_LINES} lines (move the orchestration into the library, in named \
+         steps): {bad:#?}"
     );
 }
 
@@ -416,7 +692,9 @@ fn docs_name_only_paths_that_exist() {
     for doc in files(&root, ".md") {
         let text = read(&doc);
         let doc_dir = doc.parent().unwrap_or(&root).to_path_buf();
-        for path in doc_paths(&text) {
+        // The notebook is dated history: it names the paths of its day, moved verbatim.
+        let history = rel(&doc).starts_with("docs/notebook/");
+        for path in doc_paths(&text).into_iter().filter(|_| !history) {
             // A path is from the repository root, or from the doc's own folder (a crate README).
             if !root.join(&path).exists() && !doc_dir.join(&path).exists() {
                 bad.push(format!("{}: `{path}` does not exist", rel(&doc)));
@@ -436,7 +714,30 @@ fn docs_name_only_paths_that_exist() {
         if rel(&path) == "tests/tests/tidy.rs" {
             continue;
         }
-        for (n, line) in read(&path).lines().enumerate() {
+        let text = read(&path);
+        // Doc comments name paths from the repository root or from their crate's folder
+        // (`tests/parity.rs` in a crate's source is that crate's test).
+        let docs: String = text
+            .lines()
+            .map(str::trim_start)
+            .filter(|l| l.starts_with("///") || l.starts_with("//!"))
+            .map(|l| l.trim_start_matches('/').trim_start_matches('!'))
+            .collect::<Vec<_>>()
+            .join(" ");
+        let crate_dir = path
+            .ancestors()
+            .find(|d| d.join("Cargo.toml").is_file())
+            .unwrap_or(&root)
+            .to_path_buf();
+        for p in doc_paths(&docs) {
+            if !root.join(&p).exists() && !crate_dir.join(&p).exists() {
+                bad.push(format!(
+                    "{}: a doc comment names `{p}`, which does not exist",
+                    rel(&path)
+                ));
+            }
+        }
+        for (n, line) in text.lines().enumerate() {
             if line.contains("/work/")
                 || line.contains("shared/bench")
                 || line.contains("shared/reference")

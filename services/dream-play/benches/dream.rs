@@ -11,10 +11,10 @@
 use std::time::Instant;
 
 use dropj_dream_play::model::DreamModel;
+use dropj_model_wm::checkpoint::Manifest;
+use dropj_model_wm::config::{ArchConfig, TrainConfig};
+use dropj_model_wm::{StepMode, WorldModel};
 use dropj_protocol::msg::CarAction;
-use dropj_world_model::checkpoint::Manifest;
-use dropj_world_model::config::{ArchConfig, TrainConfig};
-use dropj_world_model::{StepMode, WorldModel};
 use rand::SeedableRng;
 
 fn median_ms(mut v: Vec<f64>) -> f64 {
@@ -40,7 +40,7 @@ fn main() {
         let Some(arch) = ArchConfig::preset(name) else {
             continue;
         };
-        let device = dropj_world_model::device(false);
+        let device = dropj_model_wm::device(false);
         let Ok(wm) = WorldModel::new(&arch, &device) else {
             continue;
         };

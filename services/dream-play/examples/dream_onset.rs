@@ -29,10 +29,10 @@ use dropj_dream_play::model::{DreamModel, Grounding};
 use dropj_dream_play::start::{EnvKind, start_states};
 use dropj_dream_play::synth::{SynthConfig, SynthPlayer};
 use dropj_dream_play::vision;
+use dropj_model_wm::WorldModelState;
+use dropj_model_wm::frames::preprocess_frame;
+use dropj_model_wm::model::StepMode;
 use dropj_protocol::msg::CarAction;
-use dropj_world_model::WorldModelState;
-use dropj_world_model::data::preprocess_frame;
-use dropj_world_model::model::StepMode;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

@@ -6,14 +6,16 @@
 //! states come from real recordings (`start.rs`); `session.rs` opens episodes and steps them in
 //! batches; `record.rs` writes D as ROS 2 MCAP; `vision` (the `dropj-vision` crate's
 //! `look`) is what a player may see in a decoded frame; `synth.rs` is the synthetic player; `keys.rs` the reference key map and the
-//! [−1, 1] action scaling; `web.rs` the browser page. Nothing here opens the bus: the binary's
-//! `serve.rs` checks a running world-model service's model version.
+//! [−1, 1] action scaling; `web.rs` the browser page; `setup.rs` the commands' flags and steps
+//! (checks, the model and run of a session, the summaries). Nothing here opens the bus: the
+//! binary's `serve.rs` checks a running world-model service's model version.
 
 pub mod keys;
 pub mod model;
 pub mod real;
 pub mod record;
 pub mod session;
+pub mod setup;
 pub mod start;
 pub mod synth;
 pub use dropj_vision::look as vision;

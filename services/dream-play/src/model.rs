@@ -14,10 +14,10 @@
 use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
+use dropj_model_wm::checkpoint::{self, Manifest};
+use dropj_model_wm::frames::{frames_to_tensor, tensor_to_frames};
+use dropj_model_wm::{StepMode, WorldModel, WorldModelState};
 use dropj_protocol::msg::CarAction;
-use dropj_world_model::checkpoint::{self, Manifest};
-use dropj_world_model::data::{frames_to_tensor, tensor_to_frames};
-use dropj_world_model::{StepMode, WorldModel, WorldModelState};
 use rand::Rng;
 
 use crate::PlayError;
@@ -47,7 +47,7 @@ pub struct DreamModel {
 impl DreamModel {
     /// Loads the checkpoint directory `dir` on the CPU (checked: format, hash, finite weights).
     pub fn load(dir: &Path) -> Result<DreamModel, PlayError> {
-        let device = dropj_world_model::device(false);
+        let device = dropj_model_wm::device(false);
         let (model, manifest) =
             checkpoint::load(dir, None, &device).map_err(|e| PlayError::Checkpoint {
                 path: dir.to_path_buf(),
@@ -197,6 +197,6 @@ impl DreamModel {
     }
 }
 
-fn model_err(e: dropj_world_model::model::ModelError) -> PlayError {
+fn model_err(e: dropj_model_wm::model::ModelError) -> PlayError {
     PlayError::Model(e.to_string())
 }

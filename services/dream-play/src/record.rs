@@ -26,10 +26,10 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use dropj_dataset::{BagSummary, BagWriter, WriteOptions};
+use dropj_model_wm::WorldModelState;
 use dropj_protocol::msg::{
     CarAction, CarTelemetry, EpisodeEvent, Header, Image, Time, WmDreamState,
 };
-use dropj_world_model::WorldModelState;
 use serde::Serialize;
 
 use crate::PlayError;

@@ -6,8 +6,8 @@
 
 use std::path::PathBuf;
 
+use dropj_model_wm::{StepMode, WorldModelState};
 use dropj_protocol::msg::CarAction;
-use dropj_world_model::{StepMode, WorldModelState};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

@@ -10,9 +10,9 @@
 use std::path::PathBuf;
 
 use dropj_dataset::Dataset;
+use dropj_model_wm::frames::preprocess_frame;
+use dropj_model_wm::{StepMode, WorldModelState};
 use dropj_protocol::msg::CarAction;
-use dropj_world_model::data::preprocess_frame;
-use dropj_world_model::{StepMode, WorldModelState};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;

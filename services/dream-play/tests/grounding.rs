@@ -6,10 +6,10 @@
 use burn::module::Param;
 use burn::prelude::*;
 use dropj_dream_play::model::{DreamModel, Grounding};
+use dropj_model_wm::checkpoint::Manifest;
+use dropj_model_wm::config::{ArchConfig, TrainConfig};
+use dropj_model_wm::{StepMode, WorldModel, WorldModelState};
 use dropj_protocol::msg::CarAction;
-use dropj_world_model::checkpoint::Manifest;
-use dropj_world_model::config::{ArchConfig, TrainConfig};
-use dropj_world_model::{StepMode, WorldModel, WorldModelState};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use dropj_feedback_broker::protocol::{JustMode, Protocol};
 use dropj_feedback_broker::queries::Sizes;
-use dropj_world_model::ArchConfig;
+use dropj_model_wm::ArchConfig;
 use serde_json::{Value, json};
 
 fn pct(v: &mut [f64], p: f64) -> f64 {

@@ -18,9 +18,9 @@ use std::sync::{Arc, Mutex};
 
 use burn::prelude::*;
 use dropj_dataset::{BagReader, METADATA_NAME, ReadFilter};
+use dropj_model_wm::frames::tensor_to_frames;
+use dropj_model_wm::{WorldModel, checkpoint};
 use dropj_protocol::msg::{CarAction, CarTelemetry, WmDreamState};
-use dropj_world_model::data::tensor_to_frames;
-use dropj_world_model::{WorldModel, checkpoint};
 
 use crate::BrokerError;
 use crate::queries::{EpisodeInfo, Segment};
@@ -340,7 +340,7 @@ pub struct ClipModel {
 impl ClipModel {
     /// Loads the checkpoint directory `dir` on the CPU (checked: format, hash, finite weights).
     pub fn load(dir: &Path) -> Result<ClipModel, BrokerError> {
-        let device = dropj_world_model::device(false);
+        let device = dropj_model_wm::device(false);
         let (model, manifest) = checkpoint::load(dir, None, &device)
             .map_err(|e| BrokerError::Model(format!("{}: {e}", dir.display())))?;
         Ok(ClipModel {

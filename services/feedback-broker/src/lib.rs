@@ -7,7 +7,8 @@
 //! selection rule); `protocol.rs` holds the five protocols and the answer → μ rules;
 //! `store.rs` the SQLite store (answers, queues, resume, re-checks, agreement, exports);
 //! `dream.rs` reads D and decodes clips with the embedded world model; `web.rs` is the axum
-//! server and its page.
+//! server and its page; `start.rs` what the binary's commands do (open the broker, export,
+//! status, the argument checks).
 //! Nothing here opens the bus: the binary's `serve.rs` publishes committed labels and takes the
 //! reward trainers' re-check requests.
 
@@ -15,6 +16,7 @@ pub mod dream;
 pub mod export;
 pub mod protocol;
 pub mod queries;
+pub mod start;
 pub mod store;
 pub mod web;
 
@@ -45,5 +47,23 @@ pub enum BrokerError {
         path: String,
         /// What failed.
         why: String,
+    },
+    /// An export was asked for no file at all.
+    #[error("nothing to export: give --csv, --json and/or --trainer")]
+    NothingToExport,
+    /// The checkpoint is not the model D was dreamt with (and that was not allowed).
+    #[error(
+        "D in {dream} was dreamt by model {dreamt_by}, --checkpoint {checkpoint} is {hash}: \
+         decode with the model D was made with (or pass --allow-other-model)"
+    )]
+    OtherModel {
+        /// The D directory.
+        dream: String,
+        /// The model hash in D's metadata.
+        dreamt_by: String,
+        /// The checkpoint directory.
+        checkpoint: String,
+        /// The checkpoint's model hash.
+        hash: String,
     },
 }

@@ -14,12 +14,10 @@ mod serve;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use dropj_bus::BusArgs;
-use dropj_feedback_broker::dream::{EpisodeCache, index};
-use dropj_feedback_broker::export;
-use dropj_feedback_broker::protocol::{JustMode, Protocol, Weights};
-use dropj_feedback_broker::queries::{Sizes, Uniform};
-use dropj_feedback_broker::store::Store;
-use dropj_feedback_broker::web::{self, Broker, Decoder, Settings};
+use dropj_feedback_broker::protocol::{JustMode, Protocol};
+use dropj_feedback_broker::queries::Sizes;
+use dropj_feedback_broker::start::{self, ExportNote, ExportOptions, ServeOptions};
+use dropj_feedback_broker::web;
 
 /// The feedback broker: pairs of dream segments as clips in a browser page, every labelling
 /// protocol of the paper, answers durable in SQLite, labels out on the bus.
@@ -138,71 +136,48 @@ struct ExportArgs {
 
 const NAME: &str = "dropj-feedback";
 
-fn settings(a: &ServeArgs, env: String) -> anyhow::Result<Settings> {
-    let weights = match &a.weights {
-        Some(p) => Weights::load(p)?,
-        None => Weights::default(),
-    };
-    Ok(Settings {
-        protocol: a.protocol,
-        env,
-        mode: a.justifications,
-        weights,
-        sizes: Sizes {
-            pairs: a.pairs,
-            k: a.k,
-            sparse_segments: a.sparse_segments,
-            sparse_len: a.sparse_len,
-            episode_steps: a.episode_steps,
-        },
-        seed: a.seed,
-        labellers: a
-            .labeller
-            .iter()
-            .map(|l| l.trim().to_string())
-            .filter(|l| !l.is_empty())
-            .collect(),
-        clip_cache: a.clip_cache,
-    })
+impl ServeArgs {
+    /// The flags the library opens the broker with.
+    fn options(&self) -> ServeOptions {
+        ServeOptions {
+            dream: self.dream.clone(),
+            checkpoint: self.checkpoint.clone(),
+            store: self.store.clone(),
+            protocol: self.protocol,
+            labellers: self.labeller.clone(),
+            env: self.env.clone(),
+            justifications: self.justifications,
+            weights: self.weights.clone(),
+            sizes: Sizes {
+                pairs: self.pairs,
+                k: self.k,
+                sparse_segments: self.sparse_segments,
+                sparse_len: self.sparse_len,
+                episode_steps: self.episode_steps,
+            },
+            seed: self.seed,
+            clip_cache: self.clip_cache,
+            allow_other_model: self.allow_other_model,
+        }
+    }
 }
 
-fn open_broker(a: &ServeArgs) -> anyhow::Result<Broker> {
-    let d = index(&a.dream)?;
-    for s in &d.skipped {
-        tracing::warn!("D: left out {s}");
+impl ExportArgs {
+    fn options(&self) -> ExportOptions {
+        ExportOptions {
+            store: self.store.clone(),
+            csv: self.csv.clone(),
+            json: self.json.clone(),
+            trainer: self.trainer.clone(),
+            dream: self.dream.clone(),
+            labeller: self.labeller.clone(),
+        }
     }
-    let decoder = Decoder::spawn(&a.checkpoint)?;
-    if let Some(h) = &d.model_hash
-        && h != decoder.hash()
-        && !a.allow_other_model
-    {
-        anyhow::bail!(
-            "D in {} was dreamt by model {h}, --checkpoint {} is {}: decode with the model D was \
-             made with (or pass --allow-other-model)",
-            a.dream.display(),
-            a.checkpoint.display(),
-            decoder.hash()
-        );
-    }
-    let env = a
-        .env
-        .clone()
-        .or_else(|| d.env.clone())
-        .unwrap_or_else(|| "cr".into());
-    let s = settings(a, env)?;
-    let mut store = Store::open(&a.store)?;
-    let cache = EpisodeCache::new(&a.dream, 16);
-    let (set, queries) = web::prepare_queries(&mut store, &d, &cache, &s, &Uniform)?;
-    Ok(Broker::new(store, set, queries, cache, decoder, &s)?)
 }
 
-async fn serve_cmd(a: ServeArgs) -> anyhow::Result<()> {
-    let a = Arc::new(a);
-    let a2 = a.clone();
-    let broker = Arc::new(tokio::task::spawn_blocking(move || open_broker(&a2)).await??);
-    let stop = Arc::new(AtomicBool::new(false));
-    let on_signal = stop.clone();
-    // Ctrl-C or SIGTERM stops serving (every acknowledged answer is committed already).
+/// Ctrl-C or SIGTERM sets `stop`, which stops serving (every acknowledged answer is committed
+/// already).
+fn stop_on_signal(stop: Arc<AtomicBool>) {
     tokio::spawn(async move {
         let term = async {
             match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
@@ -216,8 +191,17 @@ async fn serve_cmd(a: ServeArgs) -> anyhow::Result<()> {
             _ = tokio::signal::ctrl_c() => {}
             _ = term => {}
         }
-        on_signal.store(true, Ordering::Relaxed);
+        stop.store(true, Ordering::Relaxed);
     });
+}
+
+/// `serve`: opens the broker, then serves the page and the API (and the bus, unless
+/// `--no-bus`) until a signal.
+async fn serve_cmd(a: ServeArgs) -> anyhow::Result<()> {
+    let options = a.options();
+    let broker = Arc::new(tokio::task::spawn_blocking(move || options.open_broker()).await??);
+    let stop = Arc::new(AtomicBool::new(false));
+    stop_on_signal(stop.clone());
     let addr = SocketAddr::new(a.bind, a.port);
     let first = a.labeller.first().cloned().unwrap_or_default();
     let n = broker.queries.len();
@@ -261,53 +245,15 @@ async fn serve_cmd(a: ServeArgs) -> anyhow::Result<()> {
 }
 
 fn export_cmd(a: ExportArgs) -> anyhow::Result<()> {
-    let store = Store::open(&a.store)?;
-    let mut answers = store.answers()?;
-    if let Some(l) = &a.labeller {
-        answers.retain(|x| &x.a.labeller == l);
-    }
-    if a.csv.is_none() && a.json.is_none() && a.trainer.is_none() {
-        anyhow::bail!("nothing to export: give --csv, --json and/or --trainer");
-    }
-    if let Some(p) = &a.csv {
-        export::write_table(p, &answers, true)?;
-        println!("{}: {} answers (CSV)", p.display(), answers.len());
-    }
-    if let Some(p) = &a.json {
-        export::write_table(p, &answers, false)?;
-        println!("{}: {} answers (JSON)", p.display(), answers.len());
-    }
-    if let (Some(p), Some(d)) = (&a.trainer, &a.dream) {
-        let cache = EpisodeCache::new(d, 16);
-        let r = export::write_trainer_labels(p, &answers, &cache)?;
-        for m in &r.missing {
-            eprintln!("{NAME}: left out {m}");
-        }
-        println!(
-            "{}: {} preference and {} sparse labels ({} skipped, {} superseded by a re-check's \
-             answer, {} unreadable from D)",
-            p.display(),
-            r.preference,
-            r.sparse,
-            r.skipped,
-            r.superseded,
-            r.missing.len()
-        );
-    }
+    start::export_store(&a.options(), &mut |note| match note {
+        ExportNote::Written(line) => println!("{line}"),
+        ExportNote::LeftOut(m) => eprintln!("{NAME}: left out {m}"),
+    })?;
     Ok(())
 }
 
 fn status_cmd(store: PathBuf) -> anyhow::Result<()> {
-    let s = Store::open(&store)?;
-    let (queries, answered) = s.counts()?;
-    let v = serde_json::json!({
-        "queries": queries,
-        "answered": answered,
-        "labellers": s.progress()?,
-        "errors": s.refused_counts()?,
-        "agreement": s.agreement()?,
-        "rechecks": s.recheck_counts()?,
-    });
+    let v = start::status(&store)?;
     println!("{}", serde_json::to_string_pretty(&v)?);
     Ok(())
 }
@@ -332,66 +278,11 @@ impl Cli {
                 } else {
                     a.bus.problems()
                 };
-                if !a.dream.is_dir() {
-                    p.push(format!("--dream {}: no such directory", a.dream.display()));
-                }
-                if let Err(e) = dropj_world_model::checkpoint::read_manifest(&a.checkpoint) {
-                    p.push(format!(
-                        "--checkpoint {}: not a readable checkpoint: {e}",
-                        a.checkpoint.display()
-                    ));
-                }
-                if let Some(w) = &a.weights
-                    && let Err(e) = Weights::load(w)
-                {
-                    p.push(format!("--weights: {e}"));
-                }
-                if a.labeller.iter().all(|l| l.trim().is_empty()) {
-                    p.push("--labeller: at least one labeller id".into());
-                }
-                if let Some(e) = &a.env
-                    && e != "cr"
-                    && e != "ocr"
-                {
-                    p.push(format!("--env {e}: cr or ocr"));
-                }
-                if a.k == 0
-                    || a.k >= a.episode_steps
-                    || a.sparse_len < 2
-                    || a.sparse_len >= a.episode_steps
-                {
-                    p.push(format!(
-                        "--k {} / --sparse-len {} must fit episodes of --episode-steps {}",
-                        a.k, a.sparse_len, a.episode_steps
-                    ));
-                }
-                if let Some(parent) = a.store.parent()
-                    && !parent.as_os_str().is_empty()
-                    && !parent.is_dir()
-                {
-                    p.push(format!("--store {}: no such directory", parent.display()));
-                }
+                p.extend(a.options().problems());
                 p
             }
-            Cmd::Export(a) => {
-                let mut p = Vec::new();
-                if !a.store.is_file() {
-                    p.push(format!("--store {}: no such file", a.store.display()));
-                }
-                if let Some(d) = &a.dream
-                    && !d.is_dir()
-                {
-                    p.push(format!("--dream {}: no such directory", d.display()));
-                }
-                p
-            }
-            Cmd::Status { store } => {
-                if store.is_file() {
-                    Vec::new()
-                } else {
-                    vec![format!("--store {}: no such file", store.display())]
-                }
-            }
+            Cmd::Export(a) => start::export_problems(&a.options()),
+            Cmd::Status { store } => start::status_problems(store),
         }
     }
 }

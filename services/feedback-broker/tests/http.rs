@@ -283,7 +283,7 @@ fn dropj_over_http_bad_input_resume_and_exports() {
         "{rep:?}"
     );
     let dim = 32 + 128 + 128 + 3;
-    let read = dropj_reward_trainer::labels_file::read_pref(&labels, dim, 5).expect("reads");
+    let read = dropj_model_reward::labels_file::read_pref(&labels, dim, 5).expect("reads");
     assert!(read.refused.is_empty(), "{:?}", read.refused);
     assert_eq!(read.labels.len(), 8);
     // The rows are [z | c | h | a_scaled] of s_t, a_t: check one line against D.
@@ -363,7 +363,7 @@ fn sparse_queries_are_single_transitions_with_raw_action_rows() {
         .expect("trainer file");
     assert_eq!(rep.sparse, 3);
     let dim = 32 + 128 + 128 + 3;
-    let read = dropj_reward_trainer::labels_file::read_sparse(&labels, dim).expect("reads");
+    let read = dropj_model_reward::labels_file::read_sparse(&labels, dim).expect("reads");
     assert!(read.refused.is_empty(), "{:?}", read.refused);
     assert_eq!(read.labels.len(), 3);
     // Transition t = 2 (the second label): the row of s_1 of the segment and a_1 raw.

@@ -14,10 +14,10 @@ use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
 use dropj_dataset::Dataset;
+use dropj_model_wm::WorldModel;
+use dropj_model_wm::checkpoint::{self, Manifest};
+use dropj_model_wm::frames::{frames_to_tensor, preprocess_frame, tensor_to_frames};
 use dropj_vision::EnvKind;
-use dropj_world_model::WorldModel;
-use dropj_world_model::checkpoint::{self, Manifest};
-use dropj_world_model::data::{frames_to_tensor, preprocess_frame, tensor_to_frames};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -177,7 +177,7 @@ pub struct Reconstruction {
 impl Reconstruction {
     /// Loads a checkpoint directory (checked: format, hash, finite weights).
     pub fn load(dir: &Path) -> Result<Reconstruction, LabellerError> {
-        let device = dropj_world_model::device(false);
+        let device = dropj_model_wm::device(false);
         let (model, manifest) = checkpoint::load(dir, None, &device)
             .map_err(|e| LabellerError::Checkpoint(format!("{}: {e}", dir.display())))?;
         Ok(Reconstruction {
@@ -199,7 +199,7 @@ impl Shower for Reconstruction {
         let size = self.size_px();
         let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
         let t = frames_to_tensor(&refs, size, &self.device);
-        let merr = |e: dropj_world_model::model::ModelError| LabellerError::Model(e.to_string());
+        let merr = |e: dropj_model_wm::model::ModelError| LabellerError::Model(e.to_string());
         let mu = self.model.encode_mu(t).map_err(merr)?;
         let d = self.model.z_dim();
         let z = Tensor::from_data(TensorData::new(mu, [frames.len(), d]), &self.device);

@@ -333,169 +333,136 @@ pub fn validate_with(
     check_args: &dyn Fn(&Process, &str, &str) -> Vec<String>,
 ) -> Result<Group, Vec<Problem>> {
     let file: GroupFile = parse(text)?;
-    let mut problems = Vec::new();
-    let at = |s: std::ops::Range<usize>| line_of(text, s.start);
+    let mut v = Validation {
+        text,
+        problems: Vec::new(),
+    };
     let name = file.group.name.get_ref().clone();
-    if let Err(e) = check_name("group", &name) {
-        problems.push(Problem {
-            line: at(file.group.name.span()),
-            message: e.to_string(),
-        });
-    }
-    if let Some(message) = endpoint_problem(&file.group.endpoint) {
-        problems.push(Problem { line: 0, message });
-    }
-    if file.processes.is_empty() {
-        problems.push(Problem {
-            line: 0,
-            message: "the group has no [[process]]".into(),
-        });
-    }
+    v.check_group(&file);
+    v.check_instances(&file.processes);
     let defs: HashMap<&'static str, ServiceDef> =
         services().into_iter().map(|s| (s.name, s)).collect();
-    let mut seen: HashMap<String, usize> = HashMap::new();
-    for p in &file.processes {
-        let inst = p.instance.get_ref();
-        let line = at(p.instance.span());
-        if let Err(e) = check_name("instance", inst) {
-            problems.push(Problem {
-                line,
-                message: e.to_string(),
-            });
-        }
-        if let Some(first) = seen.insert(inst.clone(), line) {
-            problems.push(Problem {
-                line,
-                message: format!("duplicate instance `{inst}` (first at line {first}); instance names must be unique"),
-            });
-        }
-    }
     let by_name: HashMap<&str, &ProcessSpec> = file
         .processes
         .iter()
         .map(|p| (p.instance.get_ref().as_str(), p))
         .collect();
+    let ctx = GroupContext {
+        name: &name,
+        beside,
+        defs: &defs,
+        by_name: &by_name,
+    };
     let mut processes = Vec::new();
     for p in &file.processes {
-        let inst = p.instance.get_ref().clone();
-        let svc = p.service.get_ref();
-        let def = defs.get(svc.as_str());
-        if def.is_none() {
-            let known: Vec<&str> = defs
-                .keys()
-                .copied()
-                .collect::<std::collections::BTreeSet<_>>()
-                .into_iter()
-                .collect();
-            problems.push(Problem {
-                line: at(p.service.span()),
-                message: format!(
-                    "unknown service `{svc}`; known services: {}",
-                    known.join(", ")
-                ),
-            });
+        let process = v.process(p, &ctx);
+        if !process.binary.as_os_str().is_empty() {
+            for message in check_args(&process, &name, &file.group.endpoint) {
+                v.problems.push(Problem {
+                    line: process.args_line,
+                    message: format!("`{}`: {message}", process.instance),
+                });
+            }
         }
-        let bin_name = p
-            .binary
-            .as_ref()
-            .map(|b| b.get_ref().clone())
-            .or(def.map(|d| d.binary.to_string()));
-        let mut binary = PathBuf::new();
-        if let Some(bin) = &bin_name {
-            match resolve_binary(bin, beside) {
-                Some(b) => binary = b,
-                None => problems.push(Problem {
-                    line: p.binary.as_ref().map(|b| at(b.span())).unwrap_or(at(p.service.span())),
-                    message: format!(
-                        "binary `{bin}` not found next to dropj{} or on PATH; build it with `cargo build --release --workspace` (or `make build`)",
-                        beside.map(|d| format!(" ({})", d.display())).unwrap_or_default()
+        processes.push(process);
+    }
+    let order = v.start_order(processes, &by_name);
+    let mut problems = v.problems;
+    if problems.is_empty() {
+        Ok(Group {
+            name,
+            settings: file.group,
+            processes: order,
+        })
+    } else {
+        problems.sort_by_key(|p| p.line);
+        Err(problems)
+    }
+}
+
+/// What every process of a group is checked against.
+struct GroupContext<'a> {
+    /// The group's name.
+    name: &'a str,
+    /// Where `dropj` is (binaries are looked up there first).
+    beside: Option<&'a Path>,
+    /// The service kinds by name.
+    defs: &'a HashMap<&'static str, ServiceDef>,
+    /// The group's processes by instance name.
+    by_name: &'a HashMap<&'a str, &'a ProcessSpec>,
+}
+
+/// The problems of one group file so far, in the order found.
+struct Validation<'t> {
+    text: &'t str,
+    problems: Vec<Problem>,
+}
+
+impl Validation<'_> {
+    /// The line of a span of the file.
+    fn at(&self, span: std::ops::Range<usize>) -> usize {
+        line_of(self.text, span.start)
+    }
+
+    fn push(&mut self, line: usize, message: String) {
+        self.problems.push(Problem { line, message });
+    }
+
+    /// `[group]`: the name, the endpoint, and that there is a process at all.
+    fn check_group(&mut self, file: &GroupFile) {
+        if let Err(e) = check_name("group", file.group.name.get_ref()) {
+            self.push(self.at(file.group.name.span()), e.to_string());
+        }
+        if let Some(message) = endpoint_problem(&file.group.endpoint) {
+            self.push(0, message);
+        }
+        if file.processes.is_empty() {
+            self.push(0, "the group has no [[process]]".into());
+        }
+    }
+
+    /// Instance names: valid, and unique in the group.
+    fn check_instances(&mut self, processes: &[ProcessSpec]) {
+        let mut seen: HashMap<String, usize> = HashMap::new();
+        for p in processes {
+            let inst = p.instance.get_ref();
+            let line = self.at(p.instance.span());
+            if let Err(e) = check_name("instance", inst) {
+                self.push(line, e.to_string());
+            }
+            if let Some(first) = seen.insert(inst.clone(), line) {
+                self.push(
+                    line,
+                    format!(
+                        "duplicate instance `{inst}` (first at line {first}); instance names must be unique"
                     ),
-                }),
+                );
             }
         }
-        for d in &p.depends_on {
-            if !by_name.contains_key(d.get_ref().as_str()) {
-                problems.push(Problem {
-                    line: at(d.span()),
-                    message: format!("`{inst}` depends on unknown instance `{}`", d.get_ref()),
-                });
-            } else if d.get_ref() == &inst {
-                problems.push(Problem {
-                    line: at(d.span()),
-                    message: format!("`{inst}` depends on itself"),
-                });
-            }
-        }
+    }
+
+    /// One `[[process]]` checked and resolved: its service, binary, dependencies and inputs.
+    fn process(&mut self, p: &ProcessSpec, ctx: &GroupContext) -> Process {
+        let inst = p.instance.get_ref().clone();
+        let def = self.service_def(p, ctx.defs);
+        let binary = self.binary(p, def, ctx.beside);
+        self.check_depends_on(p, ctx.by_name);
         let mut env = p.env.clone();
         for (local, src) in &p.inputs {
-            let line = at(src.span());
             let Some(def) = def else { continue };
-            let Some(input) = def.inputs.iter().find(|t| t.name == local) else {
-                let names: Vec<&str> = def.inputs.iter().map(|t| t.name).collect();
-                problems.push(Problem {
-                    line,
-                    message: format!(
-                        "service `{svc}` has no input `{local}`; its inputs: {}",
-                        if names.is_empty() {
-                            "none".to_string()
-                        } else {
-                            names.join(", ")
-                        }
-                    ),
-                });
-                continue;
-            };
-            let Some((src_inst, src_topic)) = src.get_ref().split_once('/') else {
-                problems.push(Problem {
-                    line,
-                    message: format!(
-                        "input `{local}` must be `<instance>/<topic>`, got `{}`",
-                        src.get_ref()
-                    ),
-                });
-                continue;
-            };
-            let Some(src_proc) = by_name.get(src_inst) else {
-                problems.push(Problem {
-                    line,
-                    message: format!("input `{local}` reads from unknown instance `{src_inst}`"),
-                });
-                continue;
-            };
-            let src_svc = src_proc.service.get_ref();
-            let Some(src_def) = defs.get(src_svc.as_str()) else {
-                continue;
-            };
-            match src_def.outputs.iter().find(|t| t.name == src_topic) {
-                None => {
-                    let names: Vec<&str> = src_def.outputs.iter().map(|t| t.name).collect();
-                    problems.push(Problem {
-                        line,
-                        message: format!("`{src_inst}` ({src_svc}) publishes no topic `{src_topic}`; it publishes: {}", names.join(", ")),
-                    });
-                }
-                Some(out) if out.type_name != input.type_name => problems.push(Problem {
-                    line,
-                    message: format!(
-                        "type mismatch: `{src_inst}/{src_topic}` carries {}, input `{local}` of `{inst}` expects {}",
-                        out.type_name, input.type_name
-                    ),
-                }),
-                Some(_) => {
-                    let key = format!("dropj/{name}/{src_svc}/{src_inst}/{src_topic}");
-                    env.insert(format!("DROPJ_INPUT_{}", local.to_uppercase().replace('-', "_")), key);
-                }
+            if let Some((var, key)) = self.input(p, def, local, src, ctx) {
+                env.insert(var, key);
             }
         }
         let args_line = p
             .args
             .as_ref()
-            .map(|a| at(a.span()))
-            .unwrap_or(at(p.instance.span()));
-        let process = Process {
+            .map(|a| self.at(a.span()))
+            .unwrap_or(self.at(p.instance.span()));
+        Process {
             instance: inst,
             args_line,
-            service: svc.clone(),
+            service: p.service.get_ref().clone(),
             binary,
             args: p
                 .args
@@ -506,54 +473,187 @@ pub fn validate_with(
             depends_on: p.depends_on.iter().map(|d| d.get_ref().clone()).collect(),
             restart: p.restart,
             on_bus: p.on_bus,
+        }
+    }
+
+    /// The process's service kind, or a problem naming the known ones.
+    fn service_def<'d>(
+        &mut self,
+        p: &ProcessSpec,
+        defs: &'d HashMap<&'static str, ServiceDef>,
+    ) -> Option<&'d ServiceDef> {
+        let svc = p.service.get_ref();
+        let def = defs.get(svc.as_str());
+        if def.is_none() {
+            let known: Vec<&str> = defs
+                .keys()
+                .copied()
+                .collect::<std::collections::BTreeSet<_>>()
+                .into_iter()
+                .collect();
+            self.push(
+                self.at(p.service.span()),
+                format!(
+                    "unknown service `{svc}`; known services: {}",
+                    known.join(", ")
+                ),
+            );
+        }
+        def
+    }
+
+    /// The process's executable (its `binary`, else its service's), resolved; empty when it
+    /// has none or it is not found (a problem).
+    fn binary(
+        &mut self,
+        p: &ProcessSpec,
+        def: Option<&ServiceDef>,
+        beside: Option<&Path>,
+    ) -> PathBuf {
+        let bin_name = p
+            .binary
+            .as_ref()
+            .map(|b| b.get_ref().clone())
+            .or(def.map(|d| d.binary.to_string()));
+        let Some(bin) = &bin_name else {
+            return PathBuf::new();
         };
-        if !process.binary.as_os_str().is_empty() {
-            for message in check_args(&process, &name, &file.group.endpoint) {
-                problems.push(Problem {
-                    line: args_line,
-                    message: format!("`{}`: {message}", process.instance),
-                });
+        if let Some(b) = resolve_binary(bin, beside) {
+            return b;
+        }
+        self.push(
+            p.binary.as_ref().map(|b| self.at(b.span())).unwrap_or(self.at(p.service.span())),
+            format!(
+                "binary `{bin}` not found next to dropj{} or on PATH; build it with `cargo build --release --workspace` (or `make build`)",
+                beside.map(|d| format!(" ({})", d.display())).unwrap_or_default()
+            ),
+        );
+        PathBuf::new()
+    }
+
+    /// `depends_on`: instances of the group, not the process itself.
+    fn check_depends_on(&mut self, p: &ProcessSpec, by_name: &HashMap<&str, &ProcessSpec>) {
+        let inst = p.instance.get_ref();
+        for d in &p.depends_on {
+            if !by_name.contains_key(d.get_ref().as_str()) {
+                self.push(
+                    self.at(d.span()),
+                    format!("`{inst}` depends on unknown instance `{}`", d.get_ref()),
+                );
+            } else if d.get_ref() == inst {
+                self.push(self.at(d.span()), format!("`{inst}` depends on itself"));
             }
         }
-        processes.push(process);
     }
-    // Start order: a topological sort; a cycle is a problem.
-    let mut order = Vec::new();
-    let mut done: HashSet<String> = HashSet::new();
-    let mut pending = processes.clone();
-    while !pending.is_empty() {
-        let before = pending.len();
-        let mut rest = Vec::new();
-        for p in pending {
-            if p.depends_on
-                .iter()
-                .all(|d| done.contains(d) || !by_name.contains_key(d.as_str()))
-            {
-                done.insert(p.instance.clone());
-                order.push(p);
-            } else {
-                rest.push(p);
+
+    /// One input `local = "<instance>/<topic>"` of a process of service `def`: the
+    /// `DROPJ_INPUT_<LOCAL>` variable and the key it names, or the problem that stops it.
+    fn input(
+        &mut self,
+        p: &ProcessSpec,
+        def: &ServiceDef,
+        local: &str,
+        src: &Spanned<String>,
+        ctx: &GroupContext,
+    ) -> Option<(String, String)> {
+        let (inst, svc) = (p.instance.get_ref(), p.service.get_ref());
+        let line = self.at(src.span());
+        let Some(input) = def.inputs.iter().find(|t| t.name == local) else {
+            let names: Vec<&str> = def.inputs.iter().map(|t| t.name).collect();
+            self.push(
+                line,
+                format!(
+                    "service `{svc}` has no input `{local}`; its inputs: {}",
+                    if names.is_empty() {
+                        "none".to_string()
+                    } else {
+                        names.join(", ")
+                    }
+                ),
+            );
+            return None;
+        };
+        let Some((src_inst, src_topic)) = src.get_ref().split_once('/') else {
+            self.push(
+                line,
+                format!(
+                    "input `{local}` must be `<instance>/<topic>`, got `{}`",
+                    src.get_ref()
+                ),
+            );
+            return None;
+        };
+        let Some(src_proc) = ctx.by_name.get(src_inst) else {
+            self.push(
+                line,
+                format!("input `{local}` reads from unknown instance `{src_inst}`"),
+            );
+            return None;
+        };
+        let src_svc = src_proc.service.get_ref();
+        let src_def = ctx.defs.get(src_svc.as_str())?;
+        match src_def.outputs.iter().find(|t| t.name == src_topic) {
+            None => {
+                let names: Vec<&str> = src_def.outputs.iter().map(|t| t.name).collect();
+                self.push(
+                    line,
+                    format!("`{src_inst}` ({src_svc}) publishes no topic `{src_topic}`; it publishes: {}", names.join(", ")),
+                );
+                None
+            }
+            Some(out) if out.type_name != input.type_name => {
+                self.push(
+                    line,
+                    format!(
+                        "type mismatch: `{src_inst}/{src_topic}` carries {}, input `{local}` of `{inst}` expects {}",
+                        out.type_name, input.type_name
+                    ),
+                );
+                None
+            }
+            Some(_) => {
+                let name = ctx.name;
+                let key = format!("dropj/{name}/{src_svc}/{src_inst}/{src_topic}");
+                Some((
+                    format!("DROPJ_INPUT_{}", local.to_uppercase().replace('-', "_")),
+                    key,
+                ))
             }
         }
-        if rest.len() == before {
-            let names: Vec<&str> = rest.iter().map(|p| p.instance.as_str()).collect();
-            problems.push(Problem {
-                line: 0,
-                message: format!("dependency cycle among: {}", names.join(", ")),
-            });
-            break;
-        }
-        pending = rest;
     }
-    if problems.is_empty() {
-        Ok(Group {
-            name,
-            settings: file.group,
-            processes: order,
-        })
-    } else {
-        problems.sort_by_key(|p| p.line);
-        Err(problems)
+
+    /// Start order: a topological sort (dependencies on unknown instances ignored); a cycle
+    /// is a problem.
+    fn start_order(
+        &mut self,
+        processes: Vec<Process>,
+        by_name: &HashMap<&str, &ProcessSpec>,
+    ) -> Vec<Process> {
+        let mut order = Vec::new();
+        let mut done: HashSet<String> = HashSet::new();
+        let mut pending = processes;
+        while !pending.is_empty() {
+            let before = pending.len();
+            let mut rest = Vec::new();
+            for p in pending {
+                if p.depends_on
+                    .iter()
+                    .all(|d| done.contains(d) || !by_name.contains_key(d.as_str()))
+                {
+                    done.insert(p.instance.clone());
+                    order.push(p);
+                } else {
+                    rest.push(p);
+                }
+            }
+            if rest.len() == before {
+                let names: Vec<&str> = rest.iter().map(|p| p.instance.as_str()).collect();
+                self.push(0, format!("dependency cycle among: {}", names.join(", ")));
+                break;
+            }
+            pending = rest;
+        }
+        order
     }
 }
 

@@ -135,10 +135,10 @@ enum Cmd {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
-    /// Evaluation: `dropj eval …` (runs `dropj-mpc eval …`).
+    /// Evaluation: `dropj eval …` (runs `dropj-eval …`).
     #[command(disable_help_flag = true)]
     Eval {
-        /// Arguments for `dropj-mpc eval`; try `dropj eval --help`.
+        /// Arguments for `dropj-eval`; try `dropj eval --help`.
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
@@ -270,7 +270,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Feedback { args } => dispatch("dropj-feedback", &[], &args),
         Cmd::Label { args } => dispatch("dropj-labeller", &[], &args),
         Cmd::Mpc { args } => dispatch("dropj-mpc", &[], &args),
-        Cmd::Eval { args } => dispatch("dropj-mpc", &["eval"], &args),
+        Cmd::Eval { args } => dispatch("dropj-eval", &[], &args),
         Cmd::Ros2 { args } => dispatch("dropj-ros2-bridge", &[], &args),
     }
 }

@@ -18,17 +18,17 @@ use std::time::Instant;
 
 use burn::prelude::*;
 use dropj_env::keyboard::scale_action;
+use dropj_model_reward::PrefEnsemble;
+use dropj_model_reward::checkpoint::{InputFile, Manifest, RewardModel};
+use dropj_model_wm::config::ArchConfig;
+use dropj_model_wm::frames::frames_to_tensor;
+use dropj_model_wm::hostnet::HostWorldModel;
+use dropj_model_wm::{WorldModel, WorldModelState};
 use dropj_mpc_controller::MpcError;
 use dropj_mpc_controller::candidates::{CandidateSampler, EnvKind, H_PREFERENCE};
 use dropj_mpc_controller::controller::{Controller, ControllerConfig};
-use dropj_mpc_controller::hostnet::HostWorldModel;
 use dropj_mpc_controller::planner::{Planner, PlannerConfig, RewardScorer, Scorer};
 use dropj_protocol::msg::CarAction;
-use dropj_reward_trainer::PrefEnsemble;
-use dropj_reward_trainer::checkpoint::{InputFile, Manifest, RewardModel};
-use dropj_world_model::config::ArchConfig;
-use dropj_world_model::data::frames_to_tensor;
-use dropj_world_model::{WorldModel, WorldModelState};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -15,9 +15,9 @@ use std::collections::VecDeque;
 use std::path::Path;
 use std::time::Instant;
 
+use dropj_model_reward::checkpoint::{self as reward_ckpt, Manifest, RewardModel};
+use dropj_model_wm::{WorldModel, WorldModelState};
 use dropj_protocol::msg::CarAction;
-use dropj_reward_trainer::checkpoint::{self as reward_ckpt, Manifest, RewardModel};
-use dropj_world_model::{WorldModel, WorldModelState};
 
 use crate::MpcError;
 use crate::candidates::{
@@ -25,8 +25,8 @@ use crate::candidates::{
     episode_stream_seed,
 };
 use crate::error::check_finite;
-use crate::hostnet::{HostWorldModel, StepScratch};
 use crate::planner::{CemConfig, Plan, Planner, PlannerConfig, RewardScorer, Scorer};
+use dropj_model_wm::hostnet::{HostWorldModel, StepScratch};
 
 /// Mixed into the candidate seed for CEM's sampling stream, so the two streams differ.
 const CEM_SEED_MIX: u64 = 0x9e37_79b9_7f4a_7c15;
@@ -285,8 +285,8 @@ impl Controller {
         reward_dir: &Path,
         cfg: ControllerConfig,
     ) -> Result<Controller, MpcError> {
-        let device = dropj_world_model::device(false);
-        let (wm, wm_manifest) = dropj_world_model::checkpoint::load(wm_dir, None, &device)
+        let device = dropj_model_wm::device(false);
+        let (wm, wm_manifest) = dropj_model_wm::checkpoint::load(wm_dir, None, &device)
             .map_err(|e| MpcError::Model(format!("{}: {e}", wm_dir.display())))?;
         let (reward, manifest) = reward_ckpt::load(reward_dir, None)
             .map_err(|e| MpcError::Reward(format!("{}: {e}", reward_dir.display())))?;
@@ -331,7 +331,7 @@ impl Controller {
             Ok(mu) => self.step_mu_here(&mu),
             Err(e) => {
                 self.refuse();
-                Err(e)
+                Err(e.into())
             }
         })
     }

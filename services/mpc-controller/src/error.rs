@@ -71,3 +71,13 @@ pub fn check_finite(what: &str, v: &[f32]) -> Result<(), MpcError> {
         None => Ok(()),
     }
 }
+
+impl From<dropj_model_wm::hostnet::HostNetError> for MpcError {
+    fn from(e: dropj_model_wm::hostnet::HostNetError) -> Self {
+        use dropj_model_wm::hostnet::HostNetError;
+        match e {
+            HostNetError::Model(m) => MpcError::Model(m),
+            HostNetError::Frame(m) => MpcError::Frame(m),
+        }
+    }
+}

@@ -1,12 +1,12 @@
-//! Sample-based MPC through the world model and the reward model; deployment over the bus and evaluation with the paper's statistics
+//! Sample-based MPC through the world model and the reward model, and its deployment: the
+//! paper's candidates, the planner, the controller, the policies, the watchdog and the
+//! real-time loop's bookkeeping. Evaluation is the `dropj-eval` crate's (`eval/`).
+pub mod args;
 pub mod candidates;
 pub mod controller;
+pub mod deploy;
 pub mod error;
-pub mod hostnet;
 pub mod pixelrule;
 pub mod planner;
-pub use error::MpcError;
-pub mod deploy;
-pub mod diagnose;
-pub mod eval;
 pub mod policy;
+pub use error::MpcError;

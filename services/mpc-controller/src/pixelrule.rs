@@ -17,9 +17,9 @@
 use std::sync::Mutex;
 
 use burn::prelude::{Device, Tensor, TensorData};
+use dropj_model_wm::WorldModel;
 use dropj_protocol::msg::CarAction;
 use dropj_vision::sight::{Eyes, Sight};
-use dropj_world_model::WorldModel;
 
 use crate::MpcError;
 use crate::candidates::EnvKind;
@@ -82,7 +82,7 @@ impl PixelRuleScorer {
             .map_err(|_| self.fail("the decoder's lock was poisoned".into()))?;
         let (wm, device) = &*guard;
         let t = Tensor::from_data(TensorData::new(z, [n, self.z_dim]), device);
-        dropj_world_model::data::tensor_to_frames(wm.decode(t))
+        dropj_model_wm::frames::tensor_to_frames(wm.decode(t))
             .map_err(|e| self.fail(format!("decoding: {e}")))
     }
 }
@@ -137,7 +137,7 @@ impl Scorer for PixelRuleScorer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dropj_world_model::config::ArchConfig;
+    use dropj_model_wm::config::ArchConfig;
 
     fn scorer(sight: Sight) -> (PixelRuleScorer, usize) {
         let device = Device::flex();

@@ -19,10 +19,10 @@
 //! the same scorer.
 
 use dropj_env::keyboard::scale_action;
+use dropj_model_reward::checkpoint::RewardModel;
+use dropj_model_reward::mlp::PackedMlp;
+use dropj_model_wm::WorldModelState;
 use dropj_protocol::msg::CarAction;
-use dropj_reward_trainer::checkpoint::RewardModel;
-use dropj_reward_trainer::mlp::PackedMlp;
-use dropj_world_model::WorldModelState;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -30,7 +30,7 @@ use rayon::prelude::*;
 use crate::MpcError;
 use crate::candidates::CandidateSet;
 use crate::error::check_finite;
-use crate::hostnet::{ACTION_DIM, HostWorldModel, StepScratch};
+use dropj_model_wm::hostnet::{ACTION_DIM, HostWorldModel, StepScratch};
 
 /// Per-row rewards of rolled-out states: what a candidate's score sums. Called from the
 /// planner's worker threads (a few calls per replan, each on an even share of its rows), hence

@@ -45,6 +45,9 @@ pub enum PolicyError {
     /// The policy itself failed (model error).
     #[error("policy failed: {0}")]
     Failed(String),
+    /// The policy could not be set up from its flags (a missing model, an unknown name).
+    #[error("{0}")]
+    Setup(String),
 }
 
 /// One evaluated method: called once per real environment step.
@@ -226,7 +229,7 @@ fn controller_config(
 pub struct Mpc {
     name: &'static str,
     ctl: crate::controller::Controller,
-    decoder: Option<(dropj_world_model::WorldModel, burn::prelude::Device)>,
+    decoder: Option<(dropj_model_wm::WorldModel, burn::prelude::Device)>,
     at_reset: crate::controller::ControllerStats,
 }
 
@@ -259,10 +262,10 @@ impl Mpc {
         sight: dropj_vision::sight::Sight,
     ) -> Result<Mpc, PolicyError> {
         let cfg = controller_config(env, opts)?;
-        let device = dropj_world_model::device(false);
-        let (model, _) = dropj_world_model::checkpoint::load(wm, None, &device)
+        let device = dropj_model_wm::device(false);
+        let (model, _) = dropj_model_wm::checkpoint::load(wm, None, &device)
             .map_err(|e| PolicyError::Failed(format!("{}: {e}", wm.display())))?;
-        let net = crate::hostnet::HostWorldModel::from_burn(&model)
+        let net = dropj_model_wm::hostnet::HostWorldModel::from_burn(&model)
             .map_err(|e| PolicyError::Failed(e.to_string()))?;
         let scorer =
             crate::pixelrule::PixelRuleScorer::new(model, device, net.size_px(), cfg.env, sight);
@@ -279,8 +282,8 @@ impl Mpc {
 
     /// Also loads the world model's decoder, so [`Policy::dream_frames`] can show the plan.
     pub fn with_decoder(mut self, wm: &std::path::Path) -> Result<Mpc, PolicyError> {
-        let device = dropj_world_model::device(false);
-        let (model, _) = dropj_world_model::checkpoint::load(wm, None, &device)
+        let device = dropj_model_wm::device(false);
+        let (model, _) = dropj_model_wm::checkpoint::load(wm, None, &device)
             .map_err(|e| PolicyError::Failed(format!("{}: {e}", wm.display())))?;
         self.decoder = Some((model, device));
         Ok(self)
@@ -338,7 +341,7 @@ impl Policy for Mpc {
             return None;
         }
         let z = Tensor::from_data(TensorData::new(flat, [plan.latents.len(), d]), device);
-        let frames = dropj_world_model::data::tensor_to_frames(model.decode(z)).ok()?;
+        let frames = dropj_model_wm::frames::tensor_to_frames(model.decode(z)).ok()?;
         let side = frames
             .first()
             .map(|f| ((f.len() / 3) as f64).sqrt() as u32)?;

@@ -10,18 +10,18 @@ use burn::prelude::*;
 use dropj_env::keyboard::scale_action;
 use dropj_kernels::mdn::MdnNet;
 use dropj_kernels::vae::VaeNet;
+use dropj_model_reward::checkpoint::{InputFile, Manifest, RewardModel};
+use dropj_model_reward::{PrefEnsemble, SparseClassifier};
+use dropj_model_wm::config::ArchConfig;
+use dropj_model_wm::frames::frames_to_tensor;
+use dropj_model_wm::hostnet::{HostWorldModel, StepScratch};
+use dropj_model_wm::mirror::{mdn_spec, vae_spec, write_params};
+use dropj_model_wm::{WorldModel, WorldModelState};
 use dropj_mpc_controller::MpcError;
 use dropj_mpc_controller::candidates::{CandidateSampler, CandidateSet, EnvKind, H_PREFERENCE};
 use dropj_mpc_controller::controller::{Controller, ControllerConfig, PlanMode, WorldModelCheck};
-use dropj_mpc_controller::hostnet::{HostWorldModel, StepScratch};
 use dropj_mpc_controller::planner::{CemConfig, Planner, PlannerConfig, RewardScorer, Scorer};
 use dropj_protocol::msg::CarAction;
-use dropj_reward_trainer::checkpoint::{InputFile, Manifest, RewardModel};
-use dropj_reward_trainer::{PrefEnsemble, SparseClassifier};
-use dropj_world_model::config::ArchConfig;
-use dropj_world_model::data::frames_to_tensor;
-use dropj_world_model::mirror::{mdn_spec, vae_spec, write_params};
-use dropj_world_model::{WorldModel, WorldModelState};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -147,7 +147,7 @@ fn the_host_kernels_compute_burns_encoder_mean_and_dream_step() {
     assert_close("μ", &ours, &theirs, 1e-4);
     assert!(matches!(
         net.encode_mu(&frame[3..]),
-        Err(MpcError::Frame(_))
+        Err(dropj_model_wm::hostnet::HostNetError::Frame(_))
     ));
 
     let b = 4;

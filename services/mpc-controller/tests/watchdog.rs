@@ -6,8 +6,6 @@
 //! comes up the controller resumes without a restart of its own. And the MPC itself (tiny,
 //! untrained models) deploys in real time and publishes its dream as decoded frames.
 
-mod common;
-
 use dropj_bus::{Bus, BusArgs};
 use dropj_protocol::msg::{CarAction, Image};
 use dropj_tests::{Kill, free_port};
@@ -176,8 +174,8 @@ async fn the_watchdog_brakes_when_the_simulator_is_killed_and_the_controller_res
 async fn mpc_deploys_in_real_time_and_publishes_its_dream() {
     let tmp = tempfile::tempdir().expect("tmp");
     let (wm, rw) = (tmp.path().join("wm"), tmp.path().join("rw"));
-    let (input, hash) = common::world_model(&wm);
-    common::reward(&rw, input, &hash);
+    let (input, hash) = dropj_tests::fixtures::world_model(&wm);
+    dropj_tests::fixtures::reward(&rw, input, &hash);
     let group = "wdmpc";
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let bus = probe(group, &endpoint).await;
@@ -285,4 +283,21 @@ async fn a_plan_past_its_deadline_is_replaced_by_the_safe_action_and_counted() {
         .and_then(|n| n.parse().ok())
         .expect("the deadline count in the summary line");
     assert!(late >= 20, "{late} late plans counted in 4 s: {stdout}");
+}
+
+#[test]
+fn run_check_args_names_every_problem_without_running() {
+    let o = Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
+        .args(["--check-args", "run", "--method", "constant", "--rate", "0"])
+        .output()
+        .expect("run dropj-mpc");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("--rate 0"), "{stderr}");
+    let o = Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
+        .args(["--check-args", "run", "--method", "oracle"])
+        .output()
+        .expect("run dropj-mpc");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("--method oracle"), "{stderr}");
 }

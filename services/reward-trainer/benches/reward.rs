@@ -18,7 +18,7 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use burn::tensor::activation::{leaky_relu, relu, tanh};
-use dropj_reward_trainer::{CR_INPUT, PrefEnsemble, PrefLabels};
+use dropj_model_reward::{CR_INPUT, PrefEnsemble, PrefLabels};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -117,7 +117,7 @@ fn main() {
 
     // this crate: one epoch of 128 pairs is one step
     let mut ens = PrefEnsemble::new(d, 1);
-    let cfg = dropj_reward_trainer::PrefTrainConfig {
+    let cfg = dropj_model_reward::PrefTrainConfig {
         epochs: 1,
         ..Default::default()
     };

@@ -20,10 +20,10 @@ use dropj_protocol::msg::{
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::checkpoint::{InputFile, Manifest, ModelKind, RewardModel};
 use crate::curves::{Curves, write_curves};
-use crate::pref::AnswerCheck;
-use crate::{
+use dropj_model_reward::checkpoint::{InputFile, Manifest, ModelKind, RewardModel};
+use dropj_model_reward::pref::AnswerCheck;
+use dropj_model_reward::{
     PrefEnsemble, PrefLabels, PrefTrainConfig, PrefTrainState, RewardError, SparseClassifier,
     SparseLabels, SparseTrainConfig,
 };
@@ -592,7 +592,7 @@ pub fn retrain(
 pub enum SaveError {
     /// The checkpoint.
     #[error(transparent)]
-    Checkpoint(#[from] crate::checkpoint::CheckpointError),
+    Checkpoint(#[from] dropj_model_reward::checkpoint::CheckpointError),
     /// The curve pictures.
     #[error(transparent)]
     Curves(#[from] crate::curves::CurveError),
@@ -600,7 +600,7 @@ pub enum SaveError {
 
 /// Saves a retrained model as checkpoint `dir` with its curve PNGs; returns the content hash.
 pub fn save_retrained(dir: &Path, r: &Retrained) -> Result<String, SaveError> {
-    let hash = crate::checkpoint::save(dir, &r.model, &r.manifest)?;
+    let hash = dropj_model_reward::checkpoint::save(dir, &r.model, &r.manifest)?;
     write_curves(dir, &r.curves)?;
     Ok(hash)
 }

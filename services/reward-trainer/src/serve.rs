@@ -13,14 +13,16 @@ use std::time::Duration;
 
 use anyhow::Context;
 use dropj_bus::{Bus, BusArgs};
+use dropj_model_reward::checkpoint::{ModelKind, RewardModel};
+use dropj_model_reward::{CR_INPUT, PrefTrainConfig, SparseTrainConfig};
 use dropj_protocol::keys::ServiceAddr;
 use dropj_protocol::msg::{FeedbackLabel, LabelBatch, LabelsRequest, RewardModelVersion};
 use dropj_protocol::topics::{feedback, reward};
-use dropj_reward_trainer::checkpoint::RewardModel;
 use dropj_reward_trainer::online::{
-    Intake, LabelPool, OnlineConfig, Retrained, next_version, recheck_message, retrain,
+    Intake, LabelPool, OnlineConfig, Retrained, Thresholds, next_version, recheck_message, retrain,
     save_retrained, version_dir, version_message,
 };
+use dropj_reward_trainer::train::Kind;
 
 /// How often the current version is published again.
 const REPUBLISH: Duration = Duration::from_secs(5);
@@ -172,7 +174,7 @@ pub async fn serve(args: ServeArgs, cfg: OnlineConfig) -> anyhow::Result<()> {
 async fn take(
     pool: &mut LabelPool,
     label: &FeedbackLabel,
-    judge: Option<(&dropj_reward_trainer::PrefEnsemble, &str)>,
+    judge: Option<(&dropj_model_reward::PrefEnsemble, &str)>,
     recheck: &dropj_bus::Publisher<dropj_protocol::msg::LabelRecheck>,
 ) {
     match pool.offer(label, judge.map(|j| j.0)) {
@@ -226,4 +228,142 @@ fn start(
             dir,
         })
     }))
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ServeCli {
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// Directory of the versions (v0001, v0002, …; a restarted trainer continues the numbering).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Which model.
+    #[arg(long, value_enum, default_value = "preference")]
+    pub model: Kind,
+    /// Values per input row (547 Car Racing, 2115 Obstacle Car Racing).
+    #[arg(long, default_value_t = CR_INPUT)]
+    pub input: usize,
+    /// Steps per segment (preference labels).
+    #[arg(long, default_value_t = 20)]
+    pub segment: usize,
+    /// Content hash of the world model the labels' rows must come from (default: the first
+    /// label's).
+    #[arg(long)]
+    pub wm_hash: Option<String>,
+    /// Instance name of the feedback broker in the group.
+    #[arg(long, default_value = "feedback-broker")]
+    pub broker: String,
+    /// Retrain after this many new labels.
+    #[arg(long, default_value_t = 50)]
+    pub retrain_every: usize,
+    /// Start each retraining from the current weights (a fresh optimiser) instead of a fresh
+    /// seeded initialisation (the default: each version is a function of its labels alone).
+    #[arg(long)]
+    pub warm: bool,
+    /// Epochs per retraining (default: the paper's, 60 preference / 200 sparse).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Share of the preference queries held out for the accuracy figures (by a hash of the
+    /// query id: the same queries in every version).
+    #[arg(long, default_value_t = 0.2)]
+    pub heldout: f64,
+    /// Share of the sparse labels trained on (0.8 DROS, 0.99 ReQueST).
+    #[arg(long, default_value_t = 0.8)]
+    pub train_fraction: f64,
+    /// Seed of initialisation and shuffles.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// The answer-error rule's τ_mean (with --tau-std; the paper: 0.01–0.1).
+    #[arg(long, requires = "tau_std")]
+    pub tau_mean: Option<f64>,
+    /// The answer-error rule's τ_std (with --tau-mean).
+    #[arg(long, requires = "tau_mean")]
+    pub tau_std: Option<f64>,
+    /// Seconds to wait for one reply of the broker's labels-all queryable.
+    #[arg(long, default_value_t = 10.0)]
+    pub query_timeout: f64,
+}
+
+impl ServeCli {
+    /// What `--check-args` reports.
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = self.bus.problems();
+        if self.input == 0 || self.segment == 0 {
+            p.push("--input and --segment must be positive".into());
+        }
+        if self.retrain_every == 0 {
+            p.push("--retrain-every must be at least 1".into());
+        }
+        if self.epochs == Some(0) {
+            p.push("--epochs must be at least 1".into());
+        }
+        if !(0.0..1.0).contains(&self.heldout) {
+            p.push(format!("--heldout {} is not in [0, 1)", self.heldout));
+        }
+        if !(self.train_fraction > 0.0 && self.train_fraction <= 1.0) {
+            p.push(format!(
+                "--train-fraction {} is not in (0, 1]",
+                self.train_fraction
+            ));
+        }
+        for (flag, v) in [("--tau-mean", self.tau_mean), ("--tau-std", self.tau_std)] {
+            if let Some(v) = v
+                && !(v.is_finite() && v >= 0.0)
+            {
+                p.push(format!("{flag} {v} must be a number ≥ 0"));
+            }
+        }
+        if self.tau_mean.is_some() && matches!(self.model, Kind::Sparse) {
+            p.push("--tau-mean/--tau-std apply to preference labels only".into());
+        }
+        if !(self.query_timeout.is_finite() && self.query_timeout > 0.0) {
+            p.push(format!(
+                "--query-timeout {} must be positive",
+                self.query_timeout
+            ));
+        }
+        if let Err(e) = dropj_protocol::keys::check_name("--broker", &self.broker) {
+            p.push(e.to_string());
+        }
+        if self.out.is_file() {
+            p.push(format!(
+                "--out {}: is a file, not a directory",
+                self.out.display()
+            ));
+        }
+        p
+    }
+
+    /// The online trainer's settings these flags ask for.
+    pub fn config(&self) -> OnlineConfig {
+        let kind = match self.model {
+            Kind::Preference => ModelKind::Preference,
+            Kind::Sparse => ModelKind::Sparse,
+        };
+        OnlineConfig {
+            model: kind,
+            dim: self.input,
+            k: self.segment,
+            wm_hash: self.wm_hash.clone(),
+            retrain_every: self.retrain_every,
+            warm: self.warm,
+            heldout: self.heldout,
+            seed: self.seed,
+            pref: PrefTrainConfig {
+                epochs: self.epochs.unwrap_or(60),
+                seed: self.seed,
+                ..PrefTrainConfig::default()
+            },
+            sparse: SparseTrainConfig {
+                epochs: self.epochs.unwrap_or(200),
+                train_fraction: self.train_fraction,
+                seed: self.seed,
+                ..SparseTrainConfig::default()
+            },
+            recheck: match (self.tau_mean, self.tau_std) {
+                (Some(tau_mean), Some(tau_std)) => Some(Thresholds { tau_mean, tau_std }),
+                _ => None,
+            },
+        }
+    }
 }

@@ -16,8 +16,8 @@ use std::path::{Path, PathBuf};
 use burn::prelude::{Device, Tensor, TensorData};
 use dropj_dataset::Episode;
 use dropj_env::keyboard::scale_action;
-use dropj_world_model::WorldModel;
-use dropj_world_model::data::{frames_to_tensor, preprocess_frame};
+use dropj_model_wm::WorldModel;
+use dropj_model_wm::frames::{frames_to_tensor, preprocess_frame};
 use serde::Serialize;
 use tiny_skia::{Color, Paint, Pixmap, Rect, Transform};
 
@@ -28,7 +28,7 @@ fn draw_text(pm: &mut Pixmap, s: &str, x: f32, y: f32, scale: f32) {
     dropj_stats::plot::text(pm, s, x, y, scale as u32, &p);
 }
 
-use crate::checkpoint::RewardModel;
+use dropj_model_reward::checkpoint::RewardModel;
 
 /// The controller's (c, h) reset period.
 pub const RESET_EVERY: usize = 50;
@@ -130,7 +130,7 @@ pub fn readings(
         let shown = if scaled { scale_action(&a) } else { a };
         rows.extend_from_slice(&[shown.steer, shown.gas, shown.brake]);
         if t + 1 < t_n {
-            let state = dropj_world_model::WorldModelState {
+            let state = dropj_model_wm::WorldModelState {
                 z: z.to_vec(),
                 c: c.clone(),
                 h: h.clone(),
@@ -360,6 +360,142 @@ pub fn write_sheet(
     pm.save_png(&path)
         .map_err(|e| SheetError(format!("writing {}: {e}", path.display())))?;
     Ok(path)
+}
+
+/// `dropj-reward sheet`.
+#[derive(clap::Args, Debug)]
+pub struct SheetArgs {
+    /// The world-model checkpoint the reward model was trained with.
+    #[arg(long)]
+    pub wm: PathBuf,
+    /// The reward-model checkpoint directory.
+    #[arg(long)]
+    pub reward: PathBuf,
+    /// Real recordings (MCAP files or directories; held out from the world model's training
+    /// for a fair reading).
+    #[arg(long, required = true, num_args = 1..)]
+    pub recordings: Vec<PathBuf>,
+    /// Which episode of the recordings (in the dataset's order), or `all`.
+    #[arg(long, default_value = "0")]
+    pub episode: String,
+    /// Output folder (one subfolder per episode with `all`).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl SheetArgs {
+    /// What `--check-args` reports.
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        if !self.wm.join("world-model.json").is_file() {
+            p.push(format!(
+                "--wm {}: not a world-model checkpoint",
+                self.wm.display()
+            ));
+        }
+        if !self.reward.is_dir() {
+            p.push(format!(
+                "--reward {}: no such folder",
+                self.reward.display()
+            ));
+        }
+        for r in &self.recordings {
+            if !r.exists() {
+                p.push(format!(
+                    "--recordings {}: no such file or folder",
+                    r.display()
+                ));
+            }
+        }
+        if self.episode != "all" && self.episode.parse::<usize>().is_err() {
+            p.push(format!("--episode {}: a number or `all`", self.episode));
+        }
+        p
+    }
+}
+
+/// `dropj-reward sheet`: r̂ along real episodes, on and off the road.
+pub fn run(a: SheetArgs) -> anyhow::Result<()> {
+    let device = dropj_model_wm::device(false);
+    let (wm, wm_manifest) = dropj_model_wm::checkpoint::load(&a.wm, None, &device)?;
+    let (reward, manifest) = dropj_model_reward::checkpoint::load(&a.reward, None)?;
+    let trained_on = manifest.world_model_hash();
+    if let Some(h) = &trained_on
+        && *h != wm_manifest.content_hash
+    {
+        anyhow::bail!(
+            "the reward model was trained on world model {h}, --wm {} is {}",
+            a.wm.display(),
+            wm_manifest.content_hash
+        );
+    }
+    let ds = dropj_dataset::Dataset::open(&a.recordings)?;
+    let eps = ds.episodes();
+    if eps.is_empty() {
+        anyhow::bail!(
+            "no episode in the recordings ({} skipped)",
+            ds.skipped().len()
+        );
+    }
+    let which: Vec<usize> = if a.episode == "all" {
+        (0..eps.len()).collect()
+    } else {
+        let n: usize = a.episode.parse()?;
+        if n >= eps.len() {
+            anyhow::bail!("--episode {n}: the recordings hold {} episodes", eps.len());
+        }
+        vec![n]
+    };
+    let size = wm_manifest.arch.vae.input_size_px;
+    let mut all = Vec::new();
+    println!(
+        "| episode | seed | steps | grass steps | mean r̂ road | mean r̂ grass | difference | p (grass lower) |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for &n in &which {
+        let ep = ds.load(&eps[n])?;
+        let readings = readings(&wm, size, &device, &reward, &ep)?;
+        let summary = summarize(&readings);
+        let dir = if which.len() > 1 {
+            a.out.join(format!("episode-{n:03}"))
+        } else {
+            a.out.clone()
+        };
+        let png = write_sheet(&dir, &ep, &readings, &summary)?;
+        println!(
+            "| {n} | {} | {} | {} | {:.4} | {:.4} | {:.4} | {} |",
+            ep.seed,
+            summary.steps,
+            summary.grass_steps,
+            summary.road_mean,
+            summary.grass_mean,
+            summary.difference,
+            summary
+                .p_grass_lower
+                .map_or("-".into(), |p| format!("{p:.3e}"))
+        );
+        tracing::info!("sheet: {}", png.display());
+        all.extend(readings);
+    }
+    if which.len() > 1 {
+        let s = summarize(&all);
+        println!(
+            "| all | | {} | {} | {:.4} | {:.4} | {:.4} | {} |",
+            s.steps,
+            s.grass_steps,
+            s.road_mean,
+            s.grass_mean,
+            s.difference,
+            s.p_grass_lower.map_or("-".into(), |p| format!("{p:.3e}"))
+        );
+        std::fs::create_dir_all(&a.out)?;
+        std::fs::write(
+            a.out.join("summary.json"),
+            serde_json::to_string_pretty(&s)?,
+        )?;
+    }
+    println!("sheets and steps.csv in {}", a.out.display());
+    Ok(())
 }
 
 #[cfg(test)]

@@ -5,7 +5,7 @@
 
 use std::process::Command;
 
-use dropj_reward_trainer::checkpoint::{self, RewardModel};
+use dropj_model_reward::checkpoint::{self, RewardModel};
 use dropj_reward_trainer::curves;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -158,8 +158,8 @@ fn a_larger_ensemble_trains_resumes_and_starts_from_the_papers_three() {
     let (model, _) = checkpoint::load(&out, Some(8)).expect("load");
     assert_eq!(model.members(), 5);
     // The first three members start where the paper's three of the same seed start.
-    let three = dropj_reward_trainer::PrefEnsemble::new(8, 0);
-    let five = dropj_reward_trainer::PrefEnsemble::with_members(8, 5, 0);
+    let three = dropj_model_reward::PrefEnsemble::new(8, 0);
+    let five = dropj_model_reward::PrefEnsemble::with_members(8, 5, 0);
     assert_eq!(five.members(), 5);
     assert_eq!(&five.params()[..three.params().len()], three.params());
     assert_ne!(

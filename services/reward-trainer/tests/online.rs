@@ -5,14 +5,14 @@
 //! `RewardModelVersion`, the answer-error rule holding a disputed answer back until its
 //! re-answer, and warm starts.
 
+use dropj_model_reward::checkpoint::{self, ModelKind, RewardModel};
+use dropj_model_reward::{PrefTrainConfig, SparseTrainConfig};
 use dropj_protocol::msg::{FeedbackLabel, LabelSegment, RewardModelVersion};
-use dropj_reward_trainer::checkpoint::{self, ModelKind, RewardModel};
 use dropj_reward_trainer::curves::{ACCURACY_PNG, CURVES_JSON, LOSS_PNG};
 use dropj_reward_trainer::online::{
     Intake, LabelPool, OnlineConfig, Refusal, Thresholds, TrainingSet, held_out, next_version,
     recheck_message, retrain, save_retrained, version_dir, version_message,
 };
-use dropj_reward_trainer::{PrefTrainConfig, SparseTrainConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

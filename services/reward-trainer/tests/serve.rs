@@ -7,11 +7,11 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use dropj_bus::{Bus, BusArgs};
+use dropj_model_reward::checkpoint;
 use dropj_protocol::msg::{
     FeedbackLabel, Header, LabelBatch, LabelSegment, LabelsRequest, RewardModelVersion,
 };
 use dropj_protocol::topics::feedback;
-use dropj_reward_trainer::checkpoint;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

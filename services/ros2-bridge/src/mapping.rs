@@ -393,262 +393,344 @@ pub fn parse(text: &str) -> Result<Mapping, MappingError> {
             message: e.message().to_string(),
         }])
     })?;
-    let at = |s: std::ops::Range<usize>| line_of(text, s.start);
-    let mut problems = Vec::new();
-    let mut bad = |line: usize, message: String| problems.push(Problem { line, message });
+    let mut problems = Problems {
+        text,
+        found: Vec::new(),
+    };
+    let side = ros2_side(raw.ros2.as_ref().map(Spanned::get_ref), &mut problems);
+    let routes = routes(&raw, &side.namespace, &mut problems);
+    if raw.outs.is_empty() && raw.ins.is_empty() {
+        problems.found.push(Problem {
+            line: 1,
+            message: "no mapping: add at least one [[out]] or [[in]] table".into(),
+        });
+    }
+    let mut found = problems.found;
+    if found.is_empty() {
+        Ok(Mapping { ros2: side, routes })
+    } else {
+        found.sort_by_key(|p| p.line);
+        Err(MappingError(found))
+    }
+}
 
-    // [ros2]
+/// The problems found in one file so far, in the order found.
+struct Problems<'t> {
+    text: &'t str,
+    found: Vec<Problem>,
+}
+
+impl Problems<'_> {
+    /// The line of a span of the file.
+    fn at(&self, span: std::ops::Range<usize>) -> usize {
+        line_of(self.text, span.start)
+    }
+
+    /// A problem at the line of `span`.
+    fn bad(&mut self, span: std::ops::Range<usize>, message: String) {
+        let line = self.at(span);
+        self.found.push(Problem { line, message });
+    }
+}
+
+/// `[ros2]`: each field given and valid replaces its default.
+fn ros2_side(raw: Option<&RawRos2>, problems: &mut Problems) -> Ros2Side {
     let mut side = Ros2Side {
         domain_id: 0,
         node_name: DEFAULT_NODE_NAME.to_string(),
         namespace: DEFAULT_NAMESPACE.to_string(),
         interfaces: vec![IpAddr::from([127, 0, 0, 1])],
     };
-    if let Some(r) = &raw.ros2 {
-        let r = r.get_ref();
-        if let Some(d) = &r.domain_id {
-            match u16::try_from(*d.get_ref()) {
-                Ok(v) if v <= 232 => side.domain_id = v,
-                _ => bad(
-                    at(d.span()),
-                    format!(
-                        "domain_id {}: must be in 0..=232 (ROS_DOMAIN_ID)",
-                        d.get_ref()
-                    ),
-                ),
-            }
-        }
-        if let Some(n) = &r.node_name {
-            let name = n.get_ref();
-            if name.contains('/') {
-                bad(
-                    at(n.span()),
-                    format!("node_name `{name}` must not contain `/`"),
-                );
-            } else if let Err(e) = check_ros_tokens("node_name", name) {
-                bad(at(n.span()), e);
-            } else {
-                side.node_name = name.clone();
-            }
-        }
-        if let Some(n) = &r.namespace {
-            let ns = n.get_ref();
-            if !ns.starts_with('/') {
-                bad(
-                    at(n.span()),
-                    format!("namespace `{ns}` must be absolute (start with `/`)"),
-                );
-            } else if let Err(e) = check_ros_tokens("namespace", ns) {
-                bad(at(n.span()), e);
-            } else {
-                side.namespace = ns.trim_end_matches('/').to_string();
-                if side.namespace.is_empty() {
-                    side.namespace = "/".into();
-                }
-            }
-        }
-        if let Some(list) = &r.interfaces {
-            let mut ips = Vec::new();
-            for s in list.get_ref() {
-                match s.parse::<IpAddr>() {
-                    Ok(ip) if ip.is_unspecified() => bad(
-                        at(list.span()),
-                        format!(
-                            "interface `{s}` is every interface; name the addresses DDS may use"
-                        ),
-                    ),
-                    Ok(ip) => ips.push(ip),
-                    Err(_) => bad(
-                        at(list.span()),
-                        format!("interface `{s}` is not an IP address (e.g. 127.0.0.1)"),
-                    ),
-                }
-            }
-            if list.get_ref().is_empty() {
-                bad(
-                    at(list.span()),
-                    "interfaces is empty: name at least one address (127.0.0.1 = loopback only)"
-                        .into(),
-                );
-            }
-            if !ips.is_empty() {
-                side.interfaces = ips;
-            }
-        }
+    let Some(r) = raw else {
+        return side;
+    };
+    if let Some(v) = r.domain_id.as_ref().and_then(|d| domain_id(d, problems)) {
+        side.domain_id = v;
     }
+    if let Some(v) = r.node_name.as_ref().and_then(|n| node_name(n, problems)) {
+        side.node_name = v;
+    }
+    if let Some(v) = r.namespace.as_ref().and_then(|n| namespace(n, problems)) {
+        side.namespace = v;
+    }
+    if let Some(v) = r.interfaces.as_ref().and_then(|l| interfaces(l, problems)) {
+        side.interfaces = v;
+    }
+    side
+}
 
-    // routes
-    let mut routes = Vec::new();
-    let mut seen_topics: Vec<(String, Direction, usize)> = Vec::new();
-    for (direction, list) in [(Direction::Out, &raw.outs), (Direction::In, &raw.ins)] {
-        for spanned in list {
-            let line = at(spanned.span());
-            let r = spanned.get_ref();
-            let table = match direction {
-                Direction::Out => "[[out]]",
-                Direction::In => "[[in]]",
-            };
-            let ros_type = RosType::from_ros_name(r.ros_type.get_ref());
-            if ros_type.is_none() {
-                let names: Vec<&str> = RosType::ALL.iter().map(|t| t.ros_name()).collect();
-                bad(
-                    at(r.ros_type.span()),
-                    format!(
-                        "{table} type `{}` is not a type the bridge carries; known: {}",
-                        r.ros_type.get_ref(),
-                        names.join(", ")
-                    ),
-                );
-            }
-            let key = r.key.get_ref().clone();
-            if key.starts_with("dropj/") || key.starts_with('/') {
-                bad(
-                    at(r.key.span()),
-                    format!(
-                        "key `{key}`: write it relative to dropj/<group>/ (e.g. \
-                         `simulator/sim0/obs`); the group is the bridge's own (--group)"
-                    ),
-                );
-                continue;
-            }
-            let dropj = match dropj_topic(&key) {
-                Ok(t) => Some(t),
-                Err(e) => {
-                    bad(at(r.key.span()), e);
-                    None
-                }
-            };
-            let topic_raw = r.topic.get_ref();
-            let topic = if topic_raw.starts_with('/') {
-                topic_raw.clone()
-            } else if side.namespace == "/" {
-                format!("/{topic_raw}")
-            } else {
-                format!("{}/{topic_raw}", side.namespace)
-            };
-            if let Err(e) = check_ros_tokens("topic", &topic) {
-                bad(at(r.topic.span()), e);
-            }
-            let depth = match &r.depth {
-                Some(d) if *d.get_ref() < 1 || *d.get_ref() > 100_000 => {
-                    bad(
-                        at(d.span()),
-                        format!("depth {}: must be in 1..=100000", d.get_ref()),
-                    );
-                    None
-                }
-                Some(d) => Some(*d.get_ref() as usize),
-                None => None,
-            };
-            let model_size = match &r.model_size {
-                Some(s) if direction == Direction::Out => {
-                    bad(
-                        at(s.span()),
-                        "model_size applies to incoming images ([[in]]) only".into(),
-                    );
-                    None
-                }
-                Some(s) if ros_type != Some(RosType::Image) => {
-                    bad(
-                        at(s.span()),
-                        "model_size applies to sensor_msgs/msg/Image only".into(),
-                    );
-                    None
-                }
-                Some(s) if !(1..=4096).contains(s.get_ref()) => {
-                    bad(
-                        at(s.span()),
-                        format!("model_size {}: must be in 1..=4096", s.get_ref()),
-                    );
-                    None
-                }
-                Some(s) => Some(*s.get_ref() as usize),
-                None => None,
-            };
-            let mut twist = TwistScale::default();
-            for (v, slot, name) in [
-                (&r.twist_max_speed, &mut twist.max_speed, "twist_max_speed"),
-                (
-                    &r.twist_max_yaw_rate,
-                    &mut twist.max_yaw_rate,
-                    "twist_max_yaw_rate",
+fn domain_id(d: &Spanned<i64>, problems: &mut Problems) -> Option<u16> {
+    match u16::try_from(*d.get_ref()) {
+        Ok(v) if v <= 232 => Some(v),
+        _ => {
+            problems.bad(
+                d.span(),
+                format!(
+                    "domain_id {}: must be in 0..=232 (ROS_DOMAIN_ID)",
+                    d.get_ref()
                 ),
-            ] {
-                if let Some(v) = v {
-                    if ros_type != Some(RosType::Twist) {
-                        bad(
-                            at(v.span()),
-                            format!("{name} applies to geometry_msgs/msg/Twist only"),
-                        );
-                    } else if !(v.get_ref().is_finite() && *v.get_ref() > 0.0) {
-                        bad(
-                            at(v.span()),
-                            format!("{name} {}: must be a positive number", v.get_ref()),
-                        );
-                    } else {
-                        *slot = *v.get_ref();
-                    }
-                }
-            }
-            let (Some(ros_type), Some(dropj)) = (ros_type, dropj) else {
-                continue;
-            };
-            if dropj.type_name != ros_type.dropj_type() {
-                bad(
-                    at(r.ros_type.span()),
-                    format!(
-                        "{table} `{key}` carries {} but the mapping says {}: the types must match \
-                         (a geometry_msgs/msg/Twist stands for a dropj_msgs/msg/CarAction)",
-                        dropj.type_name,
-                        ros_type.ros_name()
-                    ),
-                );
-                continue;
-            }
-            if depth.is_some() && dropj.reliability == Reliability::MayDrop {
-                bad(
-                    at(r.depth.as_ref().map_or(r.key.span(), |d| d.span())),
-                    format!(
-                        "depth: `{key}` may drop (best effort, keep last 1); a depth applies to \
-                         topics that must not lose"
-                    ),
-                );
-            }
-            if let Some((_, _, first)) = seen_topics.iter().find(|(t, _, _)| *t == topic) {
-                bad(
-                    at(r.topic.span()),
-                    format!(
-                        "topic `{topic}` is mapped twice (first on line {first}); one ROS 2 topic \
-                         has one route (in both directions the bridge would hear itself)"
-                    ),
-                );
-            }
-            seen_topics.push((topic.clone(), direction, line));
-            routes.push(Route {
-                direction,
-                key,
-                topic,
-                ros_type,
-                dropj,
-                qos: Qos::for_rule(dropj.reliability, depth),
-                model_size,
-                twist,
-                line,
-            });
+            );
+            None
         }
     }
-    if raw.outs.is_empty() && raw.ins.is_empty() {
-        bad(
-            1,
-            "no mapping: add at least one [[out]] or [[in]] table".into(),
+}
+
+fn node_name(n: &Spanned<String>, problems: &mut Problems) -> Option<String> {
+    let name = n.get_ref();
+    if name.contains('/') {
+        problems.bad(n.span(), format!("node_name `{name}` must not contain `/`"));
+    } else if let Err(e) = check_ros_tokens("node_name", name) {
+        problems.bad(n.span(), e);
+    } else {
+        return Some(name.clone());
+    }
+    None
+}
+
+/// An absolute namespace without its trailing `/` (`/` itself stays).
+fn namespace(n: &Spanned<String>, problems: &mut Problems) -> Option<String> {
+    let ns = n.get_ref();
+    if !ns.starts_with('/') {
+        problems.bad(
+            n.span(),
+            format!("namespace `{ns}` must be absolute (start with `/`)"),
+        );
+    } else if let Err(e) = check_ros_tokens("namespace", ns) {
+        problems.bad(n.span(), e);
+    } else {
+        let trimmed = ns.trim_end_matches('/');
+        return Some(if trimmed.is_empty() { "/" } else { trimmed }.to_string());
+    }
+    None
+}
+
+/// The valid addresses of the list (none: keep the default), each bad one a problem.
+fn interfaces(list: &Spanned<Vec<String>>, problems: &mut Problems) -> Option<Vec<IpAddr>> {
+    let mut ips = Vec::new();
+    for s in list.get_ref() {
+        match s.parse::<IpAddr>() {
+            Ok(ip) if ip.is_unspecified() => problems.bad(
+                list.span(),
+                format!("interface `{s}` is every interface; name the addresses DDS may use"),
+            ),
+            Ok(ip) => ips.push(ip),
+            Err(_) => problems.bad(
+                list.span(),
+                format!("interface `{s}` is not an IP address (e.g. 127.0.0.1)"),
+            ),
+        }
+    }
+    if list.get_ref().is_empty() {
+        problems.bad(
+            list.span(),
+            "interfaces is empty: name at least one address (127.0.0.1 = loopback only)".into(),
         );
     }
-    if problems.is_empty() {
-        Ok(Mapping { ros2: side, routes })
-    } else {
-        problems.sort_by_key(|p| p.line);
-        Err(MappingError(problems))
+    (!ips.is_empty()).then_some(ips)
+}
+
+/// Every `[[out]]`, then every `[[in]]`, in file order; the ones with a problem are left out.
+fn routes(raw: &RawFile, namespace: &str, problems: &mut Problems) -> Vec<Route> {
+    let mut routes: Vec<Route> = Vec::new();
+    for (direction, list) in [(Direction::Out, &raw.outs), (Direction::In, &raw.ins)] {
+        for spanned in list {
+            if let Some(route) = route(direction, spanned, namespace, &routes, problems) {
+                routes.push(route);
+            }
+        }
     }
+    routes
+}
+
+/// One route table checked against the topic table and the routes before it.
+fn route(
+    direction: Direction,
+    spanned: &Spanned<RawRoute>,
+    namespace: &str,
+    earlier: &[Route],
+    problems: &mut Problems,
+) -> Option<Route> {
+    let line = problems.at(spanned.span());
+    let r = spanned.get_ref();
+    let table = match direction {
+        Direction::Out => "[[out]]",
+        Direction::In => "[[in]]",
+    };
+    let ros_type = route_type(table, &r.ros_type, problems);
+    let key = r.key.get_ref().clone();
+    if key.starts_with("dropj/") || key.starts_with('/') {
+        problems.bad(
+            r.key.span(),
+            format!(
+                "key `{key}`: write it relative to dropj/<group>/ (e.g. \
+                 `simulator/sim0/obs`); the group is the bridge's own (--group)"
+            ),
+        );
+        return None;
+    }
+    let dropj = match dropj_topic(&key) {
+        Ok(t) => Some(t),
+        Err(e) => {
+            problems.bad(r.key.span(), e);
+            None
+        }
+    };
+    let topic = topic_name(&r.topic, namespace, problems);
+    let depth = depth(r.depth.as_ref(), problems);
+    let model_size = model_size(r.model_size.as_ref(), direction, ros_type, problems);
+    let twist = twist_scale(r, ros_type, problems);
+    let (Some(ros_type), Some(dropj)) = (ros_type, dropj) else {
+        return None;
+    };
+    if dropj.type_name != ros_type.dropj_type() {
+        problems.bad(
+            r.ros_type.span(),
+            format!(
+                "{table} `{key}` carries {} but the mapping says {}: the types must match \
+                 (a geometry_msgs/msg/Twist stands for a dropj_msgs/msg/CarAction)",
+                dropj.type_name,
+                ros_type.ros_name()
+            ),
+        );
+        return None;
+    }
+    if depth.is_some() && dropj.reliability == Reliability::MayDrop {
+        problems.bad(
+            r.depth.as_ref().map_or(r.key.span(), |d| d.span()),
+            format!(
+                "depth: `{key}` may drop (best effort, keep last 1); a depth applies to \
+                 topics that must not lose"
+            ),
+        );
+    }
+    check_unique_topic(&topic, r.topic.span(), earlier, problems);
+    Some(Route {
+        direction,
+        key,
+        topic,
+        ros_type,
+        dropj,
+        qos: Qos::for_rule(dropj.reliability, depth),
+        model_size,
+        twist,
+        line,
+    })
+}
+
+/// A ROS 2 topic has one route: a second one is a problem.
+fn check_unique_topic(
+    topic: &str,
+    span: std::ops::Range<usize>,
+    earlier: &[Route],
+    problems: &mut Problems,
+) {
+    if let Some(first) = earlier.iter().find(|e| e.topic == topic) {
+        problems.bad(
+            span,
+            format!(
+                "topic `{topic}` is mapped twice (first on line {}); one ROS 2 topic \
+                 has one route (in both directions the bridge would hear itself)",
+                first.line
+            ),
+        );
+    }
+}
+
+/// The route's ROS 2 type, or a problem naming the types the bridge carries.
+fn route_type(table: &str, name: &Spanned<String>, problems: &mut Problems) -> Option<RosType> {
+    let ros_type = RosType::from_ros_name(name.get_ref());
+    if ros_type.is_none() {
+        let names: Vec<&str> = RosType::ALL.iter().map(|t| t.ros_name()).collect();
+        problems.bad(
+            name.span(),
+            format!(
+                "{table} type `{}` is not a type the bridge carries; known: {}",
+                name.get_ref(),
+                names.join(", ")
+            ),
+        );
+    }
+    ros_type
+}
+
+/// The fully-qualified topic name (a relative one lives under `namespace`), checked.
+fn topic_name(topic: &Spanned<String>, namespace: &str, problems: &mut Problems) -> String {
+    let topic_raw = topic.get_ref();
+    let full = if topic_raw.starts_with('/') {
+        topic_raw.clone()
+    } else if namespace == "/" {
+        format!("/{topic_raw}")
+    } else {
+        format!("{namespace}/{topic_raw}")
+    };
+    if let Err(e) = check_ros_tokens("topic", &full) {
+        problems.bad(topic.span(), e);
+    }
+    full
+}
+
+fn depth(depth: Option<&Spanned<i64>>, problems: &mut Problems) -> Option<usize> {
+    match depth {
+        Some(d) if *d.get_ref() < 1 || *d.get_ref() > 100_000 => {
+            problems.bad(
+                d.span(),
+                format!("depth {}: must be in 1..=100000", d.get_ref()),
+            );
+            None
+        }
+        Some(d) => Some(*d.get_ref() as usize),
+        None => None,
+    }
+}
+
+/// `model_size`: only of incoming images, in 1..=4096.
+fn model_size(
+    size: Option<&Spanned<i64>>,
+    direction: Direction,
+    ros_type: Option<RosType>,
+    problems: &mut Problems,
+) -> Option<usize> {
+    let s = size?;
+    let problem = if direction == Direction::Out {
+        "model_size applies to incoming images ([[in]]) only".to_string()
+    } else if ros_type != Some(RosType::Image) {
+        "model_size applies to sensor_msgs/msg/Image only".to_string()
+    } else if !(1..=4096).contains(s.get_ref()) {
+        format!("model_size {}: must be in 1..=4096", s.get_ref())
+    } else {
+        return Some(*s.get_ref() as usize);
+    };
+    problems.bad(s.span(), problem);
+    None
+}
+
+/// The Twist scales given (only for a `geometry_msgs/msg/Twist`, positive), else the defaults.
+fn twist_scale(r: &RawRoute, ros_type: Option<RosType>, problems: &mut Problems) -> TwistScale {
+    let mut twist = TwistScale::default();
+    for (v, slot, name) in [
+        (&r.twist_max_speed, &mut twist.max_speed, "twist_max_speed"),
+        (
+            &r.twist_max_yaw_rate,
+            &mut twist.max_yaw_rate,
+            "twist_max_yaw_rate",
+        ),
+    ] {
+        let Some(v) = v else { continue };
+        if ros_type != Some(RosType::Twist) {
+            problems.bad(
+                v.span(),
+                format!("{name} applies to geometry_msgs/msg/Twist only"),
+            );
+        } else if !(v.get_ref().is_finite() && *v.get_ref() > 0.0) {
+            problems.bad(
+                v.span(),
+                format!("{name} {}: must be a positive number", v.get_ref()),
+            );
+        } else {
+            *slot = *v.get_ref();
+        }
+    }
+    twist
 }
 
 #[cfg(test)]

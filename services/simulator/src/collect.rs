@@ -1,7 +1,8 @@
 //! Headless data collection: the scripted driver (or the driver mix of [`crate::mix`]) plays N
 //! episodes and every frame, telemetry and episode boundary is written to an MCAP recording through `dropj_dataset::BagWriter`, following
 //! the recording conventions (base `dropj/<group>/simulator/<instance>`, topics with a leading
-//! `/`, log time = simulated time). The CLI (progress bar, paths) is in `main.rs`.
+//! `/`, log time = simulated time). The plan and the file name come from the arguments in
+//! [`crate::setup`]; the progress bar is in `main.rs`.
 
 use crate::config::{EnvKind, SimConfig};
 use crate::driver::{DriverConfig, ScriptedDriver};

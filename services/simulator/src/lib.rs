@@ -6,7 +6,8 @@
 //! [`env`] (`CarEnv`, the `dropj_env::Env` implementation, metrics, snapshots), [`driver`]
 //! (scripted human-like driver), [`mix`] (the driver mix of `collect --driver mix`),
 //! [`coverage`] (coverage figures of recordings), [`record`] (protocol messages), [`collect`] (MCAP recordings),
-//! [`lockstep`] (the request handling of the lockstep service, without the bus).
+//! [`lockstep`] (the request handling of the lockstep service, without the bus), [`setup`] (what
+//! the CLI's arguments mean: the env and config files, the collection plan, the argument checks).
 //! This library never opens a Zenoh session; the binary's bus code does.
 
 pub mod car;
@@ -21,6 +22,7 @@ pub mod mix;
 pub mod play;
 pub mod record;
 pub mod render;
+pub mod setup;
 pub mod track;
 
 pub use config::{Assists, EnvKind, SimConfig};

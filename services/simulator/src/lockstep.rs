@@ -2,7 +2,7 @@
 //! `SimStep` requests for several envs of one process; [`Realtime`] is the 50 Hz loop body that
 //! holds the latest action and produces the obs/telemetry/episode messages of each tick.
 //! Bad requests (unknown env, NaN or out-of-range actions, a step before reset) are rejected
-//! with an error and counted, never applied. `main.rs` wires these to Zenoh.
+//! with an error and counted, never applied. The binary's `serve.rs` wires these to Zenoh.
 
 use crate::config::SimConfig;
 use crate::env::CarEnv;

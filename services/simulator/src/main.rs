@@ -1,25 +1,20 @@
 //! `dropj-simulator`: the simulator service and its tools. `collect` plays the scripted driver
-//! (or the driver mix) into an MCAP recording, `coverage` prints what a recording covers, `serve` answers lockstep `reset`/`step` queries for several envs (or,
-//! with `--realtime`, runs a 50 Hz loop publishing obs/telemetry/episode and holding the latest
-//! `action`), `play` serves keyboard play in the browser on loopback. Domain logic lives in the
-//! library; this file only parses arguments and wires the bus.
+//! (or the driver mix) into an MCAP recording, `coverage` prints what a recording covers,
+//! `serve` answers lockstep `reset`/`step` queries for several envs (or, with `--realtime`, runs
+//! a 50 Hz loop publishing obs/telemetry/episode and holding the latest `action`), `play` serves
+//! keyboard play in the browser on loopback. Domain logic lives in the library (what the
+//! arguments mean in [`dropj_simulator::setup`]); this file only parses arguments, and
+//! `serve.rs` wires the bus.
+
+mod serve;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use dropj_bus::{Bus, BusArgs};
-use dropj_protocol::msg::sim::{SimReset, SimResetReply, SimStep, SimStepReply};
-use dropj_protocol::msg::{CarAction, CarTelemetry, EpisodeEvent, Image};
-use dropj_protocol::topics;
-use dropj_simulator::collect::{CollectPlan, DriverKind, collect};
+use dropj_simulator::collect::collect;
 use dropj_simulator::coverage::coverage_of;
-use dropj_simulator::driver::DriverConfig;
-use dropj_simulator::lockstep::{Lockstep, Realtime};
-use dropj_simulator::mix::MixConfig;
-use dropj_simulator::{EnvKind, SimConfig};
+use dropj_simulator::setup::{self, CollectArgs};
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::time::Duration;
-use tokio::sync::Mutex;
 
 /// Car Racing / Obstacle Car Racing simulator of dropj.
 #[derive(Parser, Debug)]
@@ -122,84 +117,52 @@ enum Cmd {
     },
 }
 
-fn mix_config(path: Option<&PathBuf>) -> anyhow::Result<MixConfig> {
-    match path {
-        Some(p) => toml::from_str(
-            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
-        )
-        .with_context(|| format!("parsing {}", p.display())),
-        None => Ok(MixConfig::default()),
-    }
-}
-
-fn driver_kind(name: &str) -> anyhow::Result<DriverKind> {
-    DriverKind::parse(name).with_context(|| format!("unknown driver `{name}` (scripted, mix)"))
-}
-
-fn sim_config(env: &str, path: Option<&PathBuf>) -> anyhow::Result<SimConfig> {
-    let kind = EnvKind::parse(env)
-        .with_context(|| format!("unknown env `{env}` (cr, ocr-chuck, ocr-cars)"))?;
-    let mut cfg = match path {
-        Some(p) => SimConfig::from_toml(
-            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
-        )
-        .with_context(|| format!("parsing {}", p.display()))?,
-        None => SimConfig::default(),
-    };
-    cfg.kind = kind;
-    Ok(cfg)
+/// A refused argument as `--check-args` prints it: the message and its causes.
+fn problem<T>(r: Result<T, setup::SetupError>) -> Option<String> {
+    r.err().map(|e| format!("{:#}", anyhow::Error::from(e)))
 }
 
 impl Cli {
     /// What `--check-args` reports (`dropj validate` runs it): the env and config file, the
     /// bus flags, the counts and addresses — without starting anything.
     fn problems(&self) -> Vec<String> {
-        let mut p = Vec::new();
-        let env_config = match &self.cmd {
-            Cmd::Collect { env, config, .. } | Cmd::Serve { env, config, .. } => {
-                Some((env, config.as_ref()))
-            }
-            Cmd::Play { env, .. } => Some((env, None)),
-            Cmd::Coverage { .. } => None,
-        };
-        if let Some((env, config)) = env_config
-            && let Err(e) = sim_config(env, config)
-        {
-            p.push(format!("{e:#}"));
-        }
         match &self.cmd {
             Cmd::Collect {
+                env,
+                config,
                 driver,
-                mix_config: mc,
+                mix_config,
+                ..
+            } => [
+                problem(setup::sim_config(env, config.as_deref())),
+                problem(setup::driver_kind(driver)),
+                problem(setup::mix_config(mix_config.as_deref())),
+            ]
+            .into_iter()
+            .flatten()
+            .collect(),
+            Cmd::Coverage { paths, window, .. } => setup::coverage_problems(paths, *window),
+            Cmd::Serve {
+                env,
+                config,
+                envs,
+                bus,
                 ..
             } => {
-                if let Err(e) = driver_kind(driver) {
-                    p.push(format!("{e:#}"));
-                }
-                if let Err(e) = mix_config(mc.as_ref()) {
-                    p.push(format!("{e:#}"));
-                }
-            }
-            Cmd::Coverage { paths, window, .. } => {
-                for path in paths.iter().filter(|p| !p.exists()) {
-                    p.push(format!("{} does not exist", path.display()));
-                }
-                if *window < 2 {
-                    p.push("--window must be at least 2".into());
-                }
-            }
-            Cmd::Serve { envs, bus, .. } => {
+                let mut p: Vec<String> = problem(setup::sim_config(env, config.as_deref()))
+                    .into_iter()
+                    .collect();
                 p.extend(bus.problems());
                 if *envs == 0 {
                     p.push("--envs 0: serve at least one env".into());
                 }
+                p
             }
-            Cmd::Play { bind, .. } if bind.parse::<std::net::SocketAddr>().is_err() => {
-                p.push(format!("--bind `{bind}` is not a <ip>:<port> address"));
-            }
-            _ => {}
+            Cmd::Play { env, bind, .. } => problem(setup::sim_config(env, None))
+                .into_iter()
+                .chain(setup::bind_problem(bind))
+                .collect(),
         }
-        p
     }
 }
 
@@ -221,83 +184,28 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             config,
             excursions_per_min,
-            driver: driver_name,
-            mix_config: mix_path,
+            driver,
+            mix_config,
             report,
         } => {
-            let sim = sim_config(&env, config.as_ref())?;
-            let driver_kind = driver_kind(&driver_name)?;
-            let mix = mix_config(mix_path.as_ref())?;
-            let mut driver = DriverConfig::default();
-            if let Some(r) = excursions_per_min {
-                driver.excursions_per_min = r;
-            }
-            let plan = CollectPlan {
-                sim,
-                driver_kind,
-                driver,
-                mix,
+            let args = CollectArgs {
+                env,
                 episodes,
+                out,
                 seed,
-                group: "collect".into(),
-                instance: "sim0".into(),
+                config,
+                excursions_per_min,
+                driver,
+                mix_config,
             };
-            let path = out.join(format!("{env}-s{seed}-n{episodes}.mcap"));
-            let bar = indicatif::ProgressBar::new(episodes as u64);
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{bar:40} {pos}/{len} episodes {msg} [{elapsed_precise} < {eta}]",
-                )
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-            );
-            let path2 = path.clone();
-            let summary = tokio::task::spawn_blocking(move || {
-                collect(&plan, &path2, |_, m| {
-                    bar.set_message(format!(
-                        "return {:.0} grass {:.2}",
-                        m.episode_return,
-                        m.grass_rate()
-                    ));
-                    bar.inc(1);
-                })
-            })
-            .await??;
-            let per_topic: Vec<String> = summary
-                .topic_counts
-                .iter()
-                .map(|(topic, n)| format!("{n} on {topic}"))
-                .collect();
-            println!(
-                "wrote {} ({} messages, {:.1} MB, {:.1} s simulated): {}",
-                summary.path.display(),
-                summary.message_count,
-                summary.size_bytes as f64 / 1e6,
-                (summary.end_ns - summary.start_ns) as f64 / 1e9,
-                per_topic.join(", ")
-            );
-            if report {
-                let path = summary.path.clone();
-                let r =
-                    tokio::task::spawn_blocking(move || coverage_of(&[path], 15, 0.2)).await??;
-                print!("{r}");
-            }
-            Ok(())
+            run_collect(&args, report).await
         }
         Cmd::Coverage {
             paths,
             window,
             tolerance,
             json,
-        } => {
-            let r = tokio::task::spawn_blocking(move || coverage_of(&paths, window, tolerance))
-                .await??;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
-                print!("{r}");
-            }
-            Ok(())
-        }
+        } => run_coverage(paths, window, tolerance, json).await,
         Cmd::Serve {
             env,
             envs,
@@ -306,12 +214,12 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             config,
             bus,
         } => {
-            let cfg = sim_config(&env, config.as_ref())?;
+            let cfg = setup::sim_config(&env, config.as_deref())?;
             let bus = Bus::open("simulator", &bus).await?;
             if realtime {
-                serve_realtime(&bus, cfg, seed).await
+                serve::serve_realtime(&bus, cfg, seed).await
             } else {
-                serve_lockstep(&bus, cfg, envs).await
+                serve::serve_lockstep(&bus, cfg, envs).await
             }
         }
         Cmd::Play {
@@ -319,118 +227,66 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             bind,
             seed,
             view_px,
-        } => {
-            let cfg = sim_config(&env, None)?;
-            let listener = tokio::net::TcpListener::bind(&bind)
-                .await
-                .with_context(|| format!("binding {bind}"))?;
-            println!("play at http://{} (arrow keys)", listener.local_addr()?);
-            let (state, _stop) = dropj_simulator::play::start_sim(cfg, seed, view_px);
-            dropj_simulator::play::serve(listener, state).await?;
-            Ok(())
-        }
+        } => run_play(&env, &bind, seed, view_px).await,
     }
 }
 
-async fn serve_lockstep(bus: &Bus, cfg: SimConfig, envs: usize) -> anyhow::Result<()> {
-    let ls = Arc::new(Mutex::new(Lockstep::new(&cfg, envs)));
-    let reset_key = bus.addr().topic(topics::sim::RESET);
-    let step_key = bus.addr().topic(topics::sim::STEP);
-    let resets = bus.serve::<SimReset, SimResetReply>(&reset_key).await?;
-    let steps = bus.serve::<SimStep, SimStepReply>(&step_key).await?;
-    tracing::info!(%reset_key, %step_key, envs, env_id = cfg.kind.env_id(), "lockstep simulator ready");
-    let ls2 = ls.clone();
-    let reset_task = tokio::spawn(async move {
-        while let Some(inc) = resets.next().await {
-            let res = ls2.lock().await.reset(&inc.req);
-            let sent = match res {
-                Ok(rep) => inc.reply(&rep).await,
-                Err(e) => {
-                    tracing::warn!("reset refused: {e}");
-                    inc.reply_err(&e.to_string()).await
-                }
-            };
-            if let Err(e) = sent {
-                tracing::warn!("reply failed: {e}");
-            }
-        }
-    });
-    while let Some(inc) = steps.next().await {
-        let res = ls.lock().await.step(&inc.req);
-        let sent = match res {
-            Ok(rep) => inc.reply(&rep).await,
-            Err(e) => {
-                let n = ls.lock().await.rejections.total();
-                if n.is_power_of_two() {
-                    tracing::warn!(rejected = n, "step refused: {e}");
-                }
-                inc.reply_err(&e.to_string()).await
-            }
-        };
-        if let Err(e) = sent {
-            tracing::warn!("reply failed: {e}");
-        }
+/// `collect`: plays the plan into its file with a progress bar, prints what was written and,
+/// with `--report`, the coverage figures of the new recording.
+async fn run_collect(args: &CollectArgs, report: bool) -> anyhow::Result<()> {
+    let plan = args.plan()?;
+    let path = args.path();
+    let bar = indicatif::ProgressBar::new(plan.episodes as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} episodes {msg} [{elapsed_precise} < {eta}]",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let summary = tokio::task::spawn_blocking(move || {
+        collect(&plan, &path, |_, m| {
+            bar.set_message(format!(
+                "return {:.0} grass {:.2}",
+                m.episode_return,
+                m.grass_rate()
+            ));
+            bar.inc(1);
+        })
+    })
+    .await??;
+    println!("{}", setup::summary_line(&summary));
+    if report {
+        let path = summary.path.clone();
+        let r = tokio::task::spawn_blocking(move || setup::collect_report(path)).await??;
+        print!("{r}");
     }
-    reset_task.abort();
     Ok(())
 }
 
-async fn serve_realtime(bus: &Bus, cfg: SimConfig, seed: u64) -> anyhow::Result<()> {
-    let obs = bus.publisher::<Image>(topics::sim::OBS).await?;
-    let tel = bus
-        .publisher::<CarTelemetry>(topics::sim::TELEMETRY)
-        .await?;
-    let ep = bus.publisher::<EpisodeEvent>(topics::sim::EPISODE).await?;
-    let view = bus.publisher::<Image>(topics::sim::VIEW).await?;
-    let actions = bus
-        .subscribe::<CarAction>(&bus.addr().topic(topics::sim::ACTION.name))
-        .await?;
-    let rt = Arc::new(Mutex::new(Realtime::new(&cfg)));
-    let rt2 = rt.clone();
-    tokio::spawn(async move {
-        while let Some(a) = actions.recv().await {
-            let mut r = rt2.lock().await;
-            if let Err(e) = r.set_action(a.msg) {
-                let n = r.rejections.total();
-                if n.is_power_of_two() {
-                    tracing::warn!(rejected = n, "action refused: {e}");
-                }
-            }
-        }
-    });
-    tracing::info!(base = %bus.addr().base(), env_id = cfg.kind.env_id(), "real-time simulator at 50 Hz");
-    let mut clock = tokio::time::interval(Duration::from_secs_f32(cfg.dt_secs));
-    clock.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut tick_no = 0u64;
-    loop {
-        clock.tick().await;
-        let (out, big) = {
-            let mut r = rt.lock().await;
-            let out = r.tick(seed)?;
-            // The large view for people at 10 Hz.
-            let big = tick_no
-                .is_multiple_of(5)
-                .then(|| r.env().render_view(512))
-                .flatten();
-            (out, big)
-        };
-        tick_no += 1;
-        for e in &out.events {
-            ep.put(e).await?;
-        }
-        if let Some(o) = &out.obs {
-            obs.put(o).await?;
-            if let Some(f) = big {
-                view.put(&dropj_simulator::record::image(
-                    &f,
-                    o.header.stamp.as_nanos(),
-                    0,
-                ))
-                .await?;
-            }
-        }
-        if let Some(t) = &out.telemetry {
-            tel.put(t).await?;
-        }
+/// `coverage`: the figures of the recordings, as a table or JSON.
+async fn run_coverage(
+    paths: Vec<PathBuf>,
+    window: usize,
+    tolerance: f32,
+    json: bool,
+) -> anyhow::Result<()> {
+    let r = tokio::task::spawn_blocking(move || coverage_of(&paths, window, tolerance)).await??;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{r}");
     }
+    Ok(())
+}
+
+/// `play`: keyboard play in the browser at `bind` until the process ends.
+async fn run_play(env: &str, bind: &str, seed: u64, view_px: u32) -> anyhow::Result<()> {
+    let cfg = setup::sim_config(env, None)?;
+    let listener = tokio::net::TcpListener::bind(bind)
+        .await
+        .with_context(|| format!("binding {bind}"))?;
+    println!("play at http://{} (arrow keys)", listener.local_addr()?);
+    let (state, _stop) = dropj_simulator::play::start_sim(cfg, seed, view_px);
+    dropj_simulator::play::serve(listener, state).await?;
+    Ok(())
 }

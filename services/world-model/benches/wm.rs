@@ -19,10 +19,10 @@ use burn::tensor::Distribution;
 use dropj_kernels::adam::Adam;
 use dropj_kernels::mdn::{MdnBatch, MdnNet};
 use dropj_kernels::vae::{VaeNet, VaeScratch};
-use dropj_world_model::config::ArchConfig;
-use dropj_world_model::mdn::{LstmState, mdn_loss};
-use dropj_world_model::mirror::{mdn_spec, read_params, vae_spec};
-use dropj_world_model::model::WorldModel;
+use dropj_model_wm::config::ArchConfig;
+use dropj_model_wm::mdn::{LstmState, mdn_loss};
+use dropj_model_wm::mirror::{mdn_spec, read_params, vae_spec};
+use dropj_model_wm::model::WorldModel;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);

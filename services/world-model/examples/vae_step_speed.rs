@@ -5,9 +5,9 @@
 //! `cargo run --example vae_step_speed -- CHECKPOINT_DIR RECORDINGS_DIR`
 
 use burn::prelude::*;
-use dropj_world_model::checkpoint;
+use dropj_model_wm::checkpoint;
+use dropj_model_wm::model::WorldModel;
 use dropj_world_model::fast::KernelsEngine;
-use dropj_world_model::model::WorldModel;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();

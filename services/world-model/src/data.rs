@@ -23,8 +23,9 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::eval::{LatentEpisode, encode_episodes};
-use crate::model::{ModelError, WorldModel};
+use dropj_model_wm::frames::frames_to_tensor;
+use dropj_model_wm::frames::preprocess_frame;
+use dropj_model_wm::model::{ModelError, WorldModel, read_vec};
 
 /// One episode: `frames[k]` is the observation after step k (k = 0: reset) and `actions[k]`
 /// takes `frames[k]` to `frames[k + 1]` (so `actions.len() + 1 == frames.len()`).
@@ -79,15 +80,56 @@ pub struct PreparedEpisode {
     pub actions: Vec<[f32; 3]>,
 }
 
-/// Preprocesses one rgb8 frame to `size`×`size` with `dropj-preprocess`'s rule (see the module
-/// doc); the frame must have `width · height · 3` bytes.
-pub fn preprocess_frame(
-    rgb: &[u8],
-    width: usize,
-    height: usize,
+/// One episode in latent space.
+#[derive(Debug, Clone)]
+pub struct LatentEpisode {
+    /// Latent size d.
+    pub z_dim: usize,
+    /// Posterior means, `[frames, d]` row-major.
+    pub mu: Vec<f32>,
+    /// Posterior log-variances, `[frames, d]` row-major.
+    pub log_var: Vec<f32>,
+    /// Actions, `frames − 1` of them.
+    pub actions: Vec<[f32; 3]>,
+}
+
+impl LatentEpisode {
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.mu.len() / self.z_dim.max(1)
+    }
+
+    /// True when there are no frames.
+    pub fn is_empty(&self) -> bool {
+        self.mu.is_empty()
+    }
+}
+
+/// Encodes every frame of every episode to (μ, log σ²) with an inference copy of the model.
+pub fn encode_episodes(
+    model: &WorldModel,
+    eps: &[PreparedEpisode],
     size: usize,
-) -> Result<Vec<u8>, dropj_preprocess::PreprocessError> {
-    dropj_preprocess::to_model_input(rgb, width, height, size)
+    device: &Device,
+) -> Result<Vec<LatentEpisode>, ModelError> {
+    eps.iter()
+        .map(|e| {
+            let mut mu = Vec::new();
+            let mut lv = Vec::new();
+            for chunk in e.frames.chunks(128) {
+                let refs: Vec<&[u8]> = chunk.iter().map(|f| f.as_slice()).collect();
+                let (m, l) = model.vae.encode(frames_to_tensor(&refs, size, device));
+                mu.extend(read_vec(m)?);
+                lv.extend(read_vec(l)?);
+            }
+            Ok(LatentEpisode {
+                z_dim: model.z_dim(),
+                mu,
+                log_var: lv,
+                actions: e.actions.clone(),
+            })
+        })
+        .collect()
 }
 
 /// [`prepare`] taking the episode: frames already at the model's size are moved, not copied.
@@ -165,15 +207,6 @@ pub enum DataError {
     /// Encoding frames failed.
     #[error(transparent)]
     Model(#[from] ModelError),
-}
-
-impl From<DataError> for crate::train::TrainError {
-    fn from(e: DataError) -> Self {
-        match e {
-            DataError::Episode(why) => crate::train::TrainError::Data(why),
-            DataError::Model(m) => crate::train::TrainError::Model(m),
-        }
-    }
 }
 
 fn load_checked(
@@ -535,48 +568,6 @@ impl<'s> TrainData<'s> {
     }
 }
 
-/// NCHW float tensor in [0, 1] from rgb8 HWC frames of `size`².
-pub fn frames_to_tensor(frames: &[&[u8]], size: usize, device: &Device) -> Tensor<4> {
-    let mut v = Vec::new();
-    frames_to_nchw_into(frames, size, &mut v);
-    Tensor::from_data(TensorData::new(v, [frames.len(), 3, size, size]), device)
-}
-
-/// rgb8 HWC frames → NCHW f32 in [0, 1] on the host, into `v` (resized; the kernels' input).
-pub fn frames_to_nchw_into(frames: &[&[u8]], size: usize, v: &mut Vec<f32>) {
-    let plane = size * size;
-    v.clear();
-    v.resize(frames.len() * 3 * plane, 0.0);
-    for (i, f) in frames.iter().enumerate() {
-        let base = i * 3 * plane;
-        for (p, px) in f.chunks_exact(3).enumerate().take(plane) {
-            v[base + p] = px[0] as f32 / 255.0;
-            v[base + plane + p] = px[1] as f32 / 255.0;
-            v[base + 2 * plane + p] = px[2] as f32 / 255.0;
-        }
-    }
-}
-
-/// rgb8 HWC frames from an NCHW tensor in [0, 1] (values are clamped and rounded).
-pub fn tensor_to_frames(t: Tensor<4>) -> Result<Vec<Vec<u8>>, crate::model::ModelError> {
-    let [n, _, h, w] = t.dims();
-    let v = crate::model::read_vec_n(t)?;
-    let plane = h * w;
-    Ok((0..n)
-        .map(|i| {
-            let base = i * 3 * plane;
-            let mut out = vec![0u8; plane * 3];
-            for p in 0..plane {
-                for c in 0..3 {
-                    out[p * 3 + c] =
-                        (v[base + c * plane + p] * 255.0).round().clamp(0.0, 255.0) as u8;
-                }
-            }
-            out
-        })
-        .collect())
-}
-
 /// Splits episode indices into (train, validation) by episode, shuffled with `seed`; the
 /// validation set gets at least one episode when there are two or more.
 pub fn split_episodes(n: usize, val_fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
@@ -671,6 +662,7 @@ fn render_synthetic(size: usize, car_x: f32, scroll: f32) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use dropj_model_wm::frames::tensor_to_frames;
 
     #[test]
     fn raw_car_racing_frames_are_cropped_resized_and_black_becomes_white() {

@@ -6,19 +6,21 @@
 //! [`start`] picked; the burn modules stay the model of record, and an engine hands them its
 //! weights at [`StageEngine::store`] (before every validation and at the end of a stage).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use burn::grad_clipping::GradientClippingConfig;
-use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 
-use crate::checkpoint;
-use crate::config::TrainConfig;
-use crate::data::frames_to_tensor;
-use crate::fast::{FastError, KernelLoss, KernelsEngine, VaeKernels};
-use crate::mdn::{LstmState, MdnRnn, mdn_loss};
-use crate::vae::Vae;
+use crate::fast::{KernelsEngine, VaeKernels};
+pub use crate::stage::{
+    EngineError, FastError, KernelLoss, MdnHostBatch, Network, StageEngine, VaeBatch,
+};
+use dropj_model_wm::checkpoint;
+use dropj_model_wm::config::TrainConfig;
+use dropj_model_wm::frames::frames_to_tensor;
+use dropj_model_wm::mdn::{LstmState, MdnRnn, mdn_loss};
+use dropj_model_wm::vae::Vae;
 
 /// Which code computes the training gradients.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
@@ -44,43 +46,6 @@ impl Engine {
     }
 }
 
-/// A stage's engine failed.
-#[derive(Debug, thiserror::Error)]
-pub enum EngineError {
-    /// The CPU kernels refused a shape, a state file, or the mirror of the burn module.
-    #[error("kernels: {0}")]
-    Kernels(#[from] FastError),
-    /// burn's optimiser state could not be saved or loaded.
-    #[error("optimiser state {path}: {why}")]
-    Optim {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        why: String,
-    },
-}
-
-/// A network a stage trains, as both engines see it.
-pub trait Network: Module + 'static {
-    /// One training batch on the host.
-    type Batch<'a>;
-    /// Its loss and gradient on the kernels.
-    type Kernels: KernelLoss<Self> + 'static;
-    /// burn's optimiser state file in the checkpoint directory.
-    const BURN_STATE: &'static str;
-    /// The kernels' Adam state file in the checkpoint directory.
-    const KERNELS_STATE: &'static str;
-    /// Element-wise gradient clipping before Adam (the same in both engines).
-    fn clip(cfg: &TrainConfig) -> Option<f32>;
-    /// burn's training loss of `batch` on `device` (the tensor to differentiate).
-    fn burn_loss(&self, batch: Self::Batch<'_>, device: &Device) -> Tensor<1>;
-    /// The kernels' twin of this module (see `mirror.rs`); `seed` seeds any noise it draws.
-    fn kernels(&self, seed: u64) -> Result<Self::Kernels, FastError>;
-}
-
-/// A VAE batch: rgb8 HWC frames of the model's size.
-pub type VaeBatch<'a> = Vec<&'a [u8]>;
-
 impl Network for Vae {
     type Batch<'a> = VaeBatch<'a>;
     type Kernels = VaeKernels;
@@ -102,51 +67,6 @@ impl Network for Vae {
     }
 }
 
-/// One MDN-RNN batch on the host, row-major: inputs z [B, L, d], actions [B, L, 3], targets
-/// z_{t+1} [B, L, d], mask [B, L] (1 for a real transition, 0 for padding).
-#[derive(Debug, Clone)]
-pub struct MdnHostBatch {
-    /// Sequences B.
-    pub b: usize,
-    /// Steps per sequence L.
-    pub len: usize,
-    /// Latent size d.
-    pub d: usize,
-    /// Input latents.
-    pub zin: Vec<f32>,
-    /// Actions.
-    pub act: Vec<f32>,
-    /// Target latents.
-    pub zt: Vec<f32>,
-    /// Mask.
-    pub mask: Vec<f32>,
-}
-
-impl MdnHostBatch {
-    /// The kernels' view of it.
-    pub fn view(&self) -> dropj_kernels::mdn::MdnBatch<'_> {
-        dropj_kernels::mdn::MdnBatch {
-            b: self.b,
-            t: self.len,
-            z: &self.zin,
-            a: &self.act,
-            target: &self.zt,
-            mask: &self.mask,
-        }
-    }
-
-    /// As tensors on `device`: z, a, targets, mask.
-    pub fn tensors(self, device: &Device) -> (Tensor<3>, Tensor<3>, Tensor<3>, Tensor<2>) {
-        let (b, len, d) = (self.b, self.len, self.d);
-        (
-            Tensor::from_data(TensorData::new(self.zin, [b, len, d]), device),
-            Tensor::from_data(TensorData::new(self.act, [b, len, 3]), device),
-            Tensor::from_data(TensorData::new(self.zt, [b, len, d]), device),
-            Tensor::from_data(TensorData::new(self.mask, [b, len]), device),
-        )
-    }
-}
-
 impl Network for MdnRnn {
     type Batch<'a> = MdnHostBatch;
     type Kernels = dropj_kernels::mdn::MdnNet;
@@ -165,19 +85,9 @@ impl Network for MdnRnn {
     }
 
     fn kernels(&self, _seed: u64) -> Result<dropj_kernels::mdn::MdnNet, FastError> {
-        let spec = crate::mirror::mdn_spec(self).map_err(FastError::from)?;
+        let spec = dropj_model_wm::mirror::mdn_spec(self).map_err(FastError::from)?;
         Ok(dropj_kernels::mdn::MdnNet::new(spec)?)
     }
-}
-
-/// Takes optimiser steps for one network and hands the weights to the model of record.
-pub trait StageEngine<N: Network> {
-    /// One Adam step on `batch` at learning rate `lr`; returns the loss before the step.
-    fn step(&mut self, batch: N::Batch<'_>, lr: f64) -> Result<f32, EngineError>;
-    /// Makes `net` hold the engine's current weights.
-    fn store(&self, net: &mut N) -> Result<(), EngineError>;
-    /// Saves the optimiser state into the checkpoint directory `dir` (for `--resume`).
-    fn save_state(&self, dir: &Path) -> Result<(), EngineError>;
 }
 
 /// The engine `kind` for `net`, starting from its weights; on a resumed run

@@ -10,64 +10,15 @@
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{PreparedEpisode, frames_to_tensor};
-use crate::mdn::{LstmState, mixture_mean};
-use crate::model::{ModelError, WorldModel, read_vec, read_vec_n};
+use dropj_model_wm::dream::matched_steps;
+use dropj_model_wm::frames::frames_to_tensor;
+use dropj_model_wm::mdn::{LstmState, mixture_mean};
+use dropj_model_wm::model::{ModelError, WorldModel, read_vec, read_vec_n};
+
+use crate::data::{LatentEpisode, PreparedEpisode, encode_episodes};
 
 /// Planning temperature of the deterministic mixture mean.
 pub const PLAN_TEMPERATURE: f32 = 0.1;
-
-/// One episode in latent space.
-#[derive(Debug, Clone)]
-pub struct LatentEpisode {
-    /// Latent size d.
-    pub z_dim: usize,
-    /// Posterior means, `[frames, d]` row-major.
-    pub mu: Vec<f32>,
-    /// Posterior log-variances, `[frames, d]` row-major.
-    pub log_var: Vec<f32>,
-    /// Actions, `frames − 1` of them.
-    pub actions: Vec<[f32; 3]>,
-}
-
-impl LatentEpisode {
-    /// Number of frames.
-    pub fn len(&self) -> usize {
-        self.mu.len() / self.z_dim.max(1)
-    }
-
-    /// True when there are no frames.
-    pub fn is_empty(&self) -> bool {
-        self.mu.is_empty()
-    }
-}
-
-/// Encodes every frame of every episode to (μ, log σ²) with an inference copy of the model.
-pub fn encode_episodes(
-    model: &WorldModel,
-    eps: &[PreparedEpisode],
-    size: usize,
-    device: &Device,
-) -> Result<Vec<LatentEpisode>, ModelError> {
-    eps.iter()
-        .map(|e| {
-            let mut mu = Vec::new();
-            let mut lv = Vec::new();
-            for chunk in e.frames.chunks(128) {
-                let refs: Vec<&[u8]> = chunk.iter().map(|f| f.as_slice()).collect();
-                let (m, l) = model.vae.encode(frames_to_tensor(&refs, size, device));
-                mu.extend(read_vec(m)?);
-                lv.extend(read_vec(l)?);
-            }
-            Ok(LatentEpisode {
-                z_dim: model.z_dim(),
-                mu,
-                log_var: lv,
-                actions: e.actions.clone(),
-            })
-        })
-        .collect()
-}
 
 /// Next-latent errors (mean squared error per latent dimension).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -180,30 +131,6 @@ pub struct OpenLoopError {
     pub matched_last_step: f64,
 }
 
-/// For each dream step j of one rollout (`dream`: `[H, d]` latents, step j predicting real step
-/// j + 1), the real step k whose latent in `real` (`[K, d]`, real\[0\] the rollout's start) is
-/// nearest in squared distance (the first of equals). A dream that keeps pace with the real
-/// future matches k = j + 1; one that lags behind it (the ground moves too slowly, the bend
-/// arrives late) matches less.
-pub fn matched_steps(dream: &[f32], real: &[f32], d: usize) -> Vec<usize> {
-    if d == 0 {
-        return Vec::new();
-    }
-    dream
-        .chunks_exact(d)
-        .map(|z| {
-            let mut best = (0usize, f32::INFINITY);
-            for (k, m) in real.chunks_exact(d).enumerate() {
-                let e: f32 = z.iter().zip(m).map(|(a, b)| (a - b) * (a - b)).sum();
-                if e < best.1 {
-                    best = (k, e);
-                }
-            }
-            best.0
-        })
-        .collect()
-}
-
 /// The median of `v` (0 when empty).
 fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() {
@@ -311,7 +238,7 @@ pub fn open_loop(
     // decode [horizon · b] latents in one go
     let all: Tensor<2> = Tensor::cat(latents, 0);
     let host = read_vec(all.clone())?;
-    let frames = crate::data::tensor_to_frames(model.decode(all))?;
+    let frames = dropj_model_wm::frames::tensor_to_frames(model.decode(all))?;
     // How far each dream got: its last step against the real latents up to 2·horizon ahead.
     let last: Vec<f64> = starts
         .iter()
@@ -458,6 +385,66 @@ pub struct EvalReport {
     pub vae_recon_mse: f64,
 }
 
+impl EvalReport {
+    /// The report as the command prints it, one figure per line, for `episodes` held-out
+    /// episodes.
+    pub fn summary(&self, episodes: usize) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let _ = writeln!(s, "held-out episodes: {}", episodes);
+        let _ = writeln!(
+            s,
+            "next-latent MSE: MDN-RNN {:.5} vs copy-last {:.5} ({:.1} % lower; target ≥ 30 %) over {} transitions",
+            self.latent.model_mse,
+            self.latent.copy_last_mse,
+            self.latent.improvement_pct(),
+            self.latent.transitions
+        );
+        let _ = writeln!(
+            s,
+            "{}-step open-loop frame MSE: dream {:.5} vs hold-first-frame {:.5} ({}) over {} rollouts",
+            self.open_loop.horizon,
+            self.open_loop.dream_mse,
+            self.open_loop.hold_first_mse,
+            if self.open_loop.dream_mse < self.open_loop.hold_first_mse {
+                "dream closer"
+            } else {
+                "dream NOT closer"
+            },
+            self.open_loop.rollouts
+        );
+        let _ = writeln!(
+            s,
+            "  how far the {}-step dreams get: their last latent is nearest the real one {:.1} steps ahead (median; {} keeps pace with the real future)",
+            self.open_loop.horizon, self.open_loop.matched_last_step, self.open_loop.horizon
+        );
+        let _ = writeln!(
+            s,
+            "  (latent variance per dimension {:.5}: copy-last error is {:.2} % of it)",
+            self.latent.target_var,
+            100.0 * self.latent.copy_last_mse / self.latent.target_var.max(1e-12)
+        );
+        if let Some(l) = &self.long_dream {
+            let _ = writeln!(
+                s,
+                "{}-step closed-loop dreams (tau 0.1 mean, from step 50): |z| beyond twice the real frames' {:.2} from step {} (median of {}), {:.1} % of steps{}",
+                l.horizon,
+                l.real_max_norm,
+                l.median_drift_step,
+                l.dreams,
+                100.0 * l.drifted_share,
+                if l.drifted_share > 0.0 {
+                    " (the dreams leave the VAE's manifold)"
+                } else {
+                    ""
+                }
+            );
+        }
+        let _ = writeln!(s, "VAE reconstruction MSE: {:.5}", self.vae_recon_mse);
+        s
+    }
+}
+
 /// Runs the whole evaluation on held-out episodes, with open-loop rollouts of `horizon` steps
 /// that start `warmup` teacher-forced steps after an LSTM reset (the CLI's defaults: 15, 10).
 pub fn evaluate(
@@ -497,8 +484,8 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::ArchConfig;
     use burn::module::Param;
+    use dropj_model_wm::config::ArchConfig;
 
     /// A model whose head outputs its bias alone: every mean is 0.15 (plus z_t when residual).
     fn constant_head(residual: bool, device: &Device) -> WorldModel {

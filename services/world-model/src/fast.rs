@@ -6,7 +6,7 @@
 //! checkpoints and the GPU path all use them); the engine copies their weights into flat
 //! vectors in burn's layouts (`mirror.rs`), takes optimiser steps on the CPU, and copies the
 //! weights back whenever the trainer validates or saves. The gradients are the ones burn's
-//! autodiff gives for the same batch (`tests/parity.rs`); only the speed differs
+//! autodiff gives for the same batch (`services/world-model/tests/parity.rs`); only the speed differs
 //! (BENCHMARKS.md). The Adam state is saved next to the checkpoint for `--resume`.
 
 use std::collections::HashMap;
@@ -19,42 +19,12 @@ use dropj_kernels::vae::{VaeNet, VaeScratch};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::engine::{EngineError, MdnHostBatch, Network, StageEngine, VaeBatch};
-use crate::mdn::MdnRnn;
-use crate::mirror::{self, MirrorError};
-use crate::vae::Vae;
-
-/// Errors moving weights or optimiser state between burn and the kernels.
-#[derive(Debug, thiserror::Error)]
-pub enum FastError {
-    /// The kernels refused the architecture or a batch.
-    #[error(transparent)]
-    Kernel(#[from] dropj_kernels::KernelError),
-    /// The burn module and the kernels' layout differ (see `mirror.rs`).
-    #[error(transparent)]
-    Mirror(#[from] MirrorError),
-    /// Optimiser state file problem.
-    #[error("optimiser state {path}: {why}")]
-    State {
-        /// The file.
-        path: String,
-        /// The cause.
-        why: String,
-    },
-}
-
-/// A network's loss and gradient on the kernels, for `N`'s host batches.
-pub trait KernelLoss<N: Network> {
-    /// The flat parameter layout (burn's table, see `mirror.rs`).
-    fn slots(&self) -> &[Slot];
-    /// The loss of `batch` at `params`; `grad` is overwritten with its gradient.
-    fn loss_and_grad(
-        &mut self,
-        params: &[f32],
-        batch: N::Batch<'_>,
-        grad: &mut [f32],
-    ) -> Result<f32, FastError>;
-}
+use crate::stage::{
+    EngineError, FastError, KernelLoss, MdnHostBatch, Network, StageEngine, VaeBatch,
+};
+use dropj_model_wm::mdn::MdnRnn;
+use dropj_model_wm::mirror;
+use dropj_model_wm::vae::Vae;
 
 /// The VAE on the kernels, with its reparameterisation noise (a ChaCha stream of its own) and
 /// reused buffers.
@@ -91,11 +61,12 @@ impl KernelLoss<Vae> for VaeKernels {
         grad: &mut [f32],
     ) -> Result<f32, FastError> {
         let size = self.net.spec().input_size_px;
-        crate::data::frames_to_nchw_into(&frames, size, &mut self.x);
+        dropj_model_wm::frames::frames_to_nchw_into(&frames, size, &mut self.x);
         let d = self.net.spec().z_dim;
         self.eps.clear();
-        self.eps
-            .extend((0..frames.len() * d).map(|_| crate::mdn::standard_normal(&mut self.rng)));
+        self.eps.extend(
+            (0..frames.len() * d).map(|_| dropj_model_wm::mdn::standard_normal(&mut self.rng)),
+        );
         let loss = self
             .net
             .loss_and_grad(params, &self.x, &self.eps, grad, &mut self.scratch)?;

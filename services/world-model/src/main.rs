@@ -9,13 +9,13 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand};
-use dropj_world_model::checkpoint;
-use dropj_world_model::config::{ArchConfig, TrainConfig};
-use dropj_world_model::data::{
-    EpisodeSource, HeldOut, PreparedEpisode, split_episodes, synthetic_episodes,
-};
+use dropj_model_wm::checkpoint;
+use dropj_model_wm::config::TrainConfig;
+use dropj_world_model::arch_file::load_arch;
+use dropj_world_model::data::{HeldOut, PreparedEpisode, split_episodes};
 use dropj_world_model::engine::Engine;
 use dropj_world_model::eval::evaluate;
+use dropj_world_model::source::DataArgs;
 use dropj_world_model::train::{TrainOptions, train};
 
 /// The dropj world model (VAE + MDN-RNN): train, evaluate, draw sheets.
@@ -44,22 +44,6 @@ enum Cmd {
         /// Checkpoint directory.
         checkpoint: PathBuf,
     },
-}
-
-#[derive(Args, Debug, Clone)]
-struct DataArgs {
-    /// MCAP recordings: files or directories of *.mcap (needs the dataset crate; see README).
-    #[arg(long = "data", num_args = 1..)]
-    data: Vec<PathBuf>,
-    /// Instead of recordings, generate this many synthetic action-driven episodes.
-    #[arg(long)]
-    synthetic: Option<usize>,
-    /// Steps per synthetic episode.
-    #[arg(long, default_value_t = 300)]
-    synthetic_steps: usize,
-    /// Seed of the synthetic data.
-    #[arg(long, default_value_t = 0)]
-    synthetic_seed: u64,
 }
 
 #[derive(Args, Debug)]
@@ -124,39 +108,6 @@ struct EvalArgs {
     warmup: u64,
 }
 
-/// The episodes to work on: synthetic ones in memory, or recordings indexed and read one
-/// episode at a time.
-fn open_data(args: &DataArgs, size: usize) -> anyhow::Result<Box<dyn EpisodeSource>> {
-    if let Some(n) = args.synthetic {
-        return Ok(Box::new(synthetic_episodes(
-            n,
-            args.synthetic_steps,
-            size,
-            args.synthetic_seed,
-        )));
-    }
-    if args.data.is_empty() {
-        bail!("give --data <recordings…> or --synthetic <episodes>");
-    }
-    open_recordings(&args.data)
-}
-
-#[cfg(feature = "recordings")]
-fn open_recordings(paths: &[PathBuf]) -> anyhow::Result<Box<dyn EpisodeSource>> {
-    Ok(Box::new(dropj_world_model::dataset_io::Recordings::open(
-        paths,
-    )?))
-}
-
-#[cfg(not(feature = "recordings"))]
-fn open_recordings(paths: &[PathBuf]) -> anyhow::Result<Box<dyn EpisodeSource>> {
-    bail!(
-        "this build cannot read recordings ({} paths given): rebuild with \
-         `--features recordings`, or use --synthetic N",
-        paths.len()
-    )
-}
-
 const NAME: &str = "dropj-world-model";
 
 fn main() -> std::process::ExitCode {
@@ -176,22 +127,6 @@ fn checkpoint_problem(flag: &str, path: &std::path::Path) -> Option<String> {
             path.display()
         )
     })
-}
-
-impl DataArgs {
-    fn problems(&self) -> Vec<String> {
-        if self.synthetic.is_some() {
-            return Vec::new();
-        }
-        if self.data.is_empty() {
-            return vec!["give --data <recordings…> or --synthetic <episodes>".into()];
-        }
-        self.data
-            .iter()
-            .filter(|p| !p.exists())
-            .map(|p| format!("--data {}: no such file or directory", p.display()))
-            .collect()
-    }
 }
 
 impl Cli {
@@ -239,36 +174,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
-/// A preset by name, or an architecture file (TOML, or JSON such as the `arch` of a manifest).
-fn load_arch(config: &str) -> anyhow::Result<ArchConfig> {
-    if let Some(a) = ArchConfig::preset(config) {
-        return Ok(a);
-    }
-    let path = std::path::Path::new(config);
-    if !path.is_file() {
-        anyhow::bail!(
-            "--config {config:?} is neither a preset ({}) nor a file",
-            ArchConfig::PRESETS.join(", ")
-        );
-    }
-    let text = std::fs::read_to_string(path).with_context(|| config.to_string())?;
-    let arch: ArchConfig = if config.ends_with(".json") {
-        let v: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| config.to_string())?;
-        // a checkpoint manifest (`world-model.json`): take its architecture
-        let v = match v.get("format").and_then(|f| f.as_str()) {
-            Some(checkpoint::FORMAT) => v.get("arch").cloned().unwrap_or(serde_json::Value::Null),
-            _ => v,
-        };
-        serde_json::from_value(v).with_context(|| config.to_string())?
-    } else {
-        toml::from_str(&text).with_context(|| config.to_string())?
-    };
-    arch.validate()
-        .map_err(|e| anyhow::anyhow!("{config}: invalid architecture: {e}"))?;
-    Ok(arch)
-}
-
 fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     let arch = load_arch(&a.config)?;
     let mut cfg = match &a.train_config {
@@ -283,14 +188,14 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         cfg.mdn_max_secs = m * 60.0 * 0.3;
     }
     let t0 = std::time::Instant::now();
-    let episodes = open_data(&a.data, arch.vae.input_size_px)?;
+    let episodes = a.data.open(arch.vae.input_size_px)?;
     let frames: usize = (0..episodes.len()).map(|i| episodes.frame_count(i)).sum();
     println!(
         "data: {} episodes, {frames} frames, indexed in {:.1}s",
         episodes.len(),
         t0.elapsed().as_secs_f64()
     );
-    let device = dropj_world_model::device(a.gpu);
+    let device = dropj_model_wm::device(a.gpu);
     let opts = TrainOptions {
         arch,
         train: cfg,
@@ -306,36 +211,15 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         );
     }
     let out = train(episodes.as_ref(), &opts, &device)?;
-    let m = &out.manifest;
-    println!(
-        "checkpoint: {} (sha256 {})",
-        a.out.display(),
-        m.content_hash
-    );
-    println!(
-        "trained {} VAE steps and {} MDN-RNN steps in {:.1}s (this run; {:.1}s in all)",
-        m.progress.vae_steps, m.progress.mdn_steps, out.secs, m.progress.train_secs
-    );
-    for (name, stop) in [
-        ("VAE", m.progress.vae_stop),
-        ("MDN-RNN", m.progress.mdn_stop),
-    ] {
-        if let Some(stop) = stop {
-            println!("  {name} stopped at {}", stop.describe());
-        }
-    }
-    for (k, v) in &m.metrics {
-        println!("  {k}: {v:.6}");
-    }
-    println!("curves and sheets written next to the checkpoint");
+    print!("{}", out.summary(&a.out));
     Ok(())
 }
 
 fn run_eval(a: EvalArgs, sheets: bool) -> anyhow::Result<()> {
-    let device = dropj_world_model::device(a.gpu);
+    let device = dropj_model_wm::device(a.gpu);
     let (model, manifest) = checkpoint::load(&a.checkpoint, None, &device)?;
     let size = manifest.arch.vae.input_size_px;
-    let source = open_data(&a.data, size)?;
+    let source = a.data.open(size)?;
     if source.len() < 2 {
         bail!(
             "need at least 2 episodes (the split holds one out), got {}",
@@ -380,91 +264,6 @@ fn run_eval(a: EvalArgs, sheets: bool) -> anyhow::Result<()> {
         a.horizon as usize,
         a.warmup as usize,
     )?;
-    println!("held-out episodes: {}", eps.len());
-    println!(
-        "next-latent MSE: MDN-RNN {:.5} vs copy-last {:.5} ({:.1} % lower; target ≥ 30 %) over {} transitions",
-        r.latent.model_mse,
-        r.latent.copy_last_mse,
-        r.latent.improvement_pct(),
-        r.latent.transitions
-    );
-    println!(
-        "{}-step open-loop frame MSE: dream {:.5} vs hold-first-frame {:.5} ({}) over {} rollouts",
-        r.open_loop.horizon,
-        r.open_loop.dream_mse,
-        r.open_loop.hold_first_mse,
-        if r.open_loop.dream_mse < r.open_loop.hold_first_mse {
-            "dream closer"
-        } else {
-            "dream NOT closer"
-        },
-        r.open_loop.rollouts
-    );
-    println!(
-        "  how far the {}-step dreams get: their last latent is nearest the real one {:.1} steps ahead (median; {} keeps pace with the real future)",
-        r.open_loop.horizon, r.open_loop.matched_last_step, r.open_loop.horizon
-    );
-    println!(
-        "  (latent variance per dimension {:.5}: copy-last error is {:.2} % of it)",
-        r.latent.target_var,
-        100.0 * r.latent.copy_last_mse / r.latent.target_var.max(1e-12)
-    );
-    if let Some(l) = r.long_dream {
-        println!(
-            "{}-step closed-loop dreams (tau 0.1 mean, from step 50): |z| beyond twice the real frames' {:.2} from step {} (median of {}), {:.1} % of steps{}",
-            l.horizon,
-            l.real_max_norm,
-            l.median_drift_step,
-            l.dreams,
-            100.0 * l.drifted_share,
-            if l.drifted_share > 0.0 {
-                " (the dreams leave the VAE's manifold)"
-            } else {
-                ""
-            }
-        );
-    }
-    println!("VAE reconstruction MSE: {:.5}", r.vae_recon_mse);
+    print!("{}", r.summary(eps.len()));
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn config_is_a_preset_or_an_architecture_file() {
-        assert_eq!(load_arch("cr").expect("preset"), ArchConfig::cr());
-        let tmp_dir = tempfile::tempdir().expect("temp dir");
-        let dir = tmp_dir.path().to_path_buf();
-        std::fs::create_dir_all(&dir).expect("dir");
-        let mut a = ArchConfig::quick();
-        a.name = "quick-direct".into();
-        a.mdn.residual = false;
-        let json = dir.join("a.json");
-        std::fs::write(&json, serde_json::to_string(&a).expect("json")).expect("write");
-        assert_eq!(
-            load_arch(json.to_str().expect("utf-8")).expect("json file"),
-            a
-        );
-        let toml_path = dir.join("a.toml");
-        std::fs::write(&toml_path, toml::to_string(&a).expect("toml")).expect("write");
-        assert_eq!(
-            load_arch(toml_path.to_str().expect("utf-8")).expect("toml file"),
-            a
-        );
-        let manifest = dir.join("world-model.json");
-        let m = checkpoint::Manifest::new(a.clone(), TrainConfig::default());
-        std::fs::write(&manifest, serde_json::to_string(&m).expect("json")).expect("write");
-        assert_eq!(
-            load_arch(manifest.to_str().expect("utf-8")).expect("manifest"),
-            a
-        );
-        a.vae.decoder.pop();
-        std::fs::write(&json, serde_json::to_string(&a).expect("json")).expect("write");
-        let e = load_arch(json.to_str().expect("utf-8")).expect_err("broken decoder");
-        assert!(e.to_string().contains("invalid architecture"), "{e}");
-        let e = load_arch("no-such-preset").expect_err("neither");
-        assert!(e.to_string().contains("neither a preset"), "{e}");
-    }
 }

@@ -12,13 +12,13 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::Args;
 use dropj_bus::{Bus, BusArgs, Server};
+use dropj_model_wm::checkpoint;
 use dropj_protocol::Message;
 use dropj_protocol::msg::{
     WmDecode, WmDecodeReply, WmDreamReset, WmDreamState, WmDreamStep, WmEncode, WmEncodeReply,
     WmModelVersion,
 };
 use dropj_protocol::topics::world_model as topics;
-use dropj_world_model::checkpoint;
 use dropj_world_model::service::{RequestError, WorldModelService};
 use tokio::sync::oneshot;
 
@@ -183,7 +183,7 @@ where
 }
 
 async fn serve(a: ServeArgs) -> anyhow::Result<()> {
-    let device = dropj_world_model::device(a.gpu);
+    let device = dropj_model_wm::device(a.gpu);
     let (model, manifest) = checkpoint::load(&a.checkpoint, None, &device)
         .with_context(|| format!("loading {}", a.checkpoint.display()))?;
     let hash = manifest.content_hash.clone();

@@ -18,10 +18,10 @@ use dropj_protocol::msg::{
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::checkpoint::Manifest;
-use crate::data::{frames_to_tensor, tensor_to_frames};
-use crate::mdn::{mixture_mean_host, sample_mixture};
-use crate::model::{ModelError, WorldModel, WorldModelState, read_vec, read_vec_n};
+use dropj_model_wm::checkpoint::Manifest;
+use dropj_model_wm::frames::{frames_to_tensor, tensor_to_frames};
+use dropj_model_wm::mdn::{mixture_mean_host, sample_mixture};
+use dropj_model_wm::model::{ModelError, WorldModel, WorldModelState, read_vec, read_vec_n};
 
 /// Most frames or latents in one encode / decode request.
 pub const MAX_BATCH: usize = 1024;
@@ -457,7 +457,7 @@ impl WorldModelService {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{ArchConfig, TrainConfig};
+    use dropj_model_wm::config::{ArchConfig, TrainConfig};
     use dropj_protocol::msg::CarAction;
 
     fn service() -> WorldModelService {

@@ -11,10 +11,12 @@ use std::path::Path;
 use burn::prelude::*;
 use tiny_skia::{Color, Paint, PathBuilder, Pixmap, Rect, Stroke, Transform};
 
-use crate::checkpoint::TrainProgress;
-use crate::data::{HeldOut, frames_to_tensor, tensor_to_frames};
-use crate::eval::{LatentEpisode, open_loop, rollout_starts};
-use crate::model::WorldModel;
+use crate::data::HeldOut;
+use crate::data::LatentEpisode;
+use crate::eval::{open_loop, rollout_starts};
+use dropj_model_wm::checkpoint::TrainProgress;
+use dropj_model_wm::frames::{frames_to_tensor, tensor_to_frames};
+use dropj_model_wm::model::WorldModel;
 
 /// Writes an rgb8 image as PNG.
 pub fn write_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<(), String> {

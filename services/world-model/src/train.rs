@@ -25,17 +25,19 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::checkpoint::{self, Manifest, StageStop, TrainProgress};
-use crate::config::{ArchConfig, MdnLatents, TrainConfig};
+use crate::data::LatentEpisode;
 use crate::data::{
-    EpisodeData, EpisodeSource, FramePool, HeldOut, PreparedEpisode, TrainData, frames_to_tensor,
-    prepare, split_episodes,
+    EpisodeData, EpisodeSource, FramePool, HeldOut, PreparedEpisode, TrainData, prepare,
+    split_episodes,
 };
 use crate::engine::{self, Engine, EngineError, MdnHostBatch, Network, VaeBatch};
-use crate::eval::{LatentEpisode, latent_error};
-use crate::mdn::MdnRnn;
-use crate::model::{ModelError, WorldModel};
-use crate::vae::Vae;
+use crate::eval::latent_error;
+use dropj_model_wm::checkpoint::{self, Manifest, StageStop, TrainProgress};
+use dropj_model_wm::config::{ArchConfig, MdnLatents, TrainConfig};
+use dropj_model_wm::frames::frames_to_tensor;
+use dropj_model_wm::mdn::MdnRnn;
+use dropj_model_wm::model::{ModelError, WorldModel};
+use dropj_model_wm::vae::Vae;
 
 /// Training errors.
 #[derive(Debug, thiserror::Error)]
@@ -56,6 +58,15 @@ pub enum TrainError {
     /// state could not be saved or loaded.
     #[error(transparent)]
     Engine(#[from] EngineError),
+}
+
+impl From<crate::data::DataError> for TrainError {
+    fn from(e: crate::data::DataError) -> Self {
+        match e {
+            crate::data::DataError::Episode(why) => TrainError::Data(why),
+            crate::data::DataError::Model(m) => TrainError::Model(m),
+        }
+    }
 }
 
 /// What to train and where.
@@ -83,6 +94,40 @@ pub struct TrainOutcome {
     pub manifest: Manifest,
     /// Wall-clock seconds of this run (excluding an earlier run that was resumed).
     pub secs: f64,
+}
+
+impl TrainOutcome {
+    /// What the command prints after training into `out`: the checkpoint, the steps, where
+    /// each stage stopped and the held-out metrics.
+    pub fn summary(&self, out: &std::path::Path) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let m = &self.manifest;
+        let _ = writeln!(
+            s,
+            "checkpoint: {} (sha256 {})",
+            out.display(),
+            m.content_hash
+        );
+        let _ = writeln!(
+            s,
+            "trained {} VAE steps and {} MDN-RNN steps in {:.1}s (this run; {:.1}s in all)",
+            m.progress.vae_steps, m.progress.mdn_steps, self.secs, m.progress.train_secs
+        );
+        for (name, stop) in [
+            ("VAE", m.progress.vae_stop),
+            ("MDN-RNN", m.progress.mdn_stop),
+        ] {
+            if let Some(stop) = stop {
+                let _ = writeln!(s, "  {name} stopped at {}", stop.describe());
+            }
+        }
+        for (k, v) in &m.metrics {
+            let _ = writeln!(s, "  {k}: {v:.6}");
+        }
+        let _ = writeln!(s, "curves and sheets written next to the checkpoint");
+        s
+    }
 }
 
 /// Data split into episodes for training and validation, preprocessed to the model's size.
@@ -779,7 +824,7 @@ fn mdn_batch(
                 MdnLatents::Sampled => (0..d)
                     .map(|j| {
                         let sd = (0.5 * e.log_var[k * d + j]).exp();
-                        mu[j] + sd * crate::mdn::standard_normal(rng)
+                        mu[j] + sd * dropj_model_wm::mdn::standard_normal(rng)
                     })
                     .collect(),
             }

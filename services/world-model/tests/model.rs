@@ -3,12 +3,12 @@
 //! Training and checkpoints are tested in their own files.
 
 use burn::prelude::*;
-use dropj_world_model::config::{ArchConfig, MdnConfig};
-use dropj_world_model::mdn::{
+use dropj_model_wm::config::{ArchConfig, MdnConfig};
+use dropj_model_wm::mdn::{
     LstmState, MdnRnn, MixtureParams, mdn_loss, mixture_mean, sample_mixture,
 };
-use dropj_world_model::model::{StepMode, WorldModel};
-use dropj_world_model::vae::{VaeOutput, vae_loss};
+use dropj_model_wm::model::{StepMode, WorldModel};
+use dropj_model_wm::vae::{VaeOutput, vae_loss};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

@@ -10,12 +10,13 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use dropj_kernels::mdn::{MdnBatch, MdnNet};
 use dropj_kernels::vae::{VaeNet, VaeScratch};
-use dropj_world_model::config::ArchConfig;
+use dropj_model_wm::config::ArchConfig;
+use dropj_model_wm::mdn::{LstmState, MdnRnn, mdn_loss};
+use dropj_model_wm::mirror::{mdn_spec, read_params, vae_spec};
+use dropj_model_wm::vae::Vae;
 use dropj_world_model::engine::{MdnHostBatch, StageEngine};
 use dropj_world_model::fast::KernelsEngine;
-use dropj_world_model::mdn::{LstmState, MdnRnn, mdn_loss};
-use dropj_world_model::mirror::{mdn_spec, read_grads, read_params, vae_spec};
-use dropj_world_model::vae::Vae;
+use dropj_world_model::grads::read_grads;
 
 fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.try_into_vec_as::<f32>().expect("host copy")
@@ -149,8 +150,8 @@ fn kernels_match_burn_on_every_preset_s_vae_topology() {
 }
 
 /// A focus region weighing the lower middle of the frame ×6.
-fn a_focus() -> dropj_world_model::config::Focus {
-    dropj_world_model::config::Focus {
+fn a_focus() -> dropj_model_wm::config::Focus {
+    dropj_model_wm::config::Focus {
         x0: 0.3,
         x1: 0.7,
         y0: 0.6,
@@ -169,7 +170,7 @@ fn kernels_match_burn_with_a_focus_region_weighing_the_squared_error() {
 #[test]
 fn kernels_match_burn_with_the_detail_term_and_a_focus() {
     let mut arch = tiny(&ArchConfig::preset("cr").expect("preset"));
-    arch.vae.detail = Some(dropj_world_model::config::Detail {
+    arch.vae.detail = Some(dropj_model_wm::config::Detail {
         kernel: 7,
         weight: 10.0,
     });

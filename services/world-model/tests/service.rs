@@ -9,15 +9,15 @@ use std::time::{Duration, Instant};
 
 use burn::prelude::*;
 use dropj_bus::{Bus, BusArgs, BusError};
+use dropj_model_wm::checkpoint::{self, Manifest};
+use dropj_model_wm::config::{ArchConfig, TrainConfig};
+use dropj_model_wm::model::WorldModel;
 use dropj_protocol::msg::{
     CarAction, WmDecode, WmDecodeReply, WmDreamReset, WmDreamState, WmDreamStep, WmEncode,
     WmEncodeReply, WmModelVersion,
 };
 use dropj_protocol::topics::world_model as topics;
 use dropj_tests::{Kill, free_port};
-use dropj_world_model::checkpoint::{self, Manifest};
-use dropj_world_model::config::{ArchConfig, TrainConfig};
-use dropj_world_model::model::WorldModel;
 
 fn write_checkpoint(dir: &Path) -> (WorldModel, String) {
     let device = Device::flex();
@@ -97,7 +97,7 @@ fn serve_answers_encode_decode_dream_steps_and_survives_bad_requests() {
         // the same weights in-process give the same latents
         let refs: Vec<&[u8]> = enc_req.rgb.chunks(84 * 84 * 3).collect();
         let local = model
-            .encode_mu(dropj_world_model::data::frames_to_tensor(
+            .encode_mu(dropj_model_wm::frames::frames_to_tensor(
                 &refs,
                 84,
                 &Device::flex(),

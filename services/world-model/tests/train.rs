@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use burn::prelude::*;
-use dropj_world_model::checkpoint::{self, StageStop};
-use dropj_world_model::config::{ArchConfig, TrainConfig};
+use dropj_model_wm::checkpoint::{self, StageStop};
+use dropj_model_wm::config::{ArchConfig, TrainConfig};
 use dropj_world_model::data::synthetic_episodes;
 use dropj_world_model::engine::Engine;
 use dropj_world_model::train::{TrainOptions, train};

@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 
 use burn::prelude::Device;
 use dropj_dataset::{BagWriter, WriteOptions};
+use dropj_model_wm::config::{ArchConfig, TrainConfig};
 use dropj_protocol::msg::{CarAction, CarTelemetry, EpisodeEvent, Header, Image, Time};
-use dropj_world_model::config::{ArchConfig, TrainConfig};
 use dropj_world_model::data::EpisodeData;
 use dropj_world_model::engine::Engine;
 use dropj_world_model::train::{TrainOptions, train};
@@ -117,7 +117,7 @@ pub fn checkpoint() -> PathBuf {
     let scratch = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
     let dir = scratch.join(format!("dropj-dream-play-model-{RECIPE}"));
     if dir.join("world-model.json").exists()
-        && dropj_world_model::checkpoint::read_manifest(&dir).is_ok()
+        && dropj_model_wm::checkpoint::read_manifest(&dir).is_ok()
     {
         return dir;
     }

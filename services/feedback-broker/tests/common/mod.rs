@@ -18,9 +18,9 @@ use dropj_feedback_broker::protocol::{JustMode, Protocol, Weights};
 use dropj_feedback_broker::queries::{Sizes, Uniform};
 use dropj_feedback_broker::store::Store;
 use dropj_feedback_broker::web::{self, Broker, Decoder, Settings};
+use dropj_model_wm::checkpoint::{Manifest, save};
+use dropj_model_wm::{ArchConfig, TrainConfig, WorldModel};
 use dropj_protocol::msg::{CarAction, CarTelemetry, EpisodeEvent, Header, Time, WmDreamState};
-use dropj_world_model::checkpoint::{Manifest, save};
-use dropj_world_model::{ArchConfig, TrainConfig, WorldModel};
 use serde_json::Value;
 
 /// Steps per episode of the tiny D.

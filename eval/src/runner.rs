@@ -6,37 +6,14 @@
 //! driver's episodes read back from the recording `dropj collect` writes. A method's extra
 //! per-episode figures ride along in [`EpisodeResult::extras`] and become table columns.
 
-use crate::policy::{Observation, Policy, PolicyError, SAFE_ACTION};
 use dropj_dataset::{BagReader, BagWriter, ReadFilter, WriteOptions};
+use dropj_mpc_controller::policy::{Observation, Policy, PolicyError, SAFE_ACTION};
 use dropj_protocol::msg::{CarAction, CarTelemetry, EpisodeEvent, EpisodeEventKind, Image};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-/// Errors of an evaluation.
-#[derive(Debug, thiserror::Error)]
-pub enum EvalError {
-    /// The seeds argument does not parse.
-    #[error("seeds `{0}`: write a range `0..9` (both ends included), `0..=9`, or a list `0,3,7`")]
-    Seeds(String),
-    /// An unknown method name.
-    #[error("unknown method `{0}` (mpc, oracle, pixel-rule, constant, random, driver)")]
-    Method(String),
-    /// The environment (simulator) failed or stopped answering.
-    #[error("simulator: {0}")]
-    Env(String),
-    /// Recording failed.
-    #[error("recording: {0}")]
-    Dataset(#[from] dropj_dataset::DatasetError),
-    /// A recording holds something unexpected.
-    #[error("{path}: {reason}")]
-    Recording {
-        /// The file.
-        path: PathBuf,
-        /// What is wrong.
-        reason: String,
-    },
-}
+pub use crate::error::EvalError;
 
 /// Parses `a..b` (both ends included, as in `--seeds 0..9` for ten tracks), `a..=b`, or a
 /// comma-separated list; refuses empty and reversed ranges and duplicates.
@@ -65,69 +42,6 @@ pub fn parse_seeds(s: &str) -> Result<Vec<u64>, EvalError> {
         return Err(bad());
     }
     Ok(seeds)
-}
-
-/// An evaluated method.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-pub enum Method {
-    /// MPC through the world model and the learned reward.
-    Mpc,
-    /// The constant [0, 0.2, 0] policy.
-    Constant,
-    /// Uniform random actions.
-    Random,
-    /// The simulator's scripted driver (an upper reference on the same tracks).
-    Driver,
-    /// The same planner with the simulator itself as the model and the true reward rule
-    /// (`--diagnose`; see `diagnose.rs`): the planner's upper bound.
-    Oracle,
-    /// The same planner through the world model, scored by the labeller's safety rule on the
-    /// dream's decoded frames (`pixelrule.rs`): how a reward that had learnt exactly the
-    /// labels' rule would drive with this world model.
-    PixelRule,
-}
-
-impl Method {
-    /// The name in tables and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Method::Mpc => "mpc",
-            Method::Constant => "constant",
-            Method::Random => "random",
-            Method::Driver => "driver",
-            Method::Oracle => "oracle",
-            Method::PixelRule => crate::pixelrule::NAME,
-        }
-    }
-
-    /// Parses one name.
-    pub fn parse(s: &str) -> Result<Method, EvalError> {
-        match s.trim() {
-            "mpc" => Ok(Method::Mpc),
-            "constant" => Ok(Method::Constant),
-            "random" => Ok(Method::Random),
-            "driver" | "scripted" => Ok(Method::Driver),
-            "oracle" => Ok(Method::Oracle),
-            "pixel-rule" => Ok(Method::PixelRule),
-            other => Err(EvalError::Method(other.to_string())),
-        }
-    }
-
-    /// The methods of a run: the requested ones, then the baselines that are always in the
-    /// table (constant, random, driver), each once.
-    pub fn with_baselines(requested: &[Method]) -> Vec<Method> {
-        let mut out: Vec<Method> = Vec::new();
-        for m in requested
-            .iter()
-            .copied()
-            .chain([Method::Constant, Method::Random, Method::Driver])
-        {
-            if !out.contains(&m) {
-                out.push(m);
-            }
-        }
-        out
-    }
 }
 
 /// The reset observation of an episode.
@@ -487,7 +401,7 @@ pub fn driver_results(path: &Path) -> Result<Vec<EpisodeResult>, EvalError> {
         let e: EpisodeEvent =
             dropj_protocol::decode(&m.data).map_err(|e| bad("episode event", &e))?;
         if e.event_kind() == Some(EpisodeEventKind::End) {
-            let mut r = EpisodeResult::from_end_event(Method::Driver.name(), &e);
+            let mut r = EpisodeResult::from_end_event(crate::method::DRIVER, &e);
             r.extras = tally.extras();
             out.push(r);
             tally = StepTally::default();
@@ -496,126 +410,10 @@ pub fn driver_results(path: &Path) -> Result<Vec<EpisodeResult>, EvalError> {
     Ok(out)
 }
 
-/// The methods of `results` in the order they first appear.
-pub fn method_order(results: &[EpisodeResult]) -> Vec<String> {
-    let mut out: Vec<String> = Vec::new();
-    for r in results {
-        if !out.contains(&r.method) {
-            out.push(r.method.clone());
-        }
-    }
-    out
-}
-
-/// The extra columns every episode of `results` carries (a figure only some methods have is
-/// left out of the shared table; it stays in those methods' recordings and logs).
-pub fn common_extras(results: &[EpisodeResult]) -> Vec<String> {
-    let Some(first) = results.first() else {
-        return Vec::new();
-    };
-    first
-        .extras
-        .iter()
-        .map(|(k, _)| k.clone())
-        .filter(|k| results.iter().all(|r| r.extras.iter().any(|(j, _)| j == k)))
-        .collect()
-}
-
-/// The comparison table of `results` (methods in `order`): the six figures of §1.3, the safe
-/// actions a policy needed, and the extra columns every method has, with the tests of
-/// `dropj-stats` (Mann–Whitney U for two methods, Kruskal–Wallis + Dunn–Holm for more).
-pub fn report(
-    results: &[EpisodeResult],
-    order: &[String],
-) -> Result<dropj_stats::report::Report, dropj_stats::StatsError> {
-    use dropj_stats::report::{Metric, Report};
-    let mut rep = Report::new(Metric::standard())?;
-    rep.add_metric(Metric::new("safe_actions", "safe actions"))?;
-    let extras = common_extras(results);
-    for k in &extras {
-        rep.add_metric(Metric::new(k, k))?;
-    }
-    for m in order {
-        for r in results.iter().filter(|r| &r.method == m) {
-            let mut row = vec![
-                r.episode_return,
-                r.grass_rate,
-                r.chuckhole_rate,
-                r.car_rate,
-                f64::from(r.tiles),
-                f64::from(r.steps),
-                r.safe_actions as f64,
-            ];
-            for k in &extras {
-                row.push(
-                    r.extras
-                        .iter()
-                        .find(|(j, _)| j == k)
-                        .map_or(f64::NAN, |(_, v)| *v),
-                );
-            }
-            rep.push(m, r.seed, &row)?;
-        }
-    }
-    Ok(rep)
-}
-
-/// Each evaluated method against the constant baseline, as the issue's bar reads ("beating the
-/// constant policy with Mann–Whitney p < 0.05"): per method other than the baselines, the
-/// two-sided Mann–Whitney U on return and on grass rate against `constant` (markdown). Empty
-/// when there is no such method.
-pub fn versus_constant(results: &[EpisodeResult]) -> String {
-    let col = |m: &str, f: fn(&EpisodeResult) -> f64| -> Vec<f64> {
-        results.iter().filter(|r| r.method == m).map(f).collect()
-    };
-    let baselines = ["constant", "random", "driver"];
-    let mut out = String::new();
-    for m in method_order(results)
-        .iter()
-        .filter(|m| !baselines.contains(&m.as_str()))
-    {
-        for (label, f) in [
-            (
-                "return",
-                (|r: &EpisodeResult| r.episode_return) as fn(&EpisodeResult) -> f64,
-            ),
-            ("grass rate", |r: &EpisodeResult| r.grass_rate),
-        ] {
-            let (a, b) = (col(m, f), col("constant", f));
-            let line = match dropj_stats::mann_whitney_u(&a, &b) {
-                Ok(t) => format!(
-                    "| {m} vs constant | {label} | {:.4} | {:.4} | {:.1} | {:.4} |",
-                    mean(a.iter().copied()),
-                    mean(b.iter().copied()),
-                    t.u1,
-                    t.p
-                ),
-                Err(e) => format!("| {m} vs constant | {label} | – | – | – | {e} |"),
-            };
-            if out.is_empty() {
-                out.push_str("## Against the constant policy (two-sided Mann–Whitney U)\n\n");
-                out.push_str("| pair | metric | mean | constant's mean | U | p |\n");
-                out.push_str("|---|---|---:|---:|---:|---:|\n");
-            }
-            out.push_str(&line);
-            out.push('\n');
-        }
-    }
-    out
-}
-
-/// Mean of a column (0 for none).
-pub fn mean(xs: impl IntoIterator<Item = f64>) -> f64 {
-    let (s, n) = xs
-        .into_iter()
-        .fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
-    if n == 0 { 0.0 } else { s / n as f64 }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::policy::Constant;
+    use dropj_mpc_controller::policy::Constant;
 
     #[test]
     fn seeds_parse_inclusive_ranges_and_lists() {
@@ -626,29 +424,6 @@ mod tests {
         for bad in ["", "9..0", "a..3", "1,1", "1,,2"] {
             assert!(parse_seeds(bad).is_err(), "{bad}");
         }
-    }
-
-    #[test]
-    fn baselines_are_always_in_the_table_once() {
-        let m = Method::with_baselines(&[Method::Mpc, Method::Constant]);
-        assert_eq!(
-            m,
-            vec![
-                Method::Mpc,
-                Method::Constant,
-                Method::Random,
-                Method::Driver
-            ]
-        );
-        assert!(Method::parse("nope").is_err());
-    }
-
-    /// Test double of the simulator: a 10-step track, reward +10 on even steps, grass (−1, crash) when steering left.
-    struct Fake {
-        step: u32,
-        ret: f32,
-        crashes: u32,
-        fail_at: Option<u32>,
     }
 
     fn image(step: u32) -> Image {
@@ -664,6 +439,14 @@ mod tests {
             data: vec![0; 84 * 84 * 3],
             ..Default::default()
         }
+    }
+
+    /// Test double of the simulator: a 10-step track, reward +10 on even steps, grass (−1, crash) when steering left.
+    struct Fake {
+        step: u32,
+        ret: f32,
+        crashes: u32,
+        fail_at: Option<u32>,
     }
 
     impl EnvClient for Fake {
@@ -831,42 +614,6 @@ mod tests {
         assert_eq!(run(&r), Some(4.0), "steps 2-5, not the one at 8");
         let back = driver_results(&path).expect("read back");
         assert_eq!(run(&back[0]), Some(4.0), "the same from the telemetry");
-    }
-
-    fn result(method: &str, seed: u64, ret: f64) -> EpisodeResult {
-        EpisodeResult {
-            method: method.into(),
-            seed,
-            episode_return: ret,
-            grass_rate: 0.1,
-            chuckhole_rate: 0.0,
-            car_rate: 0.0,
-            tiles: 1,
-            steps: 10,
-            end_reason: "time_limit".into(),
-            safe_actions: 0,
-            wall_secs: 0.0,
-            extras: vec![("only_mpc".into(), 1.0)],
-        }
-    }
-
-    #[test]
-    fn the_table_and_the_comparison_with_the_constant_policy() {
-        let mut rs = Vec::new();
-        for s in 0..5 {
-            rs.push(result("mpc", s, 100.0 + s as f64));
-            rs.push(result("constant", s, -50.0 - s as f64));
-        }
-        let md = versus_constant(&rs);
-        // Five against five, no ties, fully separated: scipy's exact two-sided p = 2/252.
-        assert!(md.contains("| mpc vs constant | return |"), "{md}");
-        assert!(md.contains("0.0079"), "{md}");
-        assert!(versus_constant(&rs[1..2]).is_empty(), "no evaluated method");
-        let rep = report(&rs, &method_order(&rs)).expect("report");
-        assert!(rep.markdown().contains("safe actions"));
-        assert!(common_extras(&rs).contains(&"only_mpc".to_string()));
-        rs[1].extras.clear();
-        assert!(common_extras(&rs).is_empty());
     }
 
     #[test]

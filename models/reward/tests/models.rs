@@ -3,9 +3,9 @@
 //! differences of that f64 loss, training on noise-free synthetic labels from a known reward
 //! (−1 on rows whose "grass" feature is set), the paper's two held-out accuracies, and bad input.
 
-use dropj_reward_trainer::mlp::MlpSpec;
-use dropj_reward_trainer::pref::accuracy_of;
-use dropj_reward_trainer::{
+use dropj_model_reward::mlp::MlpSpec;
+use dropj_model_reward::pref::accuracy_of;
+use dropj_model_reward::{
     PrefEnsemble, PrefLabels, PrefTrainConfig, RewardError, SparseClassifier, SparseLabels,
     SparseTrainConfig, Standardizer,
 };

@@ -66,12 +66,14 @@ pub enum StepMode {
     Sample(f32),
 }
 
-pub(crate) fn read_vec(t: Tensor<2>) -> Result<Vec<f32>, ModelError> {
+/// A 2-d tensor's values on the host, row-major.
+pub fn read_vec(t: Tensor<2>) -> Result<Vec<f32>, ModelError> {
     t.try_into_vec_as::<f32>()
         .map_err(|e| ModelError::Read(format!("{e:?}")))
 }
 
-pub(crate) fn read_vec_n<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, ModelError> {
+/// A tensor's values on the host, row-major.
+pub fn read_vec_n<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, ModelError> {
     t.try_into_vec_as::<f32>()
         .map_err(|e| ModelError::Read(format!("{e:?}")))
 }

@@ -7,14 +7,13 @@
 //! are exactly that table (same names, shapes and order), so a layer added to one side and not
 //! the other is an error naming the tensor, never a silent mis-copy.
 //!
-//! The parity tests (`tests/parity.rs`) compare losses and gradients of both sides for every
+//! The parity tests (`services/world-model/tests/parity.rs`) compare losses and gradients of both sides for every
 //! preset's topology.
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, ConvTranspose2d};
 use burn::prelude::*;
-use burn::tensor::Gradients;
 use dropj_kernels::Slot;
 use dropj_kernels::mdn::MdnSpec;
 use dropj_kernels::vae::{ConvLayer, VaeSpec};
@@ -137,20 +136,48 @@ pub fn mdn_spec(mdn: &MdnRnn) -> Result<MdnSpec, MirrorError> {
     })
 }
 
-/// What [`Flatten`] takes from each parameter.
-enum Take<'g> {
-    /// Only the table (no tensor is read, a lazy parameter stays uninitialised).
-    Shapes,
-    /// The values.
-    Values,
-    /// The gradients in this set.
-    Grads(&'g Gradients),
+/// Where [`read_with`] takes each parameter's values from: the parameters themselves
+/// ([`Values`]), or, in the trainer, their gradients in a backward pass's set.
+pub trait ParamSource {
+    /// The tensor to read for `param` (named `name`), `None` to record its shape only, or why
+    /// it has none.
+    fn take<const D: usize>(
+        &self,
+        name: &str,
+        param: &Param<Tensor<D>>,
+    ) -> Result<Option<Tensor<D>>, MirrorError>;
 }
 
-/// Visits every float parameter in burn's order, recording its path and shape and, as asked,
-/// its values or gradient.
-struct Flatten<'g> {
-    take: Take<'g>,
+/// Only the table: no tensor is read, a lazy parameter stays uninitialised.
+struct Shapes;
+
+impl ParamSource for Shapes {
+    fn take<const D: usize>(
+        &self,
+        _name: &str,
+        _param: &Param<Tensor<D>>,
+    ) -> Result<Option<Tensor<D>>, MirrorError> {
+        Ok(None)
+    }
+}
+
+/// The parameters' values.
+pub struct Values;
+
+impl ParamSource for Values {
+    fn take<const D: usize>(
+        &self,
+        _name: &str,
+        param: &Param<Tensor<D>>,
+    ) -> Result<Option<Tensor<D>>, MirrorError> {
+        Ok(Some(param.val()))
+    }
+}
+
+/// Visits every float parameter in burn's order, recording its path and shape and, as its
+/// source says, its values.
+struct Flatten<'s, S> {
+    source: &'s S,
     path: Vec<String>,
     table: Vec<Slot>,
     len: usize,
@@ -158,7 +185,7 @@ struct Flatten<'g> {
     error: Option<MirrorError>,
 }
 
-impl ModuleVisitor for Flatten<'_> {
+impl<S: ParamSource> ModuleVisitor for Flatten<'_, S> {
     fn enter_module(&mut self, name: &str, _container: &str) {
         self.path.push(name.to_string());
     }
@@ -176,18 +203,11 @@ impl ModuleVisitor for Flatten<'_> {
             shape,
         };
         self.len += slot.len();
-        let tensor = match self.take {
-            Take::Shapes => None,
-            Take::Values => Some(param.val()),
-            Take::Grads(grads) => {
-                let g = param.val().grad(grads);
-                if g.is_none() && self.error.is_none() {
-                    self.error = Some(MirrorError::Param(format!(
-                        "{}: burn has no gradient for it",
-                        slot.name
-                    )));
-                }
-                g
+        let tensor = match self.source.take(&slot.name, param) {
+            Ok(t) => t,
+            Err(e) => {
+                self.error.get_or_insert(e);
+                None
             }
         };
         if let Some(t) = tensor {
@@ -205,9 +225,12 @@ impl ModuleVisitor for Flatten<'_> {
     }
 }
 
-fn flatten<M: Module>(module: &M, take: Take<'_>) -> Result<(Vec<Slot>, Vec<f32>), MirrorError> {
+fn flatten<M: Module, S: ParamSource>(
+    module: &M,
+    source: &S,
+) -> Result<(Vec<Slot>, Vec<f32>), MirrorError> {
     let mut v = Flatten {
-        take,
+        source,
         path: Vec::new(),
         table: Vec::new(),
         len: 0,
@@ -225,7 +248,7 @@ fn flatten<M: Module>(module: &M, take: Take<'_>) -> Result<(Vec<Slot>, Vec<f32>
 /// the table the kernels' flat vector must follow.
 pub fn param_table<M: Module>(module: &M) -> Vec<Slot> {
     // Shapes only: nothing is read, so nothing can fail.
-    flatten(module, Take::Shapes).map_or_else(|_| Vec::new(), |(t, _)| t)
+    flatten(module, &Shapes).map_or_else(|_| Vec::new(), |(t, _)| t)
 }
 
 /// Refuses unless `kernels` is [`param_table`] of `module`: the same tensors, shapes and order.
@@ -260,18 +283,18 @@ pub fn check_mirror<M: Module>(module: &M, kernels: &[Slot]) -> Result<(), Mirro
 
 /// The weights of `module` as the kernels' flat vector (after [`check_mirror`]).
 pub fn read_params<M: Module>(module: &M, kernels: &[Slot]) -> Result<Vec<f32>, MirrorError> {
-    check_mirror(module, kernels)?;
-    flatten(module, Take::Values).map(|(_, v)| v)
+    read_with(module, kernels, &Values)
 }
 
-/// burn's gradients of `module`'s weights in `grads`, as the kernels' flat vector.
-pub fn read_grads<M: Module>(
+/// What `source` gives for each of `module`'s weights, as the kernels' flat vector (after
+/// [`check_mirror`]).
+pub fn read_with<M: Module, S: ParamSource>(
     module: &M,
-    grads: &Gradients,
     kernels: &[Slot],
+    source: &S,
 ) -> Result<Vec<f32>, MirrorError> {
     check_mirror(module, kernels)?;
-    flatten(module, Take::Grads(grads)).map(|(_, v)| v)
+    flatten(module, source).map(|(_, v)| v)
 }
 
 /// Replaces every float parameter's value with the next slice of a flat vector (keeping the

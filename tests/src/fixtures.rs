@@ -1,13 +1,13 @@
-//! Shared helpers of the crate's cross-process tests: tiny, untrained checkpoints on disk (the
+//! Tiny, untrained checkpoints on disk for the tests of the controller and the evaluation (the
 //! quick VAE with an LSTM of 16 units; a one-member preference ensemble of the right or a wrong
 //! width), fast to build on 2 cores.
 
 use burn::prelude::*;
-use dropj_reward_trainer::PrefEnsemble;
-use dropj_reward_trainer::checkpoint::{self as rck, InputFile, RewardModel};
-use dropj_world_model::checkpoint::{self as wck, Manifest};
-use dropj_world_model::config::{ArchConfig, TrainConfig};
-use dropj_world_model::model::WorldModel;
+use dropj_model_reward::PrefEnsemble;
+use dropj_model_reward::checkpoint::{self as rck, InputFile, RewardModel};
+use dropj_model_wm::checkpoint::{self as wck, Manifest};
+use dropj_model_wm::config::{ArchConfig, TrainConfig};
+use dropj_model_wm::model::WorldModel;
 use std::path::Path;
 
 /// A tiny world model (the quick VAE, an LSTM of 16) and its content hash.

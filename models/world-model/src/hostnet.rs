@@ -8,7 +8,7 @@
 //! hundred small ops; here a step is two products and two loops over preallocated buffers.
 //! The weights are copied once from a loaded burn `WorldModel` through the world model's
 //! `mirror` (the parameter table the kernels share with burn, checked name by name), so both
-//! paths compute the same network; `tests/hostnet.rs` compares them.
+//! paths compute the same network; `services/mpc-controller/tests/planner.rs` compares them.
 //!
 //! Products of few rows (a rollout's 5–15 rows, the encoder's last layers with 4–64 output
 //! positions) run on weights packed once at load ([`dropj_kernels::packed`]): `gemm` would
@@ -25,12 +25,21 @@ use dropj_kernels::mdn::MdnNet;
 use dropj_kernels::mdn::{exp_fast, sigmoid_fast as sigmoid, tanh_fast as tanh};
 use dropj_kernels::vae::VaeNet;
 use dropj_kernels::{Slot, vae::VaeSpec};
-use dropj_world_model::WorldModel;
-use dropj_world_model::mirror::{mdn_spec, read_params, vae_spec};
-
 use rayon::prelude::*;
 
-use crate::MpcError;
+use crate::WorldModel;
+use crate::mirror::{mdn_spec, read_params, vae_spec};
+
+/// Why the host-side path refused a model or a frame; one line meant for people.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum HostNetError {
+    /// The world model could not be read into the host kernels.
+    #[error("world model: {0}")]
+    Model(String),
+    /// An observation frame of the wrong size.
+    #[error("observation frame: {0}")]
+    Frame(String),
+}
 
 /// Action width (steer, gas, brake).
 pub const ACTION_DIM: usize = 3;
@@ -95,24 +104,24 @@ pub struct HostWorldModel {
     b_mu: Vec<f32>,
 }
 
-fn take<'a>(slots: &[Slot], flat: &'a [f32], name: &str) -> Result<&'a [f32], MpcError> {
+fn take<'a>(slots: &[Slot], flat: &'a [f32], name: &str) -> Result<&'a [f32], HostNetError> {
     slots
         .iter()
         .find(|s| s.name == name)
         .map(|s| &flat[s.range()])
-        .ok_or_else(|| MpcError::Model(format!("the world model has no tensor {name}")))
+        .ok_or_else(|| HostNetError::Model(format!("the world model has no tensor {name}")))
 }
 
-fn model_err(e: impl std::fmt::Display) -> MpcError {
-    MpcError::Model(e.to_string())
+fn model_err(e: impl std::fmt::Display) -> HostNetError {
+    HostNetError::Model(e.to_string())
 }
 
 impl HostWorldModel {
     /// Copies the weights of a loaded burn world model.
-    pub fn from_burn(wm: &WorldModel) -> Result<HostWorldModel, MpcError> {
+    pub fn from_burn(wm: &WorldModel) -> Result<HostWorldModel, HostNetError> {
         let mspec = mdn_spec(&wm.mdn).map_err(model_err)?;
         if mspec.action_dim != ACTION_DIM {
-            return Err(MpcError::Model(format!(
+            return Err(HostNetError::Model(format!(
                 "the MDN-RNN takes {} action values, the car has {ACTION_DIM}",
                 mspec.action_dim
             )));
@@ -130,7 +139,7 @@ impl HostWorldModel {
         let mut enc = Vec::new();
         for (i, l) in vspec.encoder.iter().enumerate() {
             let geom = Geom::new(c, side, side, l.kernel, l.stride, l.padding)
-                .ok_or_else(|| MpcError::Model(format!("encoder layer {i} has no output")))?;
+                .ok_or_else(|| HostNetError::Model(format!("encoder layer {i} has no output")))?;
             let w = take(vs, &vp, &format!("encoder.{i}.weight"))?;
             let (k, rows) = (geom.k, geom.rows());
             // [c_out, c, ki, kj] → [c_out, ki, kj, c]
@@ -158,7 +167,7 @@ impl HostWorldModel {
         let flat = c * side * side;
         let w_mu = take(vs, &vp, "fc_mu.weight")?;
         if w_mu.len() != flat * d {
-            return Err(MpcError::Model(format!(
+            return Err(HostNetError::Model(format!(
                 "fc_mu has {} weights for {flat} inputs × {d}",
                 w_mu.len()
             )));
@@ -245,14 +254,14 @@ impl HostWorldModel {
     ///
     /// Runs on a worker of the current rayon pool (in place when called from one), as
     /// `Planner::plan` does.
-    pub fn encode_mu(&self, frame: &[u8]) -> Result<Vec<f32>, MpcError> {
+    pub fn encode_mu(&self, frame: &[u8]) -> Result<Vec<f32>, HostNetError> {
         rayon::scope(|_| self.encode_here(frame))
     }
 
-    fn encode_here(&self, frame: &[u8]) -> Result<Vec<f32>, MpcError> {
+    fn encode_here(&self, frame: &[u8]) -> Result<Vec<f32>, HostNetError> {
         let s = self.size_px;
         if frame.len() != s * s * 3 {
-            return Err(MpcError::Frame(format!(
+            return Err(HostNetError::Frame(format!(
                 "{} bytes, expected {s}×{s}×3 = {}",
                 frame.len(),
                 s * s * 3

@@ -4,14 +4,12 @@
 //! the oracle row, `diagnose.md` / `diagnose.csv` / `diagnose-replans.csv` appear with Spearman
 //! values in [−1, 1] and an in-process simulator that matched the bus simulator on every step.
 
-mod common;
-
 use dropj_env::Env;
-use dropj_mpc_controller::candidates::{CandidateSet, EnvKind, H_PREFERENCE, REPLAN_EVERY};
-use dropj_mpc_controller::diagnose::{
+use dropj_eval::diagnose::{
     Oracle, PlanSpec, Roller, Shadow, ShadowedEnv, TrueRule, argmax_first, sim_config,
 };
-use dropj_mpc_controller::eval::{EnvClient, EvalError, ResetOut, StepOut, run_episode};
+use dropj_eval::runner::{EnvClient, EvalError, ResetOut, StepOut, run_episode};
+use dropj_mpc_controller::candidates::{CandidateSet, EnvKind, H_PREFERENCE, REPLAN_EVERY};
 use dropj_mpc_controller::policy::Constant;
 use dropj_protocol::msg::{CarAction, CarTelemetry, EpisodeEvent, Header, Image, Time};
 use dropj_simulator::CarEnv;
@@ -281,10 +279,10 @@ fn eval_diagnose_adds_the_oracle_row_and_writes_the_fidelity_figures() {
         tmp.path().join("rw"),
         tmp.path().join("eval"),
     );
-    let (input, hash) = common::world_model(&wm);
-    common::reward(&rw, input, &hash);
-    let o = Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
-        .args(["eval", "--wm", wm.to_str().expect("utf8")])
+    let (input, hash) = dropj_tests::fixtures::world_model(&wm);
+    dropj_tests::fixtures::reward(&rw, input, &hash);
+    let o = Command::new(env!("CARGO_BIN_EXE_dropj-eval"))
+        .args(["--wm", wm.to_str().expect("utf8")])
         .args(["--reward", rw.to_str().expect("utf8")])
         .args(["--seeds", "3..4", "--max-steps", "80", "--diagnose"])
         .args([
@@ -294,7 +292,7 @@ fn eval_diagnose_adds_the_oracle_row_and_writes_the_fidelity_figures() {
             out.to_str().expect("utf8"),
         ])
         .output()
-        .expect("run dropj-mpc");
+        .expect("run dropj-eval");
     let (stdout, stderr) = (
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr),
@@ -357,12 +355,12 @@ fn eval_diagnose_adds_the_oracle_row_and_writes_the_fidelity_figures() {
 
 #[test]
 fn check_args_refuses_bad_diagnose_settings() {
-    let o = Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
-        .args(["--check-args", "eval", "--method", "constant", "--diagnose"])
+    let o = Command::new(env!("CARGO_BIN_EXE_dropj-eval"))
+        .args(["--check-args", "--method", "constant", "--diagnose"])
         .args(["--diagnose-every", "0", "--oracle-horizon", "1"])
         .arg("--oracle-grass-penalty=-1")
         .output()
-        .expect("run dropj-mpc");
+        .expect("run dropj-eval");
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{stderr}");
     for needle in [
@@ -372,9 +370,9 @@ fn check_args_refuses_bad_diagnose_settings() {
     ] {
         assert!(stderr.contains(needle), "{needle}: {stderr}");
     }
-    let o = Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
-        .args(["--check-args", "eval", "--method", "constant", "--diagnose"])
+    let o = Command::new(env!("CARGO_BIN_EXE_dropj-eval"))
+        .args(["--check-args", "--method", "constant", "--diagnose"])
         .output()
-        .expect("run dropj-mpc");
+        .expect("run dropj-eval");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }

@@ -5,18 +5,16 @@
 //! another world model, a simulator that does not answer. The models are tiny and untrained
 //! (fast on 2 cores); what is checked is the plumbing and the refusals, not the driving.
 
-mod common;
-
-use common::{reward, world_model};
 use dropj_dataset::BagReader;
+use dropj_tests::fixtures::{reward, world_model};
 use std::path::Path;
 use std::process::{Command, Output};
 
 fn mpc(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
+    Command::new(env!("CARGO_BIN_EXE_dropj-eval"))
         .args(args)
         .output()
-        .expect("run dropj-mpc")
+        .expect("run dropj-eval")
 }
 
 fn text(o: &Output) -> (String, String) {
@@ -37,7 +35,8 @@ fn eval_drives_every_method_records_them_and_writes_the_table() {
     let (input, hash) = world_model(&wm);
     reward(&rw, input, &hash);
     let o = mpc(&[
-        "eval",
+        "--name",
+        "dropj",
         "--wm",
         wm.to_str().expect("utf8"),
         "--reward",
@@ -54,7 +53,7 @@ fn eval_drives_every_method_records_them_and_writes_the_table() {
     let (stdout, stderr) = text(&o);
     println!("{stdout}\n{stderr}");
     assert!(o.status.success(), "eval failed: {stderr}");
-    for m in ["mpc", "pixel-rule", "constant", "random", "driver"] {
+    for m in ["dropj", "pixel-rule", "constant", "random", "driver"] {
         assert!(
             stdout.contains(&format!("{m:>8} track   3")),
             "{m} on track 3: {stdout}"
@@ -70,11 +69,26 @@ fn eval_drives_every_method_records_them_and_writes_the_table() {
         "the last line names the plots: {last}"
     );
     let table = std::fs::read_to_string(out.join("table.md")).expect("table.md");
-    for m in ["mpc", "pixel-rule", "constant", "random", "driver"] {
+    for m in ["dropj", "pixel-rule", "constant", "random", "driver"] {
         assert!(table.contains(m), "{m} missing from the table:\n{table}");
     }
+    assert!(
+        !table.contains("| mpc |"),
+        "the learned row is named by --name:\n{table}"
+    );
     let csv = std::fs::read_to_string(out.join("episodes.csv")).expect("episodes.csv");
     assert_eq!(csv.lines().count(), 1 + 5 * 2, "{csv}");
+    // The learned rows say which reward checkpoint made them; the baselines' say nothing.
+    let reward_hash = dropj_model_reward::checkpoint::read_manifest(&rw)
+        .expect("reward manifest")
+        .content_hash;
+    assert!(csv.starts_with("method,seed,model,"), "{csv}");
+    assert!(
+        csv.lines()
+            .filter(|l| l.starts_with("dropj,"))
+            .all(|l| l.contains(&reward_hash)),
+        "{csv}"
+    );
     let pngs = std::fs::read_dir(&out)
         .expect("out")
         .filter_map(Result::ok)
@@ -82,9 +96,9 @@ fn eval_drives_every_method_records_them_and_writes_the_table() {
         .count();
     assert!(pngs >= 6, "{pngs} box plots");
     // Every run is recorded: 2 episodes x 30 steps of mpc, the driver's full episodes.
-    let bag = BagReader::open(&out.join("recordings/mpc.mcap")).expect("mpc recording");
-    assert_eq!(bag.count("/dropj/eval/simulator/mpc/action"), 60);
-    assert_eq!(bag.count("/dropj/eval/simulator/mpc/episode"), 4);
+    let bag = BagReader::open(&out.join("recordings/dropj.mcap")).expect("dropj recording");
+    assert_eq!(bag.count("/dropj/eval/simulator/dropj/action"), 60);
+    assert_eq!(bag.count("/dropj/eval/simulator/dropj/episode"), 4);
     let bag = BagReader::open(&out.join("recordings/pixel-rule.mcap")).expect("pixel-rule run");
     assert_eq!(bag.count("/dropj/eval/simulator/pixel-rule/action"), 60);
     assert!(out.join("recordings/driver-s3-n2.mcap").is_file());
@@ -97,7 +111,6 @@ fn misfit_models_are_refused_with_one_clear_line() {
     let (input, hash) = world_model(&wm);
     let run = |rw: &Path| {
         mpc(&[
-            "eval",
             "--wm",
             wm.to_str().expect("utf8"),
             "--reward",
@@ -132,7 +145,6 @@ fn misfit_models_are_refused_with_one_clear_line() {
 fn check_args_names_every_problem_without_running() {
     let o = mpc(&[
         "--check-args",
-        "eval",
         "--method",
         "mpc,bogus",
         "--seeds",
@@ -145,20 +157,17 @@ fn check_args_names_every_problem_without_running() {
     for needle in ["bogus", "seeds", "--env moon"] {
         assert!(stderr.contains(needle), "{needle}: {stderr}");
     }
-    let o = mpc(&["--check-args", "eval", "--method", "mpc"]);
+    let o = mpc(&["--check-args", "--method", "mpc"]);
     assert!(text(&o).1.contains("needs --wm and --reward"));
-    let o = mpc(&["--check-args", "eval", "--method", "pixel-rule"]);
+    let o = mpc(&["--check-args", "--method", "pixel-rule"]);
     assert!(text(&o).1.contains("pixel-rule method needs --wm"));
-    let o = mpc(&["--check-args", "run", "--method", "constant", "--rate", "0"]);
-    assert!(text(&o).1.contains("--rate 0"));
-    let o = mpc(&[
-        "--check-args",
-        "eval",
-        "--method",
-        "constant",
-        "--seeds",
-        "0..4",
-    ]);
+    for baseline in ["constant", "random", "driver", "oracle"] {
+        let o = mpc(&["--check-args", "--method", "constant", "--name", baseline]);
+        assert!(text(&o).1.contains("baseline's name"), "{}", text(&o).1);
+    }
+    let o = mpc(&["--check-args", "--method", "constant", "--name", "my model"]);
+    assert!(text(&o).1.contains("--name"), "{}", text(&o).1);
+    let o = mpc(&["--check-args", "--method", "constant", "--seeds", "0..4"]);
     assert!(o.status.success(), "{}", text(&o).1);
 }
 
@@ -167,7 +176,6 @@ fn a_simulator_that_does_not_answer_is_a_clear_error() {
     let tmp = tempfile::tempdir().expect("tmp");
     let port = dropj_tests::free_port();
     let o = mpc(&[
-        "eval",
         "--method",
         "constant",
         "--seeds",
@@ -206,7 +214,6 @@ fn eval_drives_a_running_simulator_with_connect() {
     );
     let out = tmp.path().join("eval");
     let o = mpc(&[
-        "eval",
         "--method",
         "constant",
         "--seeds",
@@ -249,8 +256,8 @@ fn a_terminated_eval_ends_the_simulator_it_started() {
     use std::io::BufRead;
     let tmp = tempfile::tempdir().expect("tmp");
     let mut child = dropj_tests::Kill(
-        Command::new(env!("CARGO_BIN_EXE_dropj-mpc"))
-            .args(["eval", "--method", "random", "--seeds", "0..50", "--out"])
+        Command::new(env!("CARGO_BIN_EXE_dropj-eval"))
+            .args(["--method", "random", "--seeds", "0..50", "--out"])
             .arg(tmp.path())
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::piped())

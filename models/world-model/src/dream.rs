@@ -14,7 +14,7 @@ use dropj_protocol::msg::CarAction;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::data::tensor_to_frames;
+use crate::frames::tensor_to_frames;
 use crate::model::{StepMode, WorldModel, WorldModelState};
 
 /// One dream, stepped like the simulator.
@@ -133,6 +133,30 @@ impl Env for DreamEnv {
             info: next,
         })
     }
+}
+
+/// For each dream step j of one rollout (`dream`: `[H, d]` latents, step j predicting real step
+/// j + 1), the real step k whose latent in `real` (`[K, d]`, real\[0\] the rollout's start) is
+/// nearest in squared distance (the first of equals). A dream that keeps pace with the real
+/// future matches k = j + 1; one that lags behind it (the ground moves too slowly, the bend
+/// arrives late) matches less.
+pub fn matched_steps(dream: &[f32], real: &[f32], d: usize) -> Vec<usize> {
+    if d == 0 {
+        return Vec::new();
+    }
+    dream
+        .chunks_exact(d)
+        .map(|z| {
+            let mut best = (0usize, f32::INFINITY);
+            for (k, m) in real.chunks_exact(d).enumerate() {
+                let e: f32 = z.iter().zip(m).map(|(a, b)| (a - b) * (a - b)).sum();
+                if e < best.1 {
+                    best = (k, e);
+                }
+            }
+            best.0
+        })
+        .collect()
 }
 
 #[cfg(test)]
