@@ -32,10 +32,11 @@ clippy:
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
 
 test-only:
-	# The binaries the cross-process tests start, then the tests (benches are built by
-	# `make bench` and checked by clippy, not built here). --timings writes the build's long
-	# poles to target/cargo-timings/.
-	$(CARGO) build --workspace --bins --timings
+	# Everything `cargo test` runs, and the binaries the cross-process tests start, in one build
+	# with the tests' feature set (dev-dependencies on: building --bins alone would compile the
+	# workspace's crates twice); benches are `make bench`'s and clippy checks them. --timings
+	# writes the build's long poles to target/cargo-timings/.
+	$(CARGO) build --workspace --lib --bins --tests --examples --timings
 	$(CARGO) test --workspace
 	# Tests end what they start: nothing run from target/ may outlive them.
 	bash scripts/no-strays.sh
