@@ -4,14 +4,15 @@
 //! as frames (may drop).
 
 use anyhow::Context;
-use dropj_bus::Bus;
+use dropj_bus::{Bus, Publisher, Subscriber};
 use dropj_mpc_controller::deploy::{DeployCounters, OnObs, Watchdog};
-use dropj_mpc_controller::policy::{Observation, Policy, SAFE_ACTION};
+use dropj_mpc_controller::policy::{Observation, Policy, PolicyError, SAFE_ACTION};
 use dropj_protocol::msg::{CarAction, EpisodeEvent, EpisodeEventKind, Image};
 use dropj_protocol::topics;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
+use tokio::task::JoinHandle;
 
 /// The latest observation, handed from the subscriber to the controller thread.
 #[derive(Default)]
@@ -32,51 +33,72 @@ pub struct DeployOptions {
     pub dream_every: Duration,
 }
 
-/// Runs the real-time loop until Ctrl-C or `duration`; returns the counters.
-pub async fn deploy(
-    bus: Arc<Bus>,
-    mut policy: Box<dyn Policy + Send>,
-    opts: DeployOptions,
-) -> anyhow::Result<DeployCounters> {
+/// What the controller thread and the watchdog share.
+#[derive(Clone)]
+struct Shared {
+    watchdog: Arc<Mutex<Watchdog>>,
+    latest: Arc<(Mutex<Latest>, Condvar)>,
+    stop: Arc<AtomicBool>,
+    actions: Arc<Publisher<CarAction>>,
+}
+
+/// The simulator's topics this deployment uses.
+struct Topics {
+    actions: Publisher<CarAction>,
+    dream: Publisher<Image>,
+    obs: Subscriber<Image>,
+    episodes: Subscriber<EpisodeEvent>,
+}
+
+/// Declares the action and dream publishers and the obs and episode subscribers of the
+/// simulator instance `opts.sim_instance`.
+async fn open_topics(bus: &Bus, opts: &DeployOptions) -> anyhow::Result<Topics> {
     let group = bus.addr().group.clone();
     let sim_base = format!("dropj/{group}/simulator/{}", opts.sim_instance);
     let action_key = format!("{sim_base}/{}", topics::sim::ACTION.name);
-    let actions = Arc::new(
-        bus.publisher_at::<CarAction>(&action_key, topics::sim::ACTION.reliability)
-            .await?,
-    );
-    let dream_pub = bus.publisher(topics::mpc::DREAM).await?;
-    let obs_sub = bus
+    let actions = bus
+        .publisher_at::<CarAction>(&action_key, topics::sim::ACTION.reliability)
+        .await?;
+    let dream = bus.publisher(topics::mpc::DREAM).await?;
+    let obs = bus
         .subscribe::<Image>(&format!("{sim_base}/{}", topics::sim::OBS.name))
         .await?;
-    let ep_sub = bus
+    let episodes = bus
         .subscribe::<EpisodeEvent>(&format!("{sim_base}/{}", topics::sim::EPISODE.name))
         .await?;
     tracing::info!(%action_key, period_ms = opts.period.as_millis() as u64, "deploying at the simulator's rate");
+    Ok(Topics {
+        actions,
+        dream,
+        obs,
+        episodes,
+    })
+}
 
-    let watchdog = Arc::new(Mutex::new(Watchdog::new(opts.period)));
-    let latest = Arc::new((Mutex::new(Latest::default()), Condvar::new()));
-    let stop = Arc::new(AtomicBool::new(false));
-
-    // Observations → the latest slot (older unprocessed ones are replaced: never act on stale);
-    // the watchdog learns of each as it arrives.
-    let (l2, w1) = (latest.clone(), watchdog.clone());
+/// Observations → the latest slot (older unprocessed ones are replaced: never act on stale);
+/// the watchdog learns of each as it arrives, and of each episode start.
+fn spawn_listeners(
+    obs: Subscriber<Image>,
+    episodes: Subscriber<EpisodeEvent>,
+    sh: &Shared,
+) -> (JoinHandle<()>, JoinHandle<()>) {
+    let (latest, w1) = (sh.latest.clone(), sh.watchdog.clone());
     let obs_task = tokio::spawn(async move {
-        while let Some(m) = obs_sub.recv().await {
+        while let Some(m) = obs.recv().await {
             let now = Instant::now();
             if let Ok(mut w) = w1.lock() {
                 w.arrived(now);
             }
-            let (lock, cv) = &*l2;
+            let (lock, cv) = &*latest;
             if let Ok(mut g) = lock.lock() {
                 g.obs = Some((m.msg, now));
                 cv.notify_one();
             }
         }
     });
-    let w2 = watchdog.clone();
+    let w2 = sh.watchdog.clone();
     let ep_task = tokio::spawn(async move {
-        while let Some(m) = ep_sub.recv().await {
+        while let Some(m) = episodes.recv().await {
             if m.msg.event_kind() == Some(EpisodeEventKind::Start)
                 && let Ok(mut w) = w2.lock()
             {
@@ -84,40 +106,108 @@ pub async fn deploy(
             }
         }
     });
+    (obs_task, ep_task)
+}
 
-    // The controller thread: one plan per fresh observation.
+/// The next fresh observation and when it arrived, or `None` once the deployment stops.
+fn next_observation(sh: &Shared) -> anyhow::Result<Option<(Image, Instant)>> {
+    let (lock, cv) = &*sh.latest;
+    let mut g = lock
+        .lock()
+        .map_err(|_| anyhow::anyhow!("observation slot poisoned"))?;
+    loop {
+        if sh.stop.load(Ordering::Relaxed) || g.closed {
+            return Ok(None);
+        }
+        if let Some(o) = g.obs.take() {
+            return Ok(Some(o));
+        }
+        g = cv
+            .wait_timeout(g, Duration::from_millis(50))
+            .map_err(|_| anyhow::anyhow!("observation slot poisoned"))?
+            .0;
+    }
+}
+
+/// What is sent for a plan that finished at `done`: the plan's action if it is valid and in
+/// time, else the safe action (counted, and logged at powers of two).
+fn action_to_send(
+    planned: Result<CarAction, PolicyError>,
+    w: &mut Watchdog,
+    arrived: Instant,
+    done: Instant,
+    policy: &mut dyn Policy,
+    policy_errors: &mut u64,
+) -> CarAction {
+    match planned {
+        Ok(a) if dropj_env::validate_action(&a).is_ok() => {
+            if w.plan_done(arrived, done) {
+                return a;
+            }
+            if w.counters.deadline_safe.is_power_of_two() {
+                tracing::warn!(
+                    missed = w.counters.deadline_safe,
+                    took_ms = done.duration_since(arrived).as_secs_f64() * 1e3,
+                    "plan past its deadline: safe action instead"
+                );
+            }
+            policy.executed(&SAFE_ACTION);
+            SAFE_ACTION
+        }
+        other => {
+            w.counters.policy_safe += 1;
+            *policy_errors += 1;
+            if policy_errors.is_power_of_two() {
+                match other {
+                    Err(e) => tracing::warn!(count = *policy_errors, "safe action: {e}"),
+                    Ok(a) => tracing::warn!(
+                        count = *policy_errors,
+                        "safe action: the policy's action {a:?} is out of range"
+                    ),
+                }
+            }
+            SAFE_ACTION
+        }
+    }
+}
+
+/// The best candidate's dream as one tall strip of frames (may drop; a failed put is not the
+/// controller's problem).
+fn publish_dream(
+    rt: &tokio::runtime::Handle,
+    dream: &Publisher<Image>,
+    policy: &mut dyn Policy,
+    header: &dropj_protocol::msg::Header,
+) -> bool {
+    let Some((w, h, frames)) = policy.dream_frames() else {
+        return false;
+    };
+    if frames.is_empty() {
+        return false;
+    }
+    let data: Vec<u8> = frames.concat();
+    if let Some(strip) = Image::rgb8(header.clone(), w, h * frames.len() as u32, data) {
+        let _ = rt.block_on(dream.put(&strip));
+    }
+    true
+}
+
+/// The controller thread: one plan per fresh observation, its action (or the safe one) sent,
+/// the dream published at most every `dream_every`.
+fn spawn_controller(
+    sh: Shared,
+    mut policy: Box<dyn Policy + Send>,
+    dream: Publisher<Image>,
+    dream_every: Duration,
+) -> std::thread::JoinHandle<anyhow::Result<()>> {
     let rt = tokio::runtime::Handle::current();
-    let (l3, w3, s3, a3) = (
-        latest.clone(),
-        watchdog.clone(),
-        stop.clone(),
-        actions.clone(),
-    );
-    let dream_every = opts.dream_every;
-    let controller = std::thread::spawn(move || -> anyhow::Result<()> {
+    std::thread::spawn(move || -> anyhow::Result<()> {
         let mut step = 0u32;
         let mut last_dream: Option<Instant> = None;
         let mut policy_errors = 0u64;
-        loop {
-            let (img, arrived) = {
-                let (lock, cv) = &*l3;
-                let mut g = lock
-                    .lock()
-                    .map_err(|_| anyhow::anyhow!("observation slot poisoned"))?;
-                loop {
-                    if s3.load(Ordering::Relaxed) || g.closed {
-                        return Ok(());
-                    }
-                    if let Some(o) = g.obs.take() {
-                        break o;
-                    }
-                    g = cv
-                        .wait_timeout(g, Duration::from_millis(50))
-                        .map_err(|_| anyhow::anyhow!("observation slot poisoned"))?
-                        .0;
-                }
-            };
-            let on = w3
+        while let Some((img, arrived)) = next_observation(&sh)? {
+            let on = sh
+                .watchdog
                 .lock()
                 .map_err(|_| anyhow::anyhow!("watchdog poisoned"))?
                 .take();
@@ -135,67 +225,46 @@ pub async fn deploy(
             step += 1;
             let done = Instant::now();
             let action = {
-                let mut w = w3
+                let mut w = sh
+                    .watchdog
                     .lock()
                     .map_err(|_| anyhow::anyhow!("watchdog poisoned"))?;
-                match planned {
-                    Ok(a) if dropj_env::validate_action(&a).is_ok() => {
-                        if w.plan_done(arrived, done) {
-                            a
-                        } else {
-                            if w.counters.deadline_safe.is_power_of_two() {
-                                tracing::warn!(
-                                    missed = w.counters.deadline_safe,
-                                    took_ms = done.duration_since(arrived).as_secs_f64() * 1e3,
-                                    "plan past its deadline: safe action instead"
-                                );
-                            }
-                            policy.executed(&SAFE_ACTION);
-                            SAFE_ACTION
-                        }
-                    }
-                    other => {
-                        w.counters.policy_safe += 1;
-                        policy_errors += 1;
-                        if policy_errors.is_power_of_two() {
-                            match other {
-                                Err(e) => tracing::warn!(count = policy_errors, "safe action: {e}"),
-                                Ok(a) => tracing::warn!(
-                                    count = policy_errors,
-                                    "safe action: the policy's action {a:?} is out of range"
-                                ),
-                            }
-                        }
-                        SAFE_ACTION
-                    }
-                }
+                action_to_send(
+                    planned,
+                    &mut w,
+                    arrived,
+                    done,
+                    policy.as_mut(),
+                    &mut policy_errors,
+                )
             };
-            rt.block_on(a3.put(&action))?;
+            rt.block_on(sh.actions.put(&action))?;
             if last_dream.is_none_or(|t| t.elapsed() >= dream_every)
-                && let Some((w, h, frames)) = policy.dream_frames()
-                && !frames.is_empty()
+                && publish_dream(&rt, &dream, policy.as_mut(), &img.header)
             {
                 last_dream = Some(Instant::now());
-                let data: Vec<u8> = frames.concat();
-                let header = img.header.clone();
-                if let Some(strip) = Image::rgb8(header, w, h * frames.len() as u32, data) {
-                    // May drop; a failed put is not the controller's problem.
-                    let _ = rt.block_on(dream_pub.put(&strip));
-                }
             }
         }
-    });
+        Ok(())
+    })
+}
 
-    // The watchdog: checked four times a period; stale observations → the safe action.
+/// The watchdog: checked four times a period; stale observations → the safe action. Returns
+/// at Ctrl-C, after `duration`, or when the controller thread ends.
+async fn watch(
+    sh: &Shared,
+    opts: &DeployOptions,
+    controller: &std::thread::JoinHandle<anyhow::Result<()>>,
+) -> anyhow::Result<()> {
     let mut check = tokio::time::interval(opts.period / 4);
     check.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let t0 = Instant::now();
     let mut report = tokio::time::interval(Duration::from_secs(5));
     report.tick().await;
-    let result: anyhow::Result<()> = loop {
+    loop {
         tokio::select! {
             _ = check.tick() => {
-                let due = watchdog
+                let due = sh.watchdog
                     .lock()
                     .map(|mut w| (w.tick(Instant::now()), w.counters.stale_safe))
                     .unwrap_or((false, 0));
@@ -203,28 +272,42 @@ pub async fn deploy(
                     if due.1.is_power_of_two() {
                         tracing::warn!(count = due.1, "no fresh observation within two periods: braking");
                     }
-                    if let Err(e) = actions.put(&SAFE_ACTION).await {
-                        break Err(e.into());
-                    }
+                    sh.actions.put(&SAFE_ACTION).await?;
                 }
-                if opts.duration.is_some_and(|d| t0.elapsed() >= d) {
-                    break Ok(());
-                }
-                if controller.is_finished() {
-                    break Ok(());
+                if opts.duration.is_some_and(|d| t0.elapsed() >= d) || controller.is_finished() {
+                    return Ok(());
                 }
             }
             _ = report.tick() => {
-                if let Ok(w) = watchdog.lock() {
+                if let Ok(w) = sh.watchdog.lock() {
                     tracing::info!(counters = ?w.counters, "deployment");
                 }
             }
-            _ = tokio::signal::ctrl_c() => break Ok(()),
+            _ = tokio::signal::ctrl_c() => return Ok(()),
         }
+    }
+}
+
+/// Runs the real-time loop until Ctrl-C or `duration`; returns the counters.
+pub async fn deploy(
+    bus: Arc<Bus>,
+    policy: Box<dyn Policy + Send>,
+    opts: DeployOptions,
+) -> anyhow::Result<DeployCounters> {
+    let t = open_topics(&bus, &opts).await?;
+    let sh = Shared {
+        watchdog: Arc::new(Mutex::new(Watchdog::new(opts.period))),
+        latest: Arc::new((Mutex::new(Latest::default()), Condvar::new())),
+        stop: Arc::new(AtomicBool::new(false)),
+        actions: Arc::new(t.actions),
     };
-    stop.store(true, Ordering::Relaxed);
+    let (obs_task, ep_task) = spawn_listeners(t.obs, t.episodes, &sh);
+    let controller = spawn_controller(sh.clone(), policy, t.dream, opts.dream_every);
+    let result = watch(&sh, &opts, &controller).await;
+    // Stop: the controller thread sees the flag or the closed slot at its next wait.
+    sh.stop.store(true, Ordering::Relaxed);
     {
-        let (lock, cv) = &*latest;
+        let (lock, cv) = &*sh.latest;
         if let Ok(mut g) = lock.lock() {
             g.closed = true;
         }
@@ -240,7 +323,8 @@ pub async fn deploy(
         Err(_) => anyhow::bail!("the controller thread panicked"),
     }
     result?;
-    let counters = watchdog
+    let counters = sh
+        .watchdog
         .lock()
         .map(|w| w.counters)
         .map_err(|_| anyhow::anyhow!("watchdog poisoned"))?;
