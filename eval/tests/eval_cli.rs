@@ -1,4 +1,4 @@
-//! `dropj-mpc eval` end to end on loopback: it starts its own lockstep simulator, drives the
+//! `dropj-eval` (`dropj eval`) end to end on loopback: it starts its own lockstep simulator, drives the
 //! seeded tracks with each method, records every run to MCAP, writes the comparison table, the
 //! CSVs and the box plots, and prints where they are. Bad input is refused with one clear line:
 //! arguments (`--check-args`), a reward model of another input size, a reward model trained on
@@ -10,7 +10,7 @@ use dropj_tests::fixtures::{reward, world_model};
 use std::path::Path;
 use std::process::{Command, Output};
 
-fn mpc(args: &[&str]) -> Output {
+fn eval(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_dropj-eval"))
         .args(args)
         .output()
@@ -34,7 +34,7 @@ fn eval_drives_every_method_records_them_and_writes_the_table() {
     );
     let (input, hash) = world_model(&wm);
     reward(&rw, input, &hash);
-    let o = mpc(&[
+    let o = eval(&[
         "--name",
         "dropj",
         "--wm",
@@ -110,7 +110,7 @@ fn misfit_models_are_refused_with_one_clear_line() {
     let (wm, rw) = (tmp.path().join("wm"), tmp.path().join("rw"));
     let (input, hash) = world_model(&wm);
     let run = |rw: &Path| {
-        mpc(&[
+        eval(&[
             "--wm",
             wm.to_str().expect("utf8"),
             "--reward",
@@ -143,7 +143,7 @@ fn misfit_models_are_refused_with_one_clear_line() {
 
 #[test]
 fn check_args_names_every_problem_without_running() {
-    let o = mpc(&[
+    let o = eval(&[
         "--check-args",
         "--method",
         "mpc,bogus",
@@ -157,17 +157,17 @@ fn check_args_names_every_problem_without_running() {
     for needle in ["bogus", "seeds", "--env moon"] {
         assert!(stderr.contains(needle), "{needle}: {stderr}");
     }
-    let o = mpc(&["--check-args", "--method", "mpc"]);
+    let o = eval(&["--check-args", "--method", "mpc"]);
     assert!(text(&o).1.contains("needs --wm and --reward"));
-    let o = mpc(&["--check-args", "--method", "pixel-rule"]);
+    let o = eval(&["--check-args", "--method", "pixel-rule"]);
     assert!(text(&o).1.contains("pixel-rule method needs --wm"));
     for baseline in ["constant", "random", "driver", "oracle"] {
-        let o = mpc(&["--check-args", "--method", "constant", "--name", baseline]);
+        let o = eval(&["--check-args", "--method", "constant", "--name", baseline]);
         assert!(text(&o).1.contains("baseline's name"), "{}", text(&o).1);
     }
-    let o = mpc(&["--check-args", "--method", "constant", "--name", "my model"]);
+    let o = eval(&["--check-args", "--method", "constant", "--name", "my model"]);
     assert!(text(&o).1.contains("--name"), "{}", text(&o).1);
-    let o = mpc(&["--check-args", "--method", "constant", "--seeds", "0..4"]);
+    let o = eval(&["--check-args", "--method", "constant", "--seeds", "0..4"]);
     assert!(o.status.success(), "{}", text(&o).1);
 }
 
@@ -175,7 +175,7 @@ fn check_args_names_every_problem_without_running() {
 fn a_simulator_that_does_not_answer_is_a_clear_error() {
     let tmp = tempfile::tempdir().expect("tmp");
     let port = dropj_tests::free_port();
-    let o = mpc(&[
+    let o = eval(&[
         "--method",
         "constant",
         "--seeds",
@@ -213,7 +213,7 @@ fn eval_drives_a_running_simulator_with_connect() {
             .expect("simulator"),
     );
     let out = tmp.path().join("eval");
-    let o = mpc(&[
+    let o = eval(&[
         "--method",
         "constant",
         "--seeds",
