@@ -14,17 +14,21 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// The `dropj-simulator` binary next to this executable.
-fn simulator_binary() -> anyhow::Result<PathBuf> {
+/// The binary `name` next to this executable; `hint` ends the error when it is missing.
+pub fn sibling(name: &str, hint: &str) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe().context("finding this executable")?;
     let dir = exe.parent().context("this executable has no folder")?;
-    let p = dir.join("dropj-simulator");
-    anyhow::ensure!(
-        p.is_file(),
-        "{} not found: build it (`cargo build --bins`) or give --connect to a running simulator",
-        p.display()
-    );
+    let p = dir.join(name);
+    anyhow::ensure!(p.is_file(), "{} not found: {hint}", p.display());
     Ok(p)
+}
+
+/// The `dropj-simulator` binary next to this executable.
+fn simulator_binary() -> anyhow::Result<PathBuf> {
+    sibling(
+        "dropj-simulator",
+        "build it (`cargo build --bins`) or give --connect to a running simulator",
+    )
 }
 
 /// A free loopback port (bound and released).

@@ -12,7 +12,6 @@ use dropj_eval::args::EvalArgs;
 use dropj_eval::method::Method;
 use dropj_eval::run;
 use dropj_eval::runner::EpisodeResult;
-use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -54,21 +53,6 @@ fn main() -> ExitCode {
     dropj_bus::app::main_async(NAME, eval(cli))
 }
 
-/// A binary next to this executable (`dropj-simulator`).
-fn sibling(name: &str) -> anyhow::Result<PathBuf> {
-    let exe = std::env::current_exe().context("finding this executable")?;
-    let p = exe
-        .parent()
-        .context("this executable has no folder")?
-        .join(name);
-    anyhow::ensure!(
-        p.is_file(),
-        "{} not found: build it (`cargo build --bins`)",
-        p.display()
-    );
-    Ok(p)
-}
-
 async fn eval(cli: Cli) -> anyhow::Result<()> {
     let problems = cli.problems();
     anyhow::ensure!(problems.is_empty(), "{}", problems.join("; "));
@@ -108,7 +92,7 @@ async fn eval(cli: Cli) -> anyhow::Result<()> {
         env.wait_ready(ready)?;
         let mut all = run::drive(&a2, &mut env, policies, &shadow, &seeds2, &rec_dir)?;
         if with_driver {
-            let simulator = sibling("dropj-simulator")?;
+            let simulator = bus::sibling("dropj-simulator", "build it (`cargo build --bins`)")?;
             all.append(&mut run::driver_episodes(
                 &a2, &simulator, &seeds2, &rec_dir,
             )?);
